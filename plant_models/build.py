@@ -33,7 +33,8 @@ from plant_models.modeldesc import ModelSpec, model_description_xml, vars_header
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 BUILD_DIR = ROOT / "build" / "fmus"
-FRAMEWORK = (HERE / "fmi" / "fmi2_framework.c", HERE / "fmi" / "model.h")
+FRAMEWORK = tuple(HERE / "fmi" / f for f in ("fmi2_framework.c", "fmi2_modelexchange.c",
+                                              "fmi2_refused.c", "framework.h", "model.h"))
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 TOOL_FILES = (Path(__file__).resolve(), HERE / "modeldesc.py")
 #: "module:attribute" of every model's ModelSpec

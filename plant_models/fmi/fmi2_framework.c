@@ -1,12 +1,13 @@
-/* fmi2_framework.c -- the whole FMI 2.0 API (co-simulation and model exchange in one binary)
- * on top of the small model contract in model.h. Models never edit this file.
+/* fmi2_framework.c -- the core of the shared FMI 2.0 framework: logging, instance lifecycle,
+ * Real variable access and the co-simulation step, on top of the model contract in model.h.
+ * fmi2_modelexchange.c adds model exchange and fmi2_refused.c the declined functions, so one
+ * binary serves both interfaces. Models never edit these files.
  *
  * Co-simulation: fmi2DoStep holds the inputs over the step and takes
  * n = ceil(h / internal_step - 1e-9) equal classic-RK4 sub-steps (or calls model_cs_step when
  * the model provides one). The 1e-9 keeps h = 10 * internal_step from becoming 11 sub-steps
  * through rounding. A non-finite state afterwards is an fmi2Error with a logged message and
  * the last finite state kept, so the master can report a component fault and still read it.
- * FMU state (get/set/serialize) is not supported: canGetAndSetFMUstate="false".
  */
 #include <math.h>
 #include <stdarg.h>
@@ -15,11 +16,7 @@
 #include <string.h>
 
 #define FMU_FRAMEWORK_TABLES
-#include "model.h"
-
-#define ST_ANY_ME (ST_EVENT | ST_CONTINUOUS)
-#define ST_RUNNING (ST_STEP_COMPLETE | ST_ANY_ME)
-#define ST_READABLE (ST_INITIALIZATION | ST_RUNNING | ST_TERMINATED | ST_ERROR)
+#include "framework.h"
 
 /* ------------------------------------------------------------------ logging and checks */
 
@@ -48,9 +45,9 @@ void fmu_log(const ModelInstance *m, fmi2Status status, const char *fmt, ...) {
 }
 
 /* Every entry point starts here: a NULL instance or a call in the wrong state is an error. */
-static int allowed(ModelInstance *m, const char *function, int states) {
+int fmu_allowed(ModelInstance *m, const char *function, int states) {
     if (!m) return 0;
-    if (!(m->state & states)) {
+    if (!((int)m->state & states)) {
         fmu_log(m, fmi2Error, "%s: not allowed in the current state (%d)", function,
                 (int)m->state);
         return 0;
@@ -58,12 +55,12 @@ static int allowed(ModelInstance *m, const char *function, int states) {
     return 1;
 }
 
-static fmi2Status unsupported(ModelInstance *m, const char *function, const char *why) {
+fmi2Status fmu_unsupported(ModelInstance *m, const char *function, const char *why) {
     if (m) fmu_log(m, fmi2Error, "%s: not supported (%s)", function, why);
     return fmi2Error;
 }
 
-static int all_finite(const double *v, size_t n) {
+int fmu_all_finite(const double *v, size_t n) {
     for (size_t i = 0; i < n; i++)
         if (!isfinite(v[i])) return 0;
     return 1;
@@ -196,14 +193,14 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined,
     (void)tolerance;
     (void)stopTimeDefined;
     (void)stopTime;
-    if (!allowed(m, "fmi2SetupExperiment", ST_INSTANTIATED)) return fmi2Error;
+    if (!fmu_allowed(m, "fmi2SetupExperiment", ST_INSTANTIATED)) return fmi2Error;
     m->time = startTime;
     return fmi2OK;
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     ModelInstance *m = c;
-    if (!allowed(m, "fmi2EnterInitializationMode", ST_INSTANTIATED)) return fmi2Error;
+    if (!fmu_allowed(m, "fmi2EnterInitializationMode", ST_INSTANTIATED)) return fmi2Error;
     m->state = ST_INITIALIZATION;
     m->dirty = 1;
     return fmi2OK;
@@ -211,7 +208,7 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     ModelInstance *m = c;
-    if (!allowed(m, "fmi2ExitInitializationMode", ST_INITIALIZATION)) return fmi2Error;
+    if (!fmu_allowed(m, "fmi2ExitInitializationMode", ST_INITIALIZATION)) return fmi2Error;
     if (initialize(m) != fmi2OK) {
         m->state = ST_ERROR;
         return fmi2Error;
@@ -222,7 +219,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2Terminate(fmi2Component c) {
     ModelInstance *m = c;
-    if (!allowed(m, "fmi2Terminate", ST_RUNNING)) return fmi2Error;
+    if (!fmu_allowed(m, "fmi2Terminate", ST_RUNNING)) return fmi2Error;
     m->state = ST_TERMINATED;
     return fmi2OK;
 }
@@ -254,7 +251,7 @@ static int check_vrs(ModelInstance *m, const char *function, const fmi2ValueRefe
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                        fmi2Real value[]) {
     ModelInstance *m = c;
-    if (!allowed(m, "fmi2GetReal", ST_READABLE)) return fmi2Error;
+    if (!fmu_allowed(m, "fmi2GetReal", ST_READABLE)) return fmi2Error;
     if (!check_vrs(m, "fmi2GetReal", vr, nvr)) return fmi2Error;
     if (m->dirty) {
         /* in Initialization Mode the states still follow the parameters */
@@ -271,7 +268,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                        const fmi2Real value[]) {
     ModelInstance *m = c;
-    if (!allowed(m, "fmi2SetReal", ST_INSTANTIATED | ST_INITIALIZATION | ST_RUNNING))
+    if (!fmu_allowed(m, "fmi2SetReal", ST_INSTANTIATED | ST_INITIALIZATION | ST_RUNNING))
         return fmi2Error;
     if (!check_vrs(m, "fmi2SetReal", vr, nvr)) return fmi2Error;
     int before_start = m->state & (ST_INSTANTIATED | ST_INITIALIZATION);
@@ -290,194 +287,14 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 }
 
 /* there are no Integer, Boolean or String variables: any value reference is unknown */
-#define NO_VARIABLES_OF_TYPE(fn, T)                                                     \
-    fmi2Status fn(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, T value[]) { \
-        ModelInstance *m = c;                                                           \
-        (void)vr;                                                                       \
-        (void)value;                                                                    \
-        if (!m) return fmi2Error;                                                       \
-        if (nvr == 0) return fmi2OK;                                                    \
-        fmu_log(m, fmi2Error, #fn ": unknown value reference %u", (unsigned)vr[0]);     \
-        return fmi2Error;                                                               \
-    }
-NO_VARIABLES_OF_TYPE(fmi2GetInteger, fmi2Integer)
-NO_VARIABLES_OF_TYPE(fmi2GetBoolean, fmi2Boolean)
-NO_VARIABLES_OF_TYPE(fmi2GetString, fmi2String)
-NO_VARIABLES_OF_TYPE(fmi2SetInteger, const fmi2Integer)
-NO_VARIABLES_OF_TYPE(fmi2SetBoolean, const fmi2Boolean)
-NO_VARIABLES_OF_TYPE(fmi2SetString, const fmi2String)
-
-/* ------------------------------------------------------------------ FMU state: unsupported */
-
-#define NO_FMU_STATE "canGetAndSetFMUstate=false"
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) {
-    (void)s;
-    return unsupported(c, "fmi2GetFMUstate", NO_FMU_STATE);
-}
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) {
-    (void)s;
-    return unsupported(c, "fmi2SetFMUstate", NO_FMU_STATE);
-}
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) {
-    (void)s;
-    return unsupported(c, "fmi2FreeFMUstate", NO_FMU_STATE);
-}
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *size) {
-    (void)s;
-    (void)size;
-    return unsupported(c, "fmi2SerializedFMUstateSize", NO_FMU_STATE);
-}
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) {
-    (void)s;
-    (void)b;
-    (void)n;
-    return unsupported(c, "fmi2SerializeFMUstate", NO_FMU_STATE);
-}
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n,
-                                   fmi2FMUstate *s) {
-    (void)b;
-    (void)n;
-    (void)s;
-    return unsupported(c, "fmi2DeSerializeFMUstate", NO_FMU_STATE);
-}
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vu[],
-                                        size_t nu, const fmi2ValueReference vk[], size_t nk,
-                                        const fmi2Real dvk[], fmi2Real dvu[]) {
-    (void)vu, (void)nu, (void)vk, (void)nk, (void)dvk, (void)dvu;
-    return unsupported(c, "fmi2GetDirectionalDerivative", "providesDirectionalDerivative=false");
-}
-
-/* ------------------------------------------------------------------ model exchange */
-
-fmi2Status fmi2EnterEventMode(fmi2Component c) {
-    ModelInstance *m = c;
-    if (!allowed(m, "fmi2EnterEventMode", ST_ANY_ME)) return fmi2Error;
-    m->state = ST_EVENT;
-    return fmi2OK;
-}
-
-fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
-    ModelInstance *m = c;
-    if (!allowed(m, "fmi2NewDiscreteStates", ST_EVENT)) return fmi2Error;
-    int states_changed = 0;
-#if MODEL_HAS_EVENT_UPDATE
-    if (model_event_update(m, &states_changed) != fmi2OK) return fmi2Error;
-#endif
-    info->newDiscreteStatesNeeded = fmi2False;
-    info->terminateSimulation = fmi2False;
-    info->nominalsOfContinuousStatesChanged = fmi2False;
-    info->valuesOfContinuousStatesChanged = states_changed ? fmi2True : fmi2False;
-    info->nextEventTimeDefined = fmi2False;
-    info->nextEventTime = 0.0;
-    return fmi2OK;
-}
-
-fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
-    ModelInstance *m = c;
-    if (!allowed(m, "fmi2EnterContinuousTimeMode", ST_EVENT)) return fmi2Error;
-    m->state = ST_CONTINUOUS;
-    return fmi2OK;
-}
-
-fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
-                                       fmi2Boolean *enterEventMode,
-                                       fmi2Boolean *terminateSimulation) {
-    ModelInstance *m = c;
-    (void)noSetFMUStatePriorToCurrentPoint;
-    if (!allowed(m, "fmi2CompletedIntegratorStep", ST_CONTINUOUS)) return fmi2Error;
-    *enterEventMode = fmi2False;
-    *terminateSimulation = fmi2False;
-    return fmi2OK;
-}
-
-fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
-    ModelInstance *m = c;
-    if (!allowed(m, "fmi2SetTime", ST_ANY_ME)) return fmi2Error;
-    m->time = time;
-    m->dirty = 1;
-    return fmi2OK;
-}
-
-static int check_nx(ModelInstance *m, const char *function, size_t n, size_t expected) {
-    if (n == expected) return 1;
-    fmu_log(m, fmi2Error, "%s: got %zu values, the model has %zu", function, n, expected);
-    return 0;
-}
-
-fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
-    ModelInstance *m = c;
-    if (!allowed(m, "fmi2SetContinuousStates", ST_ANY_ME)) return fmi2Error;
-    if (!check_nx(m, "fmi2SetContinuousStates", nx, N_STATES)) return fmi2Error;
-    fmu_set_states(m, x);
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t nx) {
-    ModelInstance *m = c;
-    if (!allowed(m, "fmi2GetDerivatives", ST_ANY_ME | ST_TERMINATED)) return fmi2Error;
-    if (!check_nx(m, "fmi2GetDerivatives", nx, N_STATES)) return fmi2Error;
-    double x[N_STATES];
-    fmu_get_states(m, x);
-    model_derivatives(m, x, dx);
-    if (!all_finite(dx, N_STATES)) {
-        fmu_log(m, fmi2Error, "fmi2GetDerivatives: non-finite derivative at t = %g s", m->time);
-        return fmi2Error;
-    }
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t ni) {
-    ModelInstance *m = c;
-    if (!allowed(m, "fmi2GetEventIndicators", ST_ANY_ME | ST_TERMINATED)) return fmi2Error;
-    if (!check_nx(m, "fmi2GetEventIndicators", ni, N_EVENT_INDICATORS)) return fmi2Error;
-#if N_EVENT_INDICATORS > 0
-    double x[N_STATES];
-    fmu_get_states(m, x);
-    model_event_indicators(m, x, z);
-#else
-    (void)z;
-#endif
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
-    ModelInstance *m = c;
-    if (!allowed(m, "fmi2GetContinuousStates", ST_READABLE)) return fmi2Error;
-    if (!check_nx(m, "fmi2GetContinuousStates", nx, N_STATES)) return fmi2Error;
-    fmu_get_states(m, x);
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
-    ModelInstance *m = c;
-    if (!m) return fmi2Error;
-    if (!check_nx(m, "fmi2GetNominalsOfContinuousStates", nx, N_STATES)) return fmi2Error;
-    for (size_t i = 0; i < nx; i++) x_nominal[i] = 1.0;
-    return fmi2OK;
-}
-
 /* ------------------------------------------------------------------ co-simulation */
-
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
-                                       size_t nvr, const fmi2Integer order[],
-                                       const fmi2Real value[]) {
-    (void)vr, (void)nvr, (void)order, (void)value;
-    return unsupported(c, "fmi2SetRealInputDerivatives", "canInterpolateInputs=false");
-}
-
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
-                                        size_t nvr, const fmi2Integer order[],
-                                        fmi2Real value[]) {
-    (void)vr, (void)nvr, (void)order, (void)value;
-    return unsupported(c, "fmi2GetRealOutputDerivatives", "maxOutputDerivativeOrder=0");
-}
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     ModelInstance *m = c;
     (void)noSetFMUStatePriorToCurrentPoint;
-    if (!allowed(m, "fmi2DoStep", ST_STEP_COMPLETE)) return fmi2Error;
+    if (!fmu_allowed(m, "fmi2DoStep", ST_STEP_COMPLETE)) return fmi2Error;
     const double h = communicationStepSize;
     if (!(h >= 0.0) || !isfinite(h)) {
         fmu_log(m, fmi2Error, "fmi2DoStep: communication step size %g s must be >= 0", h);
@@ -505,7 +322,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
 #endif
     double x[N_STATES];
     fmu_get_states(m, x);
-    if (status < fmi2Error && !all_finite(x, N_STATES)) {
+    if (status < fmi2Error && !fmu_all_finite(x, N_STATES)) {
         fmu_log(m, fmi2Error,
                 "fmi2DoStep: non-finite state in the step from t = %.9g s (h = %g s); "
                 "last finite state kept", currentCommunicationPoint, h);
@@ -523,18 +340,3 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     return status;
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) {
-    return unsupported(c, "fmi2CancelStep", "fmi2DoStep never returns fmi2Pending");
-}
-
-#define NO_STATUS(fn, T)                                                     \
-    fmi2Status fn(fmi2Component c, const fmi2StatusKind s, T *value) {       \
-        (void)s;                                                             \
-        (void)value;                                                         \
-        return unsupported(c, #fn, "fmi2DoStep never returns fmi2Pending");  \
-    }
-NO_STATUS(fmi2GetStatus, fmi2Status)
-NO_STATUS(fmi2GetRealStatus, fmi2Real)
-NO_STATUS(fmi2GetIntegerStatus, fmi2Integer)
-NO_STATUS(fmi2GetBooleanStatus, fmi2Boolean)
-NO_STATUS(fmi2GetStringStatus, fmi2String)
