@@ -25,7 +25,7 @@ from fmpy.validation import validate_fmu
 
 from plant_models.build import fmi_include_dir
 from plant_models.leg import derive
-from plant_models.leg.fmu_spec import LEG, REFERENCE, STATES, THETA2_EQ, solve_reference
+from plant_models.leg.fmu_spec import LEG, REFERENCE, STATES, THETA1_EQ, THETA2_EQ, solve_reference
 
 OUTPUTS = (*STATES, "com_x")
 VR = {v.name: vr for vr, v in enumerate(LEG.variables)}
@@ -197,6 +197,13 @@ def test_outputs_in_initialization_mode_follow_parameters(leg):
         cs.exitInitializationMode()
         assert cs.getReal([VR["com_x"]])[0] == pytest.approx(derive.com_x([1.0, 0.2, 0, 0]),
                                                             rel=1e-12)
+        cs.doStep(0.0, 1e-3)
+        # fmi2Reset returns to the XML start values: the default (equilibrium) posture
+        cs.reset()
+        cs.setupExperiment(startTime=0.0)
+        cs.enterInitializationMode()
+        cs.exitInitializationMode()
+        assert cs.getReal([VR["theta1"], VR["theta2"]]) == [THETA1_EQ, THETA2_EQ]
     finally:
         cs.freeInstance()
 
