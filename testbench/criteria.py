@@ -1,0 +1,379 @@
+"""Pass/fail criteria, evaluated on a recording after the run.
+
+Kinds (angles in degrees where the key says ``_deg``; deviations are ``|signal - equilibrium|``):
+
+* ``recovery`` — after a disturbance ends (each one that ends before the run stops, or only
+  those named by ``after``), the time until every listed signal is back inside ``band_deg`` and
+  *stays* there until the next disturbance starts (or the recording ends). Passes if that time
+  is at most ``limit_s``; with ``or_next_disturbance = true`` the deadline is
+  ``min(end + limit_s, start of the next disturbance)``. One entry yields one result per
+  disturbance, named ``recovers_after_<label>`` (or ``<name>_<label>`` without ``after``).
+* ``max_deviation`` — the largest deviation of the signals over ``window = [t0, t1]`` s
+  (default: the whole run) is at most ``limit_deg``.
+* ``settle`` — the mean over the last ``window_s`` seconds is within ``tol_deg`` of
+  ``target_deg`` (default: the equilibrium).
+* ``peak_torque`` — ``max |signal|`` (default ``plant.tau_knee``) is at most ``limit_nm``.
+* ``no_fault`` — the run did not fault.
+
+Values: recovery in s, max_deviation and settle in deg, peak_torque in N.m.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar, Mapping, Protocol, Sequence, Union
+
+import numpy as np
+
+from .errors import InputError, Problem
+from .fields import Checker, Table, show
+from .schedule import Disturbance
+
+
+KINDS = ("recovery", "max_deviation", "settle", "peak_torque", "no_fault")
+KEYS: dict[str, tuple[str, ...]] = {
+    "recovery": ("signals", "band_deg", "limit_s", "after", "or_next_disturbance"),
+    "max_deviation": ("signals", "window", "limit_deg"),
+    "settle": ("signal", "target_deg", "tol_deg", "window_s"),
+    "peak_torque": ("signal", "limit_nm"),
+    "no_fault": (),
+}
+
+
+@dataclass(frozen=True)
+class Recovery:
+    kind: ClassVar[str] = "recovery"
+    name: str
+    after: str  # the disturbance label
+    signals: tuple[str, ...]
+    band_deg: float
+    limit_s: float
+    or_next_disturbance: bool = False
+
+
+@dataclass(frozen=True)
+class MaxDeviation:
+    kind: ClassVar[str] = "max_deviation"
+    name: str
+    signals: tuple[str, ...]
+    limit_deg: float
+    window: tuple[float, float] | None = None  # s; None: the whole recording
+
+
+@dataclass(frozen=True)
+class Settle:
+    kind: ClassVar[str] = "settle"
+    name: str
+    signal: str
+    tol_deg: float
+    window_s: float
+    target_deg: float | None = None  # None: the equilibrium
+
+
+@dataclass(frozen=True)
+class PeakTorque:
+    kind: ClassVar[str] = "peak_torque"
+    name: str
+    limit_nm: float
+    signal: str = "plant.tau_knee"
+
+
+@dataclass(frozen=True)
+class NoFault:
+    kind: ClassVar[str] = "no_fault"
+    name: str = "no_fault"
+
+
+Criterion = Union[Recovery, MaxDeviation, Settle, PeakTorque, NoFault]
+
+
+@dataclass(frozen=True)
+class CriterionResult:
+    name: str
+    passed: bool
+    value: float | None  # inf / nan / None mean "no value" (e.g. never recovered)
+    limit: float | None
+    message: str
+
+    def to_json(self) -> dict[str, Any]:
+        def num(x: float | None) -> float | None:
+            return x if x is not None and math.isfinite(x) else None
+
+        return {"name": self.name, "passed": self.passed, "value": num(self.value),
+                "limit": num(self.limit)}
+
+
+class RecorderLike(Protocol):
+    @property
+    def t(self) -> np.ndarray: ...  # sample times, s
+
+    def __getitem__(self, signal: str) -> np.ndarray: ...
+
+
+# ------------------------------------------------------------------ parsing
+def _short(signal: str) -> str:
+    return signal.rpartition(".")[2]
+
+
+def parse_criteria(items: list[Any], c: Checker, disturbances: tuple[Disturbance, ...] | None,
+                   stop_time: float | None) -> tuple[Criterion, ...]:
+    """Validate the [[criteria]] tables (problems go to ``c``). ``disturbances`` is None
+    when the [[disturbance]] tables had problems (labels are then not checked)."""
+    out: list[tuple[int, Criterion]] = []
+    for i, raw in enumerate(items):
+        prefix = f"criteria[{i}]"
+        if not isinstance(raw, dict):
+            c.bad(prefix, "a table", show(raw))
+            continue
+        every = tuple(dict.fromkeys(k for ks in KEYS.values() for k in ks))
+        t = c.table(raw, prefix, ("kind", "name") + KEYS.get(raw.get("kind"), every))
+        kind = t.string("kind", choices=KINDS)
+        name = t.string("name", None)
+        if kind is None:
+            continue
+        made: list[Criterion | None] = []
+        if kind == "recovery":
+            made = _recovery(t, name, disturbances, stop_time)
+        elif kind == "max_deviation":
+            signals, limit = _signals(t, "signals"), t.number("limit_deg", gt=0.0)
+            window = _window(t, stop_time)
+            if None not in (signals, limit) and window is not False:
+                w = f"_{window[0]:g}-{window[1]:g}s" if window else ""
+                made = [MaxDeviation(name or "max_deviation_" + "_".join(map(_short, signals)) + w,
+                                     signals, limit, window)]
+        elif kind == "settle":
+            sig, tol = _signals(t, "signal"), t.number("tol_deg", gt=0.0)
+            win = t.number("window_s", gt=0.0, le=stop_time)
+            target = t.number("target_deg", None)
+            if None not in (sig, tol, win):
+                made = [Settle(name or f"settles_{_short(sig[0])}", sig[0], tol, win, target)]
+        elif kind == "peak_torque":
+            sig = _signals(t, "signal", "plant.tau_knee")
+            limit = t.number("limit_nm", gt=0.0)
+            if None not in (sig, limit):
+                made = [PeakTorque(name or "peak_torque", limit, sig[0])]
+        else:
+            made = [NoFault(name or "no_fault")]
+        out.extend((i, m) for m in made if m is not None)
+    seen: dict[str, int] = {}
+    for i, cr in out:
+        if cr.name in seen:
+            c.bad(f"criteria[{i}].name", f"a name unused by criteria[{seen[cr.name]}] "
+                  "(set `name`)", repr(cr.name))
+        seen.setdefault(cr.name, i)
+    return tuple(cr for _, cr in out)
+
+
+def _signals(t: Table, key: str, default: Any = None) -> tuple[str, ...] | None:
+    sigs = t.strings(key, t.REQUIRED if default is None else default)
+    if isinstance(sigs, str):
+        sigs = (sigs,)
+    if sigs is None:
+        return None
+    if key == "signal" and len(sigs) != 1:
+        t.checker.bad(t.field(key), "one signal name", repr(list(sigs)))
+        return None
+    bad = [s for s in sigs if "." not in s.strip(".")]
+    if bad:
+        t.checker.bad(t.field(key), "signal names written 'component.signal'", repr(bad))
+        return None
+    return sigs
+
+
+def _window(t: Table, stop: float | None) -> tuple[float, float] | None | bool:
+    """The window, None when absent, False when bad (reported)."""
+    if "window" not in t.raw:
+        return None
+    w = t.raw["window"]
+    ok = (isinstance(w, list) and len(w) == 2
+          and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                  for x in w))
+    if ok and 0 <= w[0] < w[1] and (stop is None or w[1] <= stop):
+        return float(w[0]), float(w[1])
+    upper = f" <= run.stop_time ({stop:g})" if stop is not None else ""
+    t.checker.bad(t.field("window"), f"[t0, t1] in seconds with 0 <= t0 < t1{upper}", repr(w))
+    return False
+
+
+def _recovery(t: Table, name: str | None, disturbances: tuple[Disturbance, ...] | None,
+              stop: float | None) -> list[Criterion | None]:
+    c = t.checker
+    signals = _signals(t, "signals")
+    band, limit = t.number("band_deg", gt=0.0), t.number("limit_s", gt=0.0)
+    or_next = t.boolean("or_next_disturbance", False)
+    after = t.strings("after", None)
+    if disturbances is None or stop is None:
+        return []
+    ends = {d.label: d for d in disturbances if d.end is not None and d.end < stop}
+    if after is None:
+        labels = list(ends)
+        if not labels:
+            c.bad(t.field("after") if "after" in t.raw else t.prefix,
+                  "a disturbance that ends before run.stop_time to recover from "
+                  "(a pulse, or a sine or noise with a duration)", "none")
+    else:
+        labels = []
+        known = {d.label for d in disturbances}
+        for label in after:
+            if label not in known:
+                c.bad(t.field("after"), "a disturbance label: " + ", ".join(sorted(known)),
+                      repr(label))
+            elif label not in ends:
+                c.bad(t.field("after"), "a disturbance that ends before run.stop_time",
+                      f"{label!r}, which does not end")
+            else:
+                labels.append(label)
+    if None in (signals, band, limit, or_next):
+        return []
+    single = after is not None and len(after) == 1
+    return [Recovery(name if name and single else f"{name}_{lb}" if name else
+                     f"recovers_after_{lb}", lb, signals, band, limit, or_next)
+            for lb in labels]
+
+
+# ------------------------------------------------------------------ evaluation
+def check_signals(criteria: Sequence[Criterion], signals: Sequence[str],
+                  equilibrium: Mapping[str, float], file: str = "<scenario>") -> list[Problem]:
+    """Problems with criteria signals that the recording will not have (call before a run)."""
+    problems = []
+    have = set(signals)
+    for cr in criteria:
+        names = getattr(cr, "signals", None) or ((cr.signal,) if hasattr(cr, "signal") else ())
+        for s in names:
+            if s not in have:
+                problems.append(Problem(file, f"{cr.name}.signal",
+                                        "a recorded signal: " + ", ".join(signals), repr(s)))
+            elif not isinstance(cr, PeakTorque) and s not in equilibrium:
+                problems.append(Problem(file, f"{cr.name}.signal", "a signal with a known "
+                                        "equilibrium: " + ", ".join(equilibrium), repr(s)))
+    return problems
+
+
+def evaluate(criteria: Sequence[Criterion], rec: RecorderLike, equilibrium: Mapping[str, float],
+             disturbances: Sequence[Disturbance], fault: bool) -> list[CriterionResult]:
+    """One result per criterion, in order. ``equilibrium`` maps signals to radians."""
+    t_ns = np.rint(np.asarray(rec.t) * 1e9).astype(np.int64)
+    by_label = {d.label: d for d in disturbances}
+    results = []
+    for cr in criteria:
+        if isinstance(cr, NoFault):
+            results.append(CriterionResult(cr.name, not fault, None, None,
+                                           "the run faulted" if fault else "no fault"))
+        elif isinstance(cr, PeakTorque):
+            results.append(_peak(cr, t_ns, np.abs(np.asarray(rec[cr.signal], float))))
+        elif isinstance(cr, Settle):
+            x = np.asarray(rec[cr.signal], float)
+            target = (math.radians(cr.target_deg) if cr.target_deg is not None
+                      else _eq(equilibrium, cr.signal, cr.name))
+            results.append(_settle(cr, t_ns, x, target))
+        elif isinstance(cr, MaxDeviation):
+            results.append(_max_dev(cr, t_ns, _deviation_deg(rec, cr.signals, equilibrium,
+                                                             cr.name)))
+        else:
+            dev = _deviation_deg(rec, cr.signals, equilibrium, cr.name)
+            results.append(_recover(cr, t_ns, dev, by_label[cr.after], disturbances))
+    return results
+
+
+def _eq(equilibrium: Mapping[str, float], signal: str, name: str) -> float:
+    if signal not in equilibrium:
+        raise InputError(Problem("<criteria>", f"{name}.signal", "a signal with a known "
+                                 "equilibrium: " + ", ".join(equilibrium), repr(signal)))
+    return equilibrium[signal]
+
+
+def _deviation_deg(rec: RecorderLike, signals: Sequence[str], eq: Mapping[str, float],
+                   name: str) -> np.ndarray:
+    """(n_samples, n_signals) |signal - equilibrium| in degrees (NaN stays NaN)."""
+    cols = [np.abs(np.asarray(rec[s], float) - _eq(eq, s, name)) for s in signals]
+    return np.degrees(np.column_stack(cols))
+
+
+def _worst(dev: np.ndarray, t_ns: np.ndarray, signals: Sequence[str]) -> tuple[float, str, float]:
+    """(largest deviation, its signal, its time in s); NaN counts as the worst."""
+    filled = np.where(np.isnan(dev), np.inf, dev)
+    i, j = np.unravel_index(int(np.argmax(filled)), dev.shape)
+    return float(dev[i, j]), signals[j], t_ns[i] * 1e-9
+
+
+def _peak(cr: PeakTorque, t_ns: np.ndarray, mag: np.ndarray) -> CriterionResult:
+    if mag.size == 0:
+        return CriterionResult(cr.name, False, None, cr.limit_nm, "no samples")
+    value, _, at = _worst(mag[:, None], t_ns, (cr.signal,))
+    ok = bool(value <= cr.limit_nm)
+    return CriterionResult(cr.name, ok, value, cr.limit_nm,
+                           f"peak |{cr.signal}| {value:.4g} N.m at t={at:.3f} s "
+                           f"({'within' if ok else 'over'} {cr.limit_nm:g} N.m)")
+
+
+def _settle(cr: Settle, t_ns: np.ndarray, x: np.ndarray, target: float) -> CriterionResult:
+    if x.size == 0:
+        return CriterionResult(cr.name, False, None, cr.tol_deg, "no samples")
+    i0 = int(np.searchsorted(t_ns, t_ns[-1] - round(cr.window_s * 1e9), "left"))
+    mean = float(np.mean(x[i0:]))
+    value = abs(math.degrees(mean - target))
+    ok = bool(value <= cr.tol_deg)
+    return CriterionResult(cr.name, ok, value, cr.tol_deg,
+                           f"{cr.signal} averages {math.degrees(mean):.4f}° over the last "
+                           f"{cr.window_s:g} s, {value:.4g}° from the target "
+                           f"{math.degrees(target):.4f}° (tolerance {cr.tol_deg:g}°)")
+
+
+def _max_dev(cr: MaxDeviation, t_ns: np.ndarray, dev: np.ndarray) -> CriterionResult:
+    if cr.window is None:
+        i0, i1 = 0, len(t_ns)
+    else:
+        i0 = int(np.searchsorted(t_ns, round(cr.window[0] * 1e9), "left"))
+        i1 = int(np.searchsorted(t_ns, round(cr.window[1] * 1e9), "right"))
+    if i1 <= i0:
+        return CriterionResult(cr.name, False, None, cr.limit_deg, "no samples in the window")
+    value, sig, at = _worst(dev[i0:i1], t_ns[i0:i1], cr.signals)
+    ok = bool(value <= cr.limit_deg)
+    return CriterionResult(cr.name, ok, value, cr.limit_deg,
+                           f"largest deviation {value:.4g}° ({sig} at t={at:.3f} s), "
+                           f"limit {cr.limit_deg:g}°")
+
+
+def _recover(cr: Recovery, t_ns: np.ndarray, dev: np.ndarray, d: Disturbance,
+             disturbances: Sequence[Disturbance]) -> CriterionResult:
+    end_ns = d.end_ns
+    assert end_ns is not None  # parse_criteria only names disturbances that end
+    later = [o.start_ns for o in disturbances if o is not d and o.start_ns >= end_ns]
+    next_ns = min(later) if later else None
+    deadline = end_ns + round(cr.limit_s * 1e9)
+    if cr.or_next_disturbance and next_ns is not None:
+        deadline = min(deadline, next_ns)
+    limit = (deadline - end_ns) * 1e-9
+    i0 = int(np.searchsorted(t_ns, end_ns, "left"))
+    i1 = len(t_ns) if next_ns is None else int(np.searchsorted(t_ns, next_ns, "right"))
+    end_s = end_ns * 1e-9
+    if i1 <= i0:
+        return CriterionResult(cr.name, False, None, limit,
+                               f"no samples after {d.label} ended at t={end_s:g} s")
+    inside = np.all(dev[i0:i1] <= cr.band_deg, axis=1)  # NaN is outside
+    outside = np.flatnonzero(~inside)
+    band = f"±{cr.band_deg:g}° band"
+    if outside.size == 0:
+        value = float(t_ns[i0] - end_ns) * 1e-9
+        return CriterionResult(cr.name, True, value, limit,
+                               f"stayed inside the {band} after {d.label} ended at {end_s:g} s")
+    last = int(outside[-1])
+    if last == i1 - i0 - 1:  # still outside when the window closes
+        run_start = int(np.flatnonzero(inside[:last])[-1]) + 1 if inside[:last].any() else 0
+        worst, sig, at = _worst(dev[i0 + run_start:i1], t_ns[i0 + run_start:i1], cr.signals)
+        return CriterionResult(cr.name, False, math.inf, limit,
+                               f"never back inside the {band} after {d.label} ended at "
+                               f"{end_s:g} s: outside from t={t_ns[i0 + run_start] * 1e-9:.3f} s"
+                               f" to t={t_ns[i1 - 1] * 1e-9:.3f} s, by up to {worst:.4g}° "
+                               f"({sig} at t={at:.3f} s)")
+    back_ns = int(t_ns[i0 + last + 1])
+    value = (back_ns - end_ns) * 1e-9
+    ok = back_ns <= deadline
+    worst, sig, at = _worst(dev[i0:i0 + last + 1], t_ns[i0:i0 + last + 1], cr.signals)
+    slowest = cr.signals[int(np.argmax(~(dev[i0 + last] <= cr.band_deg)))]
+    return CriterionResult(cr.name, ok, value, limit,
+                           f"back inside the {band} at t={back_ns * 1e-9:.3f} s, {value:.3f} s "
+                           f"after {d.label} ended (deadline t={deadline * 1e-9:.3f} s; "
+                           f"{slowest} last outside at t={t_ns[i0 + last] * 1e-9:.3f} s); "
+                           f"at worst {worst:.4g}° off ({sig} at t={at:.3f} s)")

@@ -1,0 +1,386 @@
+"""Scenario files: load a TOML scenario, apply ``--set`` overrides, validate every field.
+
+A scenario is data (see ../shared/DESIGN.md): the run (plant URL, step, stop time, algorithm),
+FMU parameter overrides, initial offsets from equilibrium, the controller and its parameters,
+the sensor model, a disturbance schedule (:mod:`testbench.schedule`) and pass/fail criteria
+(:mod:`testbench.criteria`). Angles are in degrees where the key ends in ``_deg``; everything
+else is SI. List entries are named with 0-based indices: ``disturbance[0].amplitude``.
+
+Validation collects every problem in the file (and in the ``--set`` overrides, which are
+applied to the raw TOML before validation so the same checks run) and raises one
+:class:`~testbench.errors.InputError`. Problems caused by a ``--set`` carry the file
+``"--set"``.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import re
+import tomllib
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from . import criteria as _criteria
+from . import schedule as _schedule
+from .errors import InputError, Problem
+from .fields import Checker, Table, show
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SECTIONS = ("run", "plant", "initial", "controller", "sensors", "disturbance", "criteria")
+LIST_SECTIONS = ("disturbance", "criteria")
+RUN_KEYS = ("name", "description", "plant", "step", "stop_time", "algorithm", "theta1o_deg")
+INITIAL_KEYS = ("theta1_deg", "theta2_deg", "omega1", "omega2")
+SENSOR_KEYS = ("theta1_resolution", "theta2_resolution", "theta1_noise_std",
+               "theta2_noise_std", "seed")
+BUILD_HINT = "run `make` or `python -m plant_models.build`"
+_CONTROLLER_TYPE = re.compile(r"^[A-Za-z_][\w-]*$|^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
+_SET_KEY = re.compile(r"^(?P<section>[A-Za-z_]\w*)(?:\[(?P<index>\d+)\])?\.(?P<key>[\w-]+)$")
+
+
+# ------------------------------------------------------------------ configuration dataclasses
+@dataclass(frozen=True)
+class RunConfig:
+    name: str
+    description: str
+    plant: str  # the URL as written: "fmu:PATH" or "serial:URL"
+    plant_kind: Literal["fmu", "serial"]
+    plant_target: str  # the FMU path as written, or the pyserial URL
+    plant_path: Path | None  # the FMU file, resolved against the current dir then the repo
+    step: float  # s
+    stop_time: float  # s
+    algorithm: Literal["gauss-seidel", "jacobi"]
+    theta1o_deg: float
+    dt_ns: int
+    n_steps: int
+
+    @property
+    def stop_ns(self) -> int:
+        return self.dt_ns * self.n_steps
+
+
+@dataclass(frozen=True)
+class InitialOffsets:
+    """Offsets of the initial state from equilibrium (deg, deg, rad/s, rad/s)."""
+
+    theta1_deg: float = 0.0
+    theta2_deg: float = 0.0
+    omega1: float = 0.0
+    omega2: float = 0.0
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    type: str  # a registered name or "package.module:factory"
+    rate_hz: float
+    divider: int  # the controller runs every `divider` plant steps
+    params: dict[str, Any] = field(default_factory=dict)  # validated by the factory
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Encoder model: quantisation step and Gaussian noise (rad; 0 = none)."""
+
+    theta1_resolution: float = 0.0
+    theta2_resolution: float = 0.0
+    theta1_noise_std: float = 0.0
+    theta2_noise_std: float = 0.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    path: str
+    run: RunConfig
+    plant_params: dict[str, float | int | bool]  # FMU parameter overrides
+    initial: InitialOffsets
+    controller: ControllerConfig
+    sensors: SensorConfig
+    disturbances: tuple[_schedule.Disturbance, ...]
+    criteria: tuple[_criteria.Criterion, ...]  # one result each (recovery entries expanded)
+    plant_inputs: tuple[str, ...]
+    sets: tuple[str, ...]
+    source: bytes  # the file exactly as read, for the MCAP attachment
+    resolved: dict[str, Any]  # flat "section.key" -> value after defaults and --set
+
+    def schedule(self) -> _schedule.Schedule:
+        return _schedule.Schedule(self.disturbances, self.plant_inputs)
+
+    def metadata(self) -> dict[str, str]:
+        """``resolved`` as flat strings (MCAP metadata)."""
+        return {k: v if isinstance(v, str) else json.dumps(v) for k, v in self.resolved.items()}
+
+
+# ------------------------------------------------------------------ loading
+def load_scenario(path: str | Path, sets: Sequence[str] = (),
+                  plant_inputs: Sequence[str] = ("d1", "d2"), *,
+                  require_plant: bool = True) -> Scenario:
+    """Read, override and validate a scenario; raise one InputError listing every problem.
+
+    ``require_plant=False`` accepts an ``fmu:`` plant whose file does not exist yet (its
+    [plant] parameters are then not checked); an existing FMU is always checked.
+    """
+    file = str(path)
+    try:
+        source = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise InputError(Problem(file, "", "an existing scenario file", "no such file")) from None
+    except OSError as e:
+        reason = e.strerror or str(e)
+        raise InputError(Problem(file, "", "a readable scenario file", reason)) from None
+    try:
+        raw = tomllib.loads(source.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        reason = f"byte {e.start}: {e.reason}"
+        raise InputError(Problem(file, "", "a UTF-8 text file", reason)) from None
+    except tomllib.TOMLDecodeError as e:
+        msg = str(e)
+        m = re.search(r"\(at line (\d+), column (\d+)\)", msg)
+        where = f"line {m[1]}, column {m[2]}" if m else ""
+        found = msg[: m.start()].strip() if m else msg
+        raise InputError(Problem(file, where, "valid TOML", found)) from None
+    set_problems, from_set = apply_sets(raw, sets)
+    checker = Checker(file, from_set)
+    checker.problems.extend(set_problems)
+    scenario = _build(raw, checker, file, tuple(plant_inputs), tuple(sets), source,
+                      require_plant)
+    if checker.problems or scenario is None:
+        raise InputError(checker.problems)
+    return scenario
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value as TOML (``true``, ``1.5``, ``"s"``, ``[1, 2]``); else the bare text."""
+    try:
+        doc = tomllib.loads(f"v = {text}")
+    except tomllib.TOMLDecodeError:
+        return text
+    return doc["v"] if list(doc) == ["v"] else text
+
+
+def apply_sets(raw: dict[str, Any], sets: Sequence[str]) -> tuple[list[Problem], frozenset[str]]:
+    """Write ``KEY=VALUE`` overrides into the raw dict; return problems and the fields set."""
+    problems: list[Problem] = []
+    fields: set[str] = set()
+    for item in sets:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        m = _SET_KEY.match(key)
+        if not eq or not m:
+            problems.append(Problem("--set", key if eq else item, "KEY=VALUE with KEY like "
+                                    "run.stop_time or disturbance[0].amplitude", repr(item)))
+            continue
+        section, index, name = m["section"], m["index"], m["key"]
+        if section not in SECTIONS:
+            problems.append(Problem("--set", key, "a key in one of the sections "
+                                    + ", ".join(SECTIONS), repr(key)))
+            continue
+        if (section in LIST_SECTIONS) != (index is not None):
+            form = f"{section}[N].KEY" if section in LIST_SECTIONS else f"{section}.KEY"
+            problems.append(Problem("--set", key, f"a key written {form}", repr(key)))
+            continue
+        if index is not None:
+            entries = raw.get(section)
+            count = len(entries) if isinstance(entries, list) else 0
+            if int(index) >= count:
+                problems.append(Problem("--set", key, f"an index below {count} (the file has "
+                                        f"{count} [[{section}]] entries)", index))
+                continue
+            target = entries[int(index)]
+        else:
+            target = raw.setdefault(section, {})
+        if not isinstance(target, dict):
+            problems.append(Problem("--set", key, f"[{section}] to be a table", show(target)))
+            continue
+        target[name] = parse_value(text.strip())
+        fields.add(key)
+    return problems, frozenset(fields)
+
+
+def _build(raw: dict[str, Any], c: Checker, file: str, plant_inputs: tuple[str, ...],
+           sets: tuple[str, ...], source: bytes, require_plant: bool) -> Scenario | None:
+    for key in raw:
+        if key not in SECTIONS:
+            c.bad(key, "one of the sections " + ", ".join(f"[{s}]" for s in SECTIONS), repr(key))
+    run, dt_ns, stop, fmu = _run(c.table(raw.get("run", {}), "run", RUN_KEYS), require_plant)
+    plant = _plant_params(c.table(raw.get("plant", {}), "plant", None), fmu)
+    ini = c.table(raw.get("initial", {}), "initial", INITIAL_KEYS)
+    initial = InitialOffsets(*(ini.number(k, 0.0) for k in INITIAL_KEYS))
+    controller = _controller(c.table(raw.get("controller", {}), "controller", None), dt_ns)
+    sen = c.table(raw.get("sensors", {}), "sensors", SENSOR_KEYS)
+    sensors = SensorConfig(*(sen.number(k, 0.0, ge=0.0) for k in SENSOR_KEYS[:4]),
+                           seed=sen.integer("seed", 0, ge=0))
+    items = _array(c, raw, "disturbance")
+    disturbances = _schedule.parse_disturbances(items, c, plant_inputs, stop)
+    complete = disturbances if len(disturbances) == len(items) else None
+    crits = _criteria.parse_criteria(_array(c, raw, "criteria"), c, complete, stop)
+    if c.problems or run is None or controller is None:
+        return None
+    scenario = Scenario(file, run, plant, initial, controller, sensors, disturbances, crits,
+                        plant_inputs, sets, source, {})
+    scenario.resolved.update(_flatten(scenario))
+    return scenario
+
+
+def _array(c: Checker, raw: dict[str, Any], section: str) -> list[Any]:
+    items = raw.get(section, [])
+    if not isinstance(items, list):
+        c.bad(section, f"an array of tables [[{section}]]", show(items))
+        return []
+    return items
+
+
+def _whole_ns(seconds: float) -> int | None:
+    n = round(seconds * 1e9)
+    return n if n > 0 and abs(n * 1e-9 - seconds) <= 1e-12 * seconds else None
+
+
+def _run(t: Table, require_plant: bool
+         ) -> tuple[RunConfig | None, int | None, float | None, Path | None]:
+    """The [run] table; and the step (ns), the stop time (s) and the FMU path, each when it
+    alone is valid (so later sections are checked against them even if [run] has problems)."""
+    c = t.checker
+    name = t.string("name")
+    description = t.string("description", "")
+    url = t.string("plant")
+    step = t.number("step", gt=0.0)
+    stop = t.number("stop_time", gt=0.0)
+    algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
+    theta1o = t.number("theta1o_deg", 90.0)
+    dt_ns = n_steps = None
+    if step is not None:
+        dt_ns = _whole_ns(step)
+        if dt_ns is None:
+            c.bad("run.step", "a whole number of nanoseconds", repr(step))
+    if stop is not None and dt_ns is not None:
+        stop_ns = _whole_ns(stop)
+        if stop_ns is None or stop_ns % dt_ns:
+            c.bad("run.stop_time", f"a whole number of steps of {step:g} s", repr(stop))
+        else:
+            n_steps = stop_ns // dt_ns
+    kind = target = path = None
+    if url is not None:
+        kind, sep, target = url.partition(":")
+        if kind not in ("fmu", "serial") or not sep or not target:
+            c.bad("run.plant", "'fmu:PATH' or 'serial:URL'", repr(url))
+            kind = None
+        elif kind == "fmu":
+            path = _resolve_fmu(target)
+            if not path.is_file() and require_plant:
+                c.bad("run.plant", f"an existing FMU file ({BUILD_HINT} to build it)",
+                      f"{target!r}, which is missing")
+    good_stop = stop if n_steps is not None else None
+    if None in (name, description, kind, algorithm, theta1o, n_steps):
+        return None, dt_ns, good_stop, path
+    return (RunConfig(name, description, url, kind, target, path, step, stop, algorithm,
+                      theta1o, dt_ns, n_steps), dt_ns, good_stop, path)
+
+
+def _resolve_fmu(target: str) -> Path:
+    p = Path(target)
+    if p.is_absolute() or p.exists():
+        return p
+    in_repo = REPO_ROOT / p
+    return in_repo if in_repo.exists() else p
+
+
+@functools.lru_cache(maxsize=8)
+def _fmu_parameters(path: str, mtime_ns: int) -> dict[str, str]:
+    """Parameter name -> FMI type ("Real", "Integer", "Boolean", ...) of an FMU."""
+    from fmpy import read_model_description
+
+    md = read_model_description(path, validate=False)
+    return {v.name: v.type for v in md.modelVariables if v.causality == "parameter"}
+
+
+def _plant_params(t: Table, fmu: Path | None) -> dict[str, float | int | bool]:
+    """[plant] overrides, checked against the FMU's parameters when the FMU exists."""
+    c = t.checker
+    known: dict[str, str] | None = None
+    if fmu is not None and fmu.is_file():
+        try:
+            known = _fmu_parameters(str(fmu), fmu.stat().st_mtime_ns)
+        except Exception as e:  # fmpy raises plain Exception for a broken FMU
+            c.bad("run.plant", "a readable FMU", f"{str(fmu)!r}: {e}")
+    params: dict[str, Any] = {}
+    for key, value in t.raw.items():
+        fmi_type = known.get(key) if known is not None else "Real"
+        if fmi_type is None:
+            c.bad(t.field(key), f"a parameter of {fmu.name}: " + ", ".join(known),
+                  repr(key))
+        elif fmi_type == "Boolean":
+            v = t.boolean(key)
+            if v is not None:
+                params[key] = v
+        elif fmi_type == "Integer":
+            v = t.integer(key)
+            if v is not None:
+                params[key] = v
+        else:
+            v = t.number(key)
+            if v is not None:
+                params[key] = v
+    return params
+
+
+def _controller(t: Table, dt_ns: int | None) -> ControllerConfig | None:
+    c = t.checker
+    kind = t.string("type")
+    if kind is not None and not _CONTROLLER_TYPE.match(kind):
+        c.bad("controller.type", "a registered name or 'package.module:factory'", repr(kind))
+        kind = None
+    step_rate = 1e9 / dt_ns if dt_ns else None
+    rate = t.number("rate_hz", step_rate, gt=0.0)
+    divider = None
+    if rate is not None and step_rate is not None:
+        divider = round(step_rate / rate)
+        if divider < 1 or abs(divider * rate - step_rate) > 1e-9 * step_rate:
+            c.bad("controller.rate_hz", f"the step rate {step_rate:g} Hz divided by a "
+                  "whole number", repr(rate))
+            divider = None
+    params: dict[str, Any] = {}
+    for key, value in t.raw.items():
+        if key in ("type", "rate_hz"):
+            continue
+        if _param_ok(value):
+            params[key] = value
+        else:
+            c.bad(t.field(key), "a number, boolean, string or (nested) list of numbers",
+                  show(value))
+    if kind is None or divider is None:
+        return None
+    return ControllerConfig(kind, rate, divider, params)
+
+
+def _param_ok(v: Any) -> bool:
+    if isinstance(v, (bool, str)):
+        return True
+    if isinstance(v, (int, float)):
+        return math.isfinite(v)
+    if isinstance(v, list):
+        return bool(v) and all(_param_ok(x) and not isinstance(x, (bool, str)) for x in v)
+    return False
+
+
+def _flatten(s: Scenario) -> dict[str, Any]:
+    out: dict[str, Any] = {"scenario.path": s.path}
+    run = asdict(s.run)
+    run["plant_path"] = str(s.run.plant_path) if s.run.plant_path else ""
+    out.update({f"run.{k}": v for k, v in run.items()})
+    out.update({f"plant.{k}": v for k, v in s.plant_params.items()})
+    out.update({f"initial.{k}": v for k, v in asdict(s.initial).items()})
+    ctl = asdict(s.controller)
+    out.update({f"controller.{k}": v for k, v in ctl.pop("params").items()})
+    out.update({f"controller.{k}": v for k, v in ctl.items()})
+    out.update({f"sensors.{k}": v for k, v in asdict(s.sensors).items()})
+    for i, d in enumerate(s.disturbances):
+        keys = _schedule.COMMON_KEYS + _schedule.SHAPE_KEYS[d.shape]
+        out.update({f"disturbance[{i}].{k}": v for k, v in asdict(d).items() if k in keys})
+    for i, cr in enumerate(s.criteria):
+        out[f"criteria[{i}].kind"] = cr.kind
+        out.update({f"criteria[{i}].{k}": v for k, v in asdict(cr).items()})
+    out["sets"] = list(s.sets)
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}

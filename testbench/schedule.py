@@ -1,0 +1,194 @@
+"""The disturbance schedule: scenario-driven external inputs (disturbance torques, N.m).
+
+Step k applies the value sampled at ``t_k = k * dt_ns`` over ``[t_k, t_k + dt)``. Edges use
+integer nanoseconds: a disturbance is on for the steps with ``start_ns <= t_k < end_ns``
+(``start_ns = round(start * 1e9)``), so a 1 s pulse from 17 s at 1 ms is on exactly for
+steps 17000..17999. Several disturbances on one input add.
+
+Shapes (``amplitude`` in N.m, signed: + is counter-clockwise):
+
+* ``step``  — ``amplitude`` from ``start`` on.
+* ``pulse`` — ``amplitude`` for ``duration``, then 0.
+* ``ramp``  — linear from 0 at ``start`` to ``amplitude`` at ``start + duration``, then held.
+* ``sine``  — ``amplitude * sin(2π f (t - start) + phase)``; until ``start + duration`` or
+  the end of the run.
+* ``noise`` — Gaussian white noise through a first-order low-pass with corner
+  ``bandwidth_hz``, scaled so the output's standard deviation is ``std``; stationary from its
+  first sample (an exact AR(1) discretisation at the step), deterministic from ``seed``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal, Sequence
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .fields import Checker, show
+from .observer import Event
+
+
+Shape = Literal["step", "pulse", "ramp", "sine", "noise"]
+SHAPES: tuple[str, ...] = ("step", "pulse", "ramp", "sine", "noise")
+COMMON_KEYS = ("input", "shape", "start", "label")
+SHAPE_KEYS: dict[str, tuple[str, ...]] = {
+    "step": ("amplitude",),
+    "pulse": ("amplitude", "duration"),
+    "ramp": ("amplitude", "duration"),
+    "sine": ("amplitude", "frequency_hz", "phase_deg", "duration"),
+    "noise": ("std", "bandwidth_hz", "seed", "duration"),
+}
+ALL_KEYS = COMMON_KEYS + tuple(dict.fromkeys(k for ks in SHAPE_KEYS.values() for k in ks))
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    input: str  # a plant input name, e.g. "d1"
+    shape: Shape
+    start: float  # s
+    label: str
+    amplitude: float = 0.0  # N.m (step, pulse, ramp final value, sine amplitude)
+    duration: float | None = None  # s; None: to the end of the run (sine, noise), or no end
+    frequency_hz: float = 0.0
+    phase_deg: float = 0.0
+    std: float = 0.0  # noise output standard deviation, N.m
+    bandwidth_hz: float = 0.0
+    seed: int = 0
+
+    @property
+    def start_ns(self) -> int:
+        return round(self.start * 1e9)
+
+    @property
+    def end(self) -> float | None:
+        """When the input returns to zero; None for step, ramp and open-ended sine/noise."""
+        if self.shape in ("step", "ramp") or self.duration is None:
+            return None
+        return self.start + self.duration
+
+    @property
+    def end_ns(self) -> int | None:
+        """End of the on-interval in ns (None: on until the end of the run)."""
+        if self.shape == "step" or self.duration is None:
+            return None
+        return self.start_ns + round(self.duration * 1e9)
+
+    def values(self, t_ns: np.ndarray, dt_ns: int) -> np.ndarray:
+        """The disturbance sampled at the integer times ``t_ns`` (consecutive steps)."""
+        s0, s1 = self.start_ns, self.end_ns
+        on = t_ns >= s0 if s1 is None or self.shape == "ramp" else (t_ns >= s0) & (t_ns < s1)
+        out = np.zeros(len(t_ns))
+        if self.shape in ("step", "pulse"):
+            out[on] = self.amplitude
+        elif self.shape == "ramp":
+            frac = (t_ns[on] - s0) / (s1 - s0)
+            out[on] = self.amplitude * np.minimum(frac, 1.0)
+        elif self.shape == "sine":
+            tau = (t_ns[on] - s0) * 1e-9
+            out[on] = self.amplitude * np.sin(2 * np.pi * self.frequency_hz * tau
+                                              + math.radians(self.phase_deg))
+        else:
+            out[on] = self._noise(int(np.count_nonzero(on)), dt_ns)
+        return out
+
+    def _noise(self, n: int, dt_ns: int) -> np.ndarray:
+        # y[k] = a y[k-1] + sqrt(1 - a^2) w[k], y[0] = w[0]: the exact sampled first-order
+        # low-pass, with variance 1 from the first sample on.
+        a = math.exp(-2 * math.pi * self.bandwidth_hz * dt_ns * 1e-9)
+        w = np.random.default_rng(self.seed).standard_normal(n)
+        x = math.sqrt(1 - a * a) * w
+        x[:1] = w[:1]
+        return self.std * lfilter([1.0], [1.0, -a], x)
+
+
+class Schedule:
+    """The disturbances of a scenario, laid out per external input."""
+
+    def __init__(self, disturbances: Sequence[Disturbance], inputs: tuple[str, ...]):
+        self.disturbances = tuple(disturbances)
+        self.inputs = tuple(inputs)
+        unknown = [d.input for d in self.disturbances if d.input not in self.inputs]
+        if unknown:
+            raise ValueError(f"disturbances on inputs {unknown} not in {list(self.inputs)}")
+
+    def table(self, dt_ns: int, n_steps: int) -> np.ndarray:
+        """Array (n_steps, len(inputs)): row k is the value applied during step k."""
+        t_ns = np.arange(n_steps, dtype=np.int64) * dt_ns
+        out = np.zeros((n_steps, len(self.inputs)))
+        for d in self.disturbances:
+            out[:, self.inputs.index(d.input)] += d.values(t_ns, dt_ns)
+        return out
+
+    def events(self, dt_ns: int, n_steps: int) -> list[tuple[int, Event]]:
+        """(k, event) for each edge inside the run, sorted by k (ends before starts at one k).
+
+        ``disturbance_start`` at the first step that applies it; ``disturbance_end`` at the
+        first step after it (pulses, and sine/noise with a duration). Edges at k >= n_steps
+        are not reported."""
+        found: list[tuple[int, int, Event]] = []
+        for d in self.disturbances:
+            amp = d.std if d.shape == "noise" else d.amplitude
+            data: dict[str, Any] = {"input": d.input, "shape": d.shape, "amplitude": amp,
+                                    "label": d.label}
+            what = "std" if d.shape == "noise" else "amplitude"
+            for order, kind, edge in ((1, "disturbance_start", d.start_ns),
+                                      (0, "disturbance_end", d.end_ns)):
+                if edge is None or d.shape == "ramp" and kind == "disturbance_end":
+                    continue
+                k = -(-edge // dt_ns)  # first step with k * dt_ns >= edge
+                if k < n_steps:
+                    msg = f"{d.label}: {d.shape} {what} {amp:g} N.m on {d.input}"
+                    found.append((k, order, Event(k * dt_ns, kind, "scenario", msg, data)))
+        found.sort(key=lambda e: (e[0], e[1]))
+        return [(k, ev) for k, _, ev in found]
+
+
+def parse_disturbances(items: list[Any], c: Checker, plant_inputs: tuple[str, ...],
+                       stop_time: float | None) -> tuple[Disturbance, ...]:
+    """Validate the [[disturbance]] tables (problems go to ``c``)."""
+    out: list[Disturbance] = []
+    labels: dict[str, int] = {}
+    for i, raw in enumerate(items):
+        prefix = f"disturbance[{i}]"
+        if not isinstance(raw, dict):
+            c.bad(prefix, "a table", show(raw))
+            continue
+        shape_raw = raw.get("shape")
+        allowed = COMMON_KEYS + SHAPE_KEYS.get(shape_raw, ALL_KEYS[len(COMMON_KEYS):])
+        t = c.table(raw, prefix, allowed)
+        inp = t.string("input", choices=plant_inputs)
+        shape = t.string("shape", choices=SHAPES)
+        start = t.number("start", ge=0.0)
+        if start is not None and stop_time is not None and start >= stop_time:
+            c.bad(t.field("start"), f"a time before run.stop_time ({stop_time:g} s)", repr(start))
+            start = None
+        if shape is None:
+            continue
+        keys = SHAPE_KEYS[shape]
+        f: dict[str, Any] = {}
+        if "amplitude" in keys:
+            f["amplitude"] = t.number("amplitude")
+        if "duration" in keys:
+            needed = shape in ("pulse", "ramp")  # sine and noise default to the end of the run
+            f["duration"] = t.number("duration", t.REQUIRED if needed else None, gt=0.0)
+        if shape == "sine":
+            f["frequency_hz"] = t.number("frequency_hz", gt=0.0)
+            f["phase_deg"] = t.number("phase_deg", 0.0)
+        if shape == "noise":
+            f["std"] = t.number("std", ge=0.0)
+            f["bandwidth_hz"] = t.number("bandwidth_hz", gt=0.0)
+            f["seed"] = t.integer("seed", 0, ge=0)
+        label = t.string("label", f"{shape}@{start}s")
+        if label is not None:
+            if label in labels:
+                c.bad(t.field("label"), f"a label unused by disturbance[{labels[label]}] "
+                      "(set `label`)", repr(label))
+            labels.setdefault(label, i)
+        optional = ("duration",) if shape in ("sine", "noise") else ()
+        if None in (inp, start, label) or any(v is None for k, v in f.items() if k not in optional):
+            continue
+        out.append(Disturbance(inp, shape, start, label, **f))
+    return tuple(out)
+

@@ -1,0 +1,568 @@
+"""Scenario loading, validation (every problem, with file/field/expected/found) and --set."""
+
+from __future__ import annotations
+
+import re
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from testbench.errors import InputError
+from testbench.scenario import load_scenario, parse_value
+
+REPO = Path(__file__).resolve().parents[1]
+LEG_FMU = REPO / "build" / "fmus" / "Leg.fmu"
+needs_fmu = pytest.mark.skipif(not LEG_FMU.is_file(),
+                               reason="build/fmus/Leg.fmu not built yet (run `make`)")
+
+BASE = """
+[run]
+name = "t"
+plant = "serial:loop://"
+step = 0.001
+stop_time = 50.0
+
+[controller]
+type = "lqr"
+
+[[disturbance]]
+input = "d1"
+shape = "pulse"
+start = 17.0
+duration = 1.0
+amplitude = 0.2
+label = "first"
+
+[[disturbance]]
+input = "d1"
+shape = "pulse"
+start = 29.0
+duration = 0.5
+amplitude = 0.1
+
+[[criteria]]
+kind = "recovery"
+signals = ["plant.theta1", "plant.theta2"]
+band_deg = 0.1
+limit_s = 8.0
+or_next_disturbance = true
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "x.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+def edit(base: str, old: str, new: str) -> str:
+    assert old in base, old
+    return base.replace(old, new, 1)
+
+
+def problems(path: Path, **kw) -> list[str]:
+    with pytest.raises(InputError) as info:
+        load_scenario(path, **kw)
+    return [str(p) for p in info.value.problems]
+
+
+def bad(tmp_path: Path, text: str, message: str, **kw) -> InputError:
+    """Load must fail with exactly one problem whose text is ``message`` (path prefix added)."""
+    path = write(tmp_path, text)
+    with pytest.raises(InputError, match=re.escape(f"{path}: {message}")) as info:
+        load_scenario(path, **kw)
+    assert len(info.value.problems) == 1, info.value.problems
+    return info.value
+
+
+# ------------------------------------------------------------------ good files
+def test_minimal_file_loads_with_documented_defaults(tmp_path):
+    path = write(tmp_path, BASE)
+    s = load_scenario(path)
+    assert s.run.dt_ns == 1_000_000 and s.run.n_steps == 50_000 and s.run.stop_ns == 50 * 10**9
+    assert s.run.algorithm == "gauss-seidel" and s.run.theta1o_deg == 90.0
+    assert (s.run.plant_kind, s.run.plant_target, s.run.plant_path) == ("serial", "loop://", None)
+    assert s.initial.theta1_deg == s.initial.omega2 == 0.0
+    assert (s.controller.type, s.controller.rate_hz, s.controller.divider) == ("lqr", 1000.0, 1)
+    assert s.controller.params == {}
+    assert s.sensors.theta1_resolution == 0.0 and s.sensors.seed == 0
+    assert [d.label for d in s.disturbances] == ["first", "pulse@29.0s"]
+    assert [c.name for c in s.criteria] == ["recovers_after_first", "recovers_after_pulse@29.0s"]
+    assert s.source == path.read_bytes()
+    assert s.resolved["run.stop_time"] == 50.0
+    assert s.resolved["disturbance[1].label"] == "pulse@29.0s"
+    assert "disturbance[0].frequency_hz" not in s.resolved  # only the pulse's own keys
+    assert s.metadata()["criteria[0].signals"] == '["plant.theta1", "plant.theta2"]'
+    assert s.schedule().inputs == ("d1", "d2")
+
+
+def test_controller_params_pass_through_and_rate_divides(tmp_path):
+    text = edit(BASE, 'type = "lqr"', 'type = "mypkg.ctl:make"\nrate_hz = 250.0\n'
+                'q = [1.0, 2, 3]\nK = [[1.0, 2.0], [3.0, 4.0]]\nobserver = true\nmode = "fast"')
+    s = load_scenario(write(tmp_path, text))
+    assert s.controller.type == "mypkg.ctl:make" and s.controller.divider == 4
+    assert s.controller.params == {"q": [1.0, 2, 3], "K": [[1.0, 2.0], [3.0, 4.0]],
+                                   "observer": True, "mode": "fast"}
+
+
+def test_every_shape_and_criterion_kind_loads(tmp_path):
+    text = BASE + """
+[[disturbance]]
+input = "d2"
+shape = "step"
+start = 40.0
+amplitude = -0.05
+[[disturbance]]
+input = "d2"
+shape = "ramp"
+start = 41.0
+duration = 2.0
+amplitude = 0.05
+[[disturbance]]
+input = "d1"
+shape = "sine"
+start = 0.0
+amplitude = 0.01
+frequency_hz = 2.0
+phase_deg = 90.0
+[[disturbance]]
+input = "d2"
+shape = "noise"
+start = 1.0
+duration = 10.0
+std = 0.01
+bandwidth_hz = 5.0
+seed = 7
+[[criteria]]
+kind = "max_deviation"
+signals = ["plant.theta1"]
+window = [17, 30]
+limit_deg = 5.0
+[[criteria]]
+kind = "settle"
+signal = "plant.theta2"
+target_deg = -3.14
+tol_deg = 0.2
+window_s = 2.0
+[[criteria]]
+kind = "peak_torque"
+limit_nm = 13.3
+[[criteria]]
+kind = "no_fault"
+"""
+    s = load_scenario(write(tmp_path, text))
+    assert [d.shape for d in s.disturbances] == ["pulse", "pulse", "step", "ramp", "sine", "noise"]
+    sine, noise = s.disturbances[4], s.disturbances[5]
+    assert sine.duration is None and sine.phase_deg == 90.0
+    assert (noise.std, noise.bandwidth_hz, noise.seed, noise.end) == (0.01, 5.0, 7, 11.0)
+    # recovery expands over the disturbances that end before the stop: both pulses and the noise
+    assert [c.name for c in s.criteria] == [
+        "recovers_after_first", "recovers_after_pulse@29.0s", "recovers_after_noise@1.0s",
+        "max_deviation_theta1_17-30s", "settles_theta2", "peak_torque", "no_fault"]
+    assert s.criteria[5].signal == "plant.tau_knee"
+
+
+def test_recovery_after_names_and_custom_name(tmp_path):
+    text = edit(BASE, "or_next_disturbance = true",
+                'or_next_disturbance = true\nafter = "first"\nname = "back_fast"')
+    text += '[[criteria]]\nkind = "recovery"\nname = "r"\nsignals = "plant.theta1"\n' \
+            "band_deg = 1.0\nlimit_s = 2.0\n"
+    s = load_scenario(write(tmp_path, text))
+    assert [(c.name, c.after) for c in s.criteria] == [
+        ("back_fast", "first"), ("r_first", "first"), ("r_pulse@29.0s", "pulse@29.0s")]
+    assert s.criteria[1].signals == ("plant.theta1",) and not s.criteria[1].or_next_disturbance
+
+
+# ------------------------------------------------------------------ file-level problems
+def test_missing_file(tmp_path):
+    path = tmp_path / "nope.toml"
+    with pytest.raises(InputError, match=re.escape(
+            f"{path}: expected an existing scenario file, got no such file")):
+        load_scenario(path)
+
+
+def test_unreadable_file(tmp_path):
+    with pytest.raises(InputError, match=re.escape(
+            f"{tmp_path}: expected a readable scenario file, got Is a directory")):
+        load_scenario(tmp_path)
+
+
+def test_not_utf8(tmp_path):
+    path = tmp_path / "x.toml"
+    path.write_bytes(b'[run]\nname = "\xff"\n')
+    with pytest.raises(InputError,
+                       match=re.escape(f"{path}: expected a UTF-8 text file, got byte")):
+        load_scenario(path)
+
+
+def test_toml_syntax_error_reports_line_and_column(tmp_path):
+    path = write(tmp_path, '[run]\nname = "t"\nstep 0.001\n')
+    with pytest.raises(InputError, match=re.escape(
+            f"{path}: line 3, column 6: expected valid TOML, got Expected '=' after a key")):
+        load_scenario(path)
+
+
+# ------------------------------------------------------------------ structure and types
+def test_unknown_section(tmp_path):
+    bad(tmp_path, BASE + "[plnat]\nM1 = 1.0\n",
+        "plnat: expected one of the sections [run], [plant], [initial], [controller], "
+        "[sensors], [disturbance], [criteria], got 'plnat'")
+
+
+def test_unknown_key_lists_allowed_keys(tmp_path):
+    bad(tmp_path, edit(BASE, "step = 0.001", "step = 0.001\nstpe = 1"),
+        "run.stpe: expected one of the keys name, description, plant, step, stop_time, "
+        "algorithm, theta1o_deg, got 'stpe'")
+
+
+def test_bool_is_not_a_number(tmp_path):
+    bad(tmp_path, edit(BASE, "step = 0.001", "step = true"),
+        "run.step: expected a number > 0, got true (a boolean)")
+
+
+def test_string_is_not_a_number(tmp_path):
+    bad(tmp_path, edit(BASE, "[controller]", "[initial]\ntheta1_deg = \"1\"\n[controller]"),
+        "initial.theta1_deg: expected a number, got '1'")
+
+
+def test_missing_required_key(tmp_path):
+    bad(tmp_path, edit(BASE, "stop_time = 50.0\n", ""),
+        "run.stop_time: expected a number > 0, got nothing (the key is required)")
+
+
+def test_section_of_wrong_type(tmp_path):
+    text = "controller = 3\n" + BASE.replace('[controller]\ntype = "lqr"', "")
+    bad(tmp_path, text, "controller: expected a table, got 3")
+
+
+def test_disturbance_must_be_array_of_tables(tmp_path):
+    text = BASE.split("[[disturbance]]")[0] + "[disturbance]\ninput = \"d1\"\n"
+    bad(tmp_path, text, "disturbance: expected an array of tables [[disturbance]], got a table")
+
+
+def test_negative_duration(tmp_path):
+    bad(tmp_path, edit(BASE, "duration = 0.5", "duration = -0.1"),
+        "disturbance[1].duration: expected a number > 0, got -0.1")
+
+
+def test_infinite_number_rejected(tmp_path):
+    bad(tmp_path, edit(BASE, "amplitude = 0.2", "amplitude = inf"),
+        "disturbance[0].amplitude: expected a number, got inf")
+
+
+@pytest.mark.parametrize("step", ["1.5e-10", "1.5e-9", "0.0010000001"])
+def test_step_must_be_whole_nanoseconds(tmp_path, step):
+    bad(tmp_path, edit(BASE, "step = 0.001", f"step = {step}"),
+        f"run.step: expected a whole number of nanoseconds, got {float(step)!r}")
+
+
+def test_step_of_whole_nanoseconds_accepted(tmp_path):
+    text = edit(edit(BASE, "step = 0.001", "step = 3e-9"), "stop_time = 50.0", "stop_time = 50.001")
+    s = load_scenario(write(tmp_path, text.split("[[disturbance]]")[0]))
+    assert s.run.dt_ns == 3 and s.run.n_steps == 50_001_000_000 // 3
+
+
+def test_stop_must_be_whole_number_of_steps(tmp_path):
+    bad(tmp_path, edit(BASE, "stop_time = 50.0", "stop_time = 50.0005"),
+        "run.stop_time: expected a whole number of steps of 0.001 s, got 50.0005")
+
+
+@pytest.mark.parametrize("rate", ["300.0", "2000.0"])
+def test_rate_must_divide_step_rate(tmp_path, rate):
+    bad(tmp_path, edit(BASE, 'type = "lqr"', f'type = "lqr"\nrate_hz = {rate}'),
+        f"controller.rate_hz: expected the step rate 1000 Hz divided by a whole number, "
+        f"got {float(rate)!r}")
+
+
+def test_unknown_algorithm(tmp_path):
+    bad(tmp_path, edit(BASE, "step = 0.001", 'step = 0.001\nalgorithm = "rk4"'),
+        "run.algorithm: expected one of 'gauss-seidel', 'jacobi', got 'rk4'")
+
+
+def test_bad_plant_url(tmp_path):
+    bad(tmp_path, edit(BASE, "serial:loop://", "build/fmus/Leg.fmu"),
+        "run.plant: expected 'fmu:PATH' or 'serial:URL', got 'build/fmus/Leg.fmu'")
+
+
+def test_missing_fmu_says_how_to_build_it(tmp_path):
+    err = bad(tmp_path, edit(BASE, "serial:loop://", "fmu:build/fmus/Nope.fmu"),
+              "run.plant: expected an existing FMU file (run `make` or "
+              "`python -m plant_models.build` to build it), got 'build/fmus/Nope.fmu', "
+              "which is missing")
+    assert err.exit_code == 2
+    # a caller that only wants the file checked can accept a not-yet-built FMU
+    s = load_scenario(tmp_path / "x.toml", require_plant=False)
+    assert s.run.plant_kind == "fmu" and s.run.plant_target == "build/fmus/Nope.fmu"
+
+
+def test_bad_controller_type_and_param(tmp_path):
+    path = write(tmp_path, edit(BASE, 'type = "lqr"', 'type = "a b"\nx = {y = 1}\nz = ["s"]'))
+    assert problems(path) == [
+        f"{path}: controller.type: expected a registered name or 'package.module:factory', "
+        "got 'a b'",
+        f"{path}: controller.x: expected a number, boolean, string or (nested) list of numbers, "
+        "got a table",
+        f"{path}: controller.z: expected a number, boolean, string or (nested) list of numbers, "
+        "got ['s']",
+    ]
+
+
+def test_sensor_values_non_negative(tmp_path):
+    bad(tmp_path, BASE + "[sensors]\ntheta1_noise_std = -1e-4\n",
+        "sensors.theta1_noise_std: expected a number >= 0, got -0.0001")
+
+
+# ------------------------------------------------------------------ disturbances
+def test_disturbance_on_unknown_input(tmp_path):
+    path = write(tmp_path, edit(BASE, 'input = "d1"', 'input = "d3"'))
+    with pytest.raises(InputError, match=re.escape(
+            f"{path}: disturbance[0].input: expected one of 'd1', 'd2', got 'd3'")):
+        load_scenario(path)
+    s = load_scenario(path, plant_inputs=("d1", "d2", "d3"))
+    assert s.disturbances[0].input == "d3" and s.schedule().inputs == ("d1", "d2", "d3")
+
+
+def test_unknown_shape(tmp_path):
+    bad(tmp_path, edit(BASE, 'shape = "pulse"', 'shape = "square"'),
+        "disturbance[0].shape: expected one of 'step', 'pulse', 'ramp', 'sine', 'noise', "
+        "got 'square'")
+
+
+def test_key_of_another_shape(tmp_path):
+    bad(tmp_path, edit(BASE, "amplitude = 0.2", "amplitude = 0.2\nfrequency_hz = 3.0"),
+        "disturbance[0].frequency_hz: expected one of the keys input, shape, start, label, "
+        "amplitude, duration, got 'frequency_hz'")
+
+
+def test_noise_needs_std_not_amplitude(tmp_path):
+    text = BASE + '[[disturbance]]\ninput = "d2"\nshape = "noise"\nstart = 0.0\n' \
+                  'amplitude = 0.1\nbandwidth_hz = 5.0\n'
+    path = write(tmp_path, text)
+    assert problems(path) == [
+        f"{path}: disturbance[2].amplitude: expected one of the keys input, shape, start, "
+        "label, std, bandwidth_hz, seed, duration, got 'amplitude'",
+        f"{path}: disturbance[2].std: expected a number >= 0, got nothing (the key is required)",
+    ]
+
+
+def test_disturbance_starting_after_the_run(tmp_path):
+    bad(tmp_path, edit(BASE, "start = 29.0", "start = 50.0"),
+        "disturbance[1].start: expected a time before run.stop_time (50 s), got 50.0")
+
+
+def test_duplicate_labels(tmp_path):
+    bad(tmp_path, edit(BASE, "amplitude = 0.1", 'amplitude = 0.1\nlabel = "first"'),
+        "disturbance[1].label: expected a label unused by disturbance[0] (set `label`), "
+        "got 'first'")
+
+
+# ------------------------------------------------------------------ criteria
+def test_unknown_criterion_kind(tmp_path):
+    bad(tmp_path, BASE + '[[criteria]]\nkind = "overshoot"\n',
+        "criteria[1].kind: expected one of 'recovery', 'max_deviation', 'settle', "
+        "'peak_torque', 'no_fault', got 'overshoot'")
+
+
+@pytest.mark.parametrize("window", ["[40, 60]", "[5, 2]", "[-1, 2]", "[1]", "[true, 2]"])
+def test_window_out_of_range(tmp_path, window):
+    text = BASE + f'[[criteria]]\nkind = "max_deviation"\nsignals = ["plant.theta1"]\n' \
+                  f"window = {window}\nlimit_deg = 1.0\n"
+    path = write(tmp_path, text)
+    (msg,) = problems(path)
+    assert msg.startswith(f"{path}: criteria[1].window: expected [t0, t1] in seconds with "
+                          "0 <= t0 < t1 <= run.stop_time (50), got ")
+
+
+def test_settle_window_longer_than_run(tmp_path):
+    bad(tmp_path, BASE + '[[criteria]]\nkind = "settle"\nsignal = "plant.theta1"\n'
+        "tol_deg = 0.1\nwindow_s = 60.0\n",
+        "criteria[1].window_s: expected a number > 0 <= 50, got 60.0")
+
+
+def test_recovery_after_unknown_or_unending_disturbance(tmp_path):
+    text = BASE + '[[disturbance]]\ninput = "d2"\nshape = "step"\nstart = 45.0\n' \
+                  'amplitude = 0.1\nlabel = "push"\n'
+    path = write(tmp_path, edit(text, "or_next_disturbance = true",
+                                'after = ["push", "fisrt"]'))
+    assert problems(path) == [
+        f"{path}: criteria[0].after: expected a disturbance that ends before run.stop_time, "
+        "got 'push', which does not end",
+        f"{path}: criteria[0].after: expected a disturbance label: first, pulse@29.0s, push, "
+        "got 'fisrt'",
+    ]
+
+
+def test_recovery_without_disturbances(tmp_path):
+    text = BASE.split("[[disturbance]]")[0] + "[[criteria]]" + BASE.split("[[criteria]]")[1]
+    bad(tmp_path, text, "criteria[0]: expected a disturbance that ends before run.stop_time "
+        "to recover from (a pulse, or a sine or noise with a duration), got none")
+
+
+def test_criterion_signal_must_be_component_dot_signal(tmp_path):
+    bad(tmp_path, BASE + '[[criteria]]\nkind = "peak_torque"\nsignal = "tau"\nlimit_nm = 1.0\n',
+        "criteria[1].signal: expected signal names written 'component.signal', got ['tau']")
+
+
+def test_duplicate_criterion_names(tmp_path):
+    bad(tmp_path, BASE + '[[criteria]]\nkind = "no_fault"\n[[criteria]]\nkind = "no_fault"\n',
+        "criteria[2].name: expected a name unused by criteria[1] (set `name`), got 'no_fault'")
+
+
+# ------------------------------------------------------------------ all problems at once
+def test_every_problem_is_reported_together(tmp_path):
+    text = (edit(edit(edit(edit(BASE, "step = 0.001", "step = -1"), 'input = "d1"', 'input = "x"'),
+                      "duration = 0.5", "duration = -0.1"), "band_deg = 0.1", "band_deg = false")
+            + "[bogus]\n")
+    path = write(tmp_path, text)
+    with pytest.raises(InputError) as info:
+        load_scenario(path, sets=["run.nope=1"])
+    got = [str(p) for p in info.value.problems]
+    assert got == [
+        f"{path}: bogus: expected one of the sections [run], [plant], [initial], [controller], "
+        "[sensors], [disturbance], [criteria], got 'bogus'",
+        "--set: run.nope: expected one of the keys name, description, plant, step, stop_time, "
+        "algorithm, theta1o_deg, got 'nope'",
+        f"{path}: run.step: expected a number > 0, got -1",
+        f"{path}: disturbance[0].input: expected one of 'd1', 'd2', got 'x'",
+        f"{path}: disturbance[1].duration: expected a number > 0, got -0.1",
+        f"{path}: criteria[0].band_deg: expected a number > 0, got false (a boolean)",
+    ]
+    assert str(info.value) == "\n".join(got)
+
+
+# ------------------------------------------------------------------ --set
+def test_parse_value_is_toml_or_bare_string():
+    assert parse_value("true") is True
+    assert parse_value("1.5") == 1.5 and parse_value("10") == 10
+    assert parse_value('"s p"') == "s p" and parse_value("[1, 2]") == [1, 2]
+    assert parse_value("fast") == "fast" and parse_value("fmu:a/b.fmu") == "fmu:a/b.fmu"
+    assert parse_value("1\nx = 2") == "1\nx = 2"  # no smuggling of extra keys
+
+
+def test_set_overrides_apply_before_validation(tmp_path):
+    path = write(tmp_path, BASE)
+    s = load_scenario(path, sets=["run.stop_time=40", "controller.q1=3", "controller.mode=fast",
+                                  "initial.theta1_deg=1", "sensors.seed=3",
+                                  "disturbance[0].amplitude=0.3", "criteria[0].limit_s=6.5",
+                                  'run.plant="serial:spy://x"'])
+    assert s.run.stop_time == 40.0 and s.run.n_steps == 40_000
+    assert s.controller.params == {"q1": 3, "mode": "fast"}
+    assert s.initial.theta1_deg == 1.0 and s.sensors.seed == 3
+    assert s.disturbances[0].amplitude == 0.3 and s.criteria[0].limit_s == 6.5
+    assert s.run.plant_target == "spy://x"
+    assert s.sets[0] == "run.stop_time=40" and s.resolved["sets"][0] == "run.stop_time=40"
+    assert s.source == path.read_bytes()  # the attachment is the file as written
+
+
+@pytest.mark.parametrize("item, message", [
+    ("run.stpe=1", "--set: run.stpe: expected one of the keys name, description, plant, step, "
+                   "stop_time, algorithm, theta1o_deg, got 'stpe'"),
+    ("runn.step=1", "--set: runn.step: expected a key in one of the sections run, plant, "
+                    "initial, controller, sensors, disturbance, criteria, got 'runn.step'"),
+    ("run.step", "--set: run.step: expected KEY=VALUE with KEY like run.stop_time or "
+                 "disturbance[0].amplitude, got 'run.step'"),
+    ("stop_time=1", "--set: stop_time: expected KEY=VALUE with KEY like run.stop_time or "
+                    "disturbance[0].amplitude, got 'stop_time=1'"),
+    ("disturbance[2].amplitude=1", "--set: disturbance[2].amplitude: expected an index below 2 "
+                                   "(the file has 2 [[disturbance]] entries), got 2"),
+    ("disturbance.amplitude=1", "--set: disturbance.amplitude: expected a key written "
+                                "disturbance[N].KEY, got 'disturbance.amplitude'"),
+    ("run.stop_time=abc", "--set: run.stop_time: expected a number > 0, got 'abc'"),
+])
+def test_set_failures(tmp_path, item, message):
+    with pytest.raises(InputError, match=re.escape(message)) as info:
+        load_scenario(write(tmp_path, BASE), sets=[item])
+    assert info.value.exit_code == 2
+
+
+def test_set_shape_change_is_checked_like_the_file(tmp_path):
+    path = write(tmp_path, BASE)
+    # the pulse's duration and amplitude are valid sine keys; its frequency is missing
+    assert problems(path, sets=["disturbance[1].shape=sine"]) == [
+        f"{path}: disturbance[1].frequency_hz: expected a number > 0, "
+        "got nothing (the key is required)"]
+
+
+# ------------------------------------------------------------------ FMU parameters
+@needs_fmu
+def test_plant_parameters_checked_against_the_fmu(tmp_path):
+    text = edit(BASE, "serial:loop://", f"fmu:{LEG_FMU}") + "[plant]\nM1 = 17.5\nMx = 1.0\n"
+    path = write(tmp_path, text)
+    (msg,) = problems(path)
+    assert msg.startswith(f"{path}: plant.Mx: expected a parameter of Leg.fmu: L1, Lc1x, ")
+    assert msg.endswith(", got 'Mx'") and " M1, " in msg
+    # still checked when [run] has a problem of its own
+    assert problems(path, sets=["run.step=-1"]) == [
+        "--set: run.step: expected a number > 0, got -1", msg]
+    s = load_scenario(write(tmp_path, edit(text, "Mx = 1.0\n", "")), sets=["plant.M2=8.0"])
+    assert s.plant_params == {"M1": 17.5, "M2": 8.0}
+    with pytest.raises(InputError, match=re.escape(
+            "--set: plant.Mq: expected a parameter of Leg.fmu: L1")):
+        load_scenario(path, sets=["plant.Mq=1"])
+    with pytest.raises(InputError, match=re.escape(
+            "--set: plant.M1: expected a number, got true (a boolean)")):
+        load_scenario(path, sets=["plant.M1=true"])
+
+
+def test_plant_parameters_unchecked_for_serial_plant(tmp_path):
+    s = load_scenario(write(tmp_path, BASE + "[plant]\nanything = 1\n"))
+    assert s.plant_params == {"anything": 1.0}
+
+
+def test_fmu_path_relative_to_repo_root(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # not the repo: the repo root is tried second
+    path = write(tmp_path, edit(BASE, "serial:loop://", "fmu:build/fmus/Leg.fmu"))
+    s = load_scenario(path, require_plant=False)
+    assert s.run.plant_path == (LEG_FMU if LEG_FMU.is_file() else Path("build/fmus/Leg.fmu"))
+
+
+# ------------------------------------------------------------------ the committed scenarios
+SCENARIOS = REPO / "scenarios"
+
+
+def load_committed(name: str):
+    # without the FMU the file is still checked, except for its [plant] parameters
+    return load_scenario(SCENARIOS / name, require_plant=LEG_FMU.is_file())
+
+
+@pytest.mark.parametrize("name", ["leg_settle.toml", "leg_disturbance.toml",
+                                  "leg_disturbance_link2.toml"])
+def test_committed_scenarios_share_the_paper_setup(name):
+    s = load_committed(name)
+    assert s.run.plant == "fmu:build/fmus/Leg.fmu" and s.run.dt_ns == 1_000_000
+    assert s.controller.type == "lqr" and s.run.theta1o_deg == 90.0
+    assert (s.sensors.theta1_resolution, s.sensors.theta2_resolution) == (0.000125, 0.000025)
+    peak = [c for c in s.criteria if c.kind == "peak_torque"]
+    assert [c.limit_nm for c in peak] == [13.3]
+    assert s.criteria[-1].kind == "no_fault"
+
+
+def test_leg_settle():
+    s = load_committed("leg_settle.toml")
+    assert s.run.stop_time == 15.0 and s.disturbances == ()
+    assert (s.initial.theta1_deg, s.initial.theta2_deg) == (1.0, -4.7)
+    settle = [c for c in s.criteria if c.kind == "settle"]
+    assert [(c.signal, c.tol_deg, c.window_s, c.target_deg) for c in settle] == [
+        ("plant.theta1", 0.1, 2.0, None), ("plant.theta2", 0.1, 2.0, None)]
+
+
+@pytest.mark.parametrize("name, inp", [("leg_disturbance.toml", "d1"),
+                                       ("leg_disturbance_link2.toml", "d2")])
+def test_leg_disturbance_pulses(name, inp):
+    s = load_committed(name)
+    assert s.run.stop_time == 50.0
+    assert [(d.input, d.shape, d.start, d.duration, d.amplitude) for d in s.disturbances] == [
+        (inp, "pulse", 17.0, 1.0, 0.2), (inp, "pulse", 29.0, 0.5, 0.1),
+        (inp, "pulse", 35.0, 0.3, -0.5)]
+    rec = [c for c in s.criteria if c.kind == "recovery"]
+    assert [c.name for c in rec] == ["recovers_after_0.2Nm_ccw", "recovers_after_0.1Nm_ccw",
+                                     "recovers_after_0.5Nm_cw"]
+    assert all(c.limit_s == 8.0 and c.band_deg == 0.1 and c.or_next_disturbance
+               and c.signals == ("plant.theta1", "plant.theta2") for c in rec)
+    table = s.schedule().table(s.run.dt_ns, s.run.n_steps)
+    col = table[:, s.plant_inputs.index(inp)]
+    assert np.all(table[:, 1 - s.plant_inputs.index(inp)] == 0.0)
+    on = np.flatnonzero(col)
+    assert on[0] == 17_000 and on[-1] == 35_299 and len(on) == 1000 + 500 + 300
