@@ -197,3 +197,11 @@ def test_W4_disturbance_map_mixes_coordinates():
     # Q_φ = (d1 − d2, d2), which is right there but not after multiplying by h⁻¹ in θ
     S = np.array([[1, 0], [1, 1]])  # φ = S θ, so Q_θ = Sᵀ Q_φ
     assert np.allclose(S.T @ np.array(paper.W4_map, dtype=float), np.eye(2))
+
+
+def test_generated_python_is_fresh_and_matches_sympy():
+    # leg_numeric.py is committed generated code: it must be what derive.py generates now
+    assert D.PYMODULE.read_text() == D.python_source()
+    for deg in (85.0, 90.0, 97.0):
+        for a, b in zip(D.linearize(math.radians(deg)), D.linearize_symbolic(math.radians(deg))):
+            assert np.allclose(a, b, rtol=1e-12, atol=1e-12)

@@ -1,0 +1,158 @@
+"""Baseline: discrete LQR on the linearised leg, with a Kalman filter for the velocities.
+
+Design (python-control): the continuous linearisation A, B, E at the scenario's equilibrium
+(``plant_models.leg.derive.linearize``) is discretised by zero-order hold at the controller
+period Ts; K = dlqr(Ad, Bd, Q, R). The controller sees only the two encoder angles, so the
+state is estimated by a steady-state Kalman filter in *current-estimator* form (the estimate
+at t_k uses the measurement at t_k): process noise = disturbance torques on both links
+(std ``process_std`` N·m through E), measurement noise = encoder quantisation (q²/12) plus
+the stated sensor noise.
+
+Per step:  x̂ = x̄ + M (y − C x̄);  u = sat(Teq − K x̂);  x̄ ← Ad x̂ + Bd (u − Teq).
+The filter is propagated with the *saturated* torque, so saturation never winds it up.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from scipy.linalg import expm
+
+from plant_models.leg import derive
+from testbench.errors import ComponentError, InputError
+
+from .registry import ControllerContext
+
+C_MEAS = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+
+
+@dataclass(frozen=True)
+class LqrConfig:
+    q: tuple[float, ...] = (400.0, 100.0, 10.0, 1.0)  # weights on x1, x2 (rad) and x3, x4 (rad/s)
+    r: float = 1.0  # weight on the torque deviation (N·m)
+    torque_limit: float = 13.3  # N·m, the paper's W1 low-frequency bound
+    process_std: float = 0.5  # N·m, disturbance torque level for the Kalman filter (W3: 0.5 N·m)
+    theta1_resolution: float = 0.000125  # rad (W7), sets the measurement noise
+    theta2_resolution: float = 0.000025
+    sensor_noise_std: float = 0.0  # rad, extra white noise on both encoders
+    model: str = "plant"  # "plant": design on the scenario's parameters; "nominal": the paper's
+
+
+def _config(ctx: ControllerContext, params: dict) -> LqrConfig:
+    fields = LqrConfig.__dataclass_fields__
+    problems = []
+    kw = {}
+    for key, value in params.items():
+        if key not in fields:
+            problems.append(ctx.bad(key, f"one of {sorted(fields)}", key))
+            continue
+        default = fields[key].default
+        if isinstance(default, tuple):
+            ok = (isinstance(value, list) and len(value) == 4 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0 for v in value))
+            if not ok:
+                problems.append(ctx.bad(key, "a list of 4 numbers >= 0", value))
+                continue
+            value = tuple(float(v) for v in value)
+        elif isinstance(default, str):
+            if value not in ("plant", "nominal"):
+                problems.append(ctx.bad(key, "'plant' or 'nominal'", value))
+                continue
+        elif isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0 or (
+                key in ("r", "torque_limit") and value <= 0):
+            problems.append(ctx.bad(key, "a number > 0" if key in ("r", "torque_limit")
+                                    else "a number >= 0", value))
+            continue
+        kw[key] = value
+    if problems:
+        raise InputError(problems)
+    return LqrConfig(**kw)
+
+
+def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation via the matrix exponential of [[A, B], [0, 0]]."""
+    n, m = A.shape[0], B.shape[1]
+    big = np.zeros((n + m, n + m))
+    big[:n, :n], big[:n, n:] = A, B
+    e = expm(big * Ts)
+    return e[:n, :n], e[:n, n:]
+
+
+@dataclass(frozen=True)
+class LqrDesign:
+    theta_o: np.ndarray  # (θ1o, θ2o), rad
+    teq: float
+    K: np.ndarray  # 1×4
+    M: np.ndarray  # 4×2 current-estimator gain
+    Ad: np.ndarray
+    Bd: np.ndarray
+    closed_loop_poles: np.ndarray
+    estimator_poles: np.ndarray
+
+
+def design(theta1o: float, Ts: float, cfg: LqrConfig, params: dict | None = None) -> LqrDesign:
+    phys = {k: v for k, v in (params or {}).items() if k in derive.PARAMS}
+    phys = phys if cfg.model == "plant" else {}
+    th2o, teq = derive.equilibrium(theta1o, phys)
+    A, B, E = derive.linearize(theta1o, phys)
+    Ad, Bd = zoh(A, B, Ts)
+    _, Ed = zoh(A, E, Ts)
+    K, _, cl = control.dlqr(Ad, Bd, np.diag(cfg.q), np.array([[cfg.r]]))
+    rn = np.diag([cfg.theta1_resolution**2 / 12 + cfg.sensor_noise_std**2,
+                  cfg.theta2_resolution**2 / 12 + cfg.sensor_noise_std**2])
+    rn += 1e-14 * np.eye(2)  # keep RN positive definite with ideal sensors
+    qn = cfg.process_std**2 * np.eye(2)
+    _, P, est = control.dlqe(Ad, Ed, C_MEAS, qn, rn)
+    M = P @ C_MEAS.T @ np.linalg.inv(C_MEAS @ P @ C_MEAS.T + rn)
+    return LqrDesign(np.array([theta1o, th2o]), teq, np.asarray(K), M, Ad, Bd,
+                     np.asarray(cl), np.asarray(est))
+
+
+class LqrController:
+    """Component: inputs theta1, theta2 (measured, rad); output tau (N·m, saturated)."""
+
+    inputs = ("theta1", "theta2")
+    outputs = ("tau",)
+
+    def __init__(self, name: str, d: LqrDesign, torque_limit: float):
+        self.name = name
+        self.design = d
+        self.limit = float(torque_limit)
+        self._F = np.eye(4) - d.M @ C_MEAS
+        self._k = -d.K[0]
+        self._out = np.zeros(1)
+
+    def start(self, t0_ns: int) -> np.ndarray:
+        self._xbar = np.zeros(4)
+        self._out[0] = self.design.teq
+        return self._out.copy()
+
+    def step(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+        d = self.design
+        xhat = self._F @ self._xbar + d.M @ (u - d.theta_o)
+        v = float(self._k @ xhat)
+        tau = d.teq + v
+        if not math.isfinite(tau):
+            raise ComponentError(self.name, f"non-finite torque command at t = {t_ns * 1e-9:.6f} s")
+        if tau > self.limit:
+            tau = self.limit
+        elif tau < -self.limit:
+            tau = -self.limit
+        self._xbar = d.Ad @ xhat + d.Bd[:, 0] * (tau - d.teq)
+        self._out[0] = tau
+        return self._out
+
+    def safe_stop(self) -> None:
+        self._out[0] = 0.0
+
+    def close(self) -> None:
+        pass
+
+
+def make_lqr(ctx: ControllerContext, params: dict) -> LqrController:
+    cfg = _config(ctx, params)
+    return LqrController(ctx.name, design(ctx.theta1o, ctx.dt_s, cfg, dict(ctx.plant_params)),
+                         cfg.torque_limit)

@@ -1,0 +1,80 @@
+"""The only stepping code: fixed-step Gauss-Seidel (default) and Jacobi master algorithms.
+
+Time is integer: step k covers [k·dt_ns, (k+1)·dt_ns). A component with rate divider m
+steps only when k is a multiple of m, over m·dt_ns, and holds its outputs in between
+(a 1 kHz controller over a 10 kHz plant has m = 10).
+
+Gauss-Seidel: components step in list order and each sees the outputs its predecessors
+wrote in the same step. Jacobi: every component sees the bus as it was at the start of
+the step (outputs are written after all have stepped).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Literal
+
+import numpy as np
+
+from .errors import BenchError, ComponentError
+from .system import System
+
+AlgorithmName = Literal["gauss-seidel", "jacobi"]
+
+
+class Algorithm:
+    """Steps a :class:`System` over its bus. ``current`` names the component being called,
+    so a fault can be attributed to it."""
+
+    def __init__(self, system: System, dt_ns: int, kind: AlgorithmName = "gauss-seidel",
+                 dividers: Mapping[str, int] | None = None):
+        if dt_ns <= 0:
+            raise ValueError("dt_ns must be a positive integer")
+        self.system = system
+        self.dt_ns = int(dt_ns)
+        self.kind = kind
+        dividers = dict(dividers or {})
+        self._plan = [
+            (c, c.step, system.in_idx[c.name], system.out_idx[c.name],
+             int(dividers.get(c.name, 1)))
+            for c in system.components
+        ]
+        self.current: str | None = None
+
+    def start(self, bus: np.ndarray, t0_ns: int = 0) -> None:
+        """Start every component in order and write its initial outputs onto the bus."""
+        for c, _, _, out_idx, _ in self._plan:
+            self.current = c.name
+            y0 = c.start(t0_ns)
+            if len(y0) != len(out_idx):
+                raise ComponentError(c.name, f"start returned {len(y0)} values for "
+                                     f"{len(out_idx)} outputs")
+            bus[out_idx] = y0
+        self.current = None
+
+    def step(self, k: int, bus: np.ndarray) -> None:
+        """Advance every component from t_k to t_{k+1}."""
+        t_ns = k * self.dt_ns
+        dt = self.dt_ns
+        if self.kind == "gauss-seidel":
+            for c, step, in_idx, out_idx, m in self._plan:
+                if m == 1:
+                    self.current = c.name
+                    bus[out_idx] = step(t_ns, dt, bus[in_idx])
+                elif k % m == 0:
+                    self.current = c.name
+                    bus[out_idx] = step(t_ns, dt * m, bus[in_idx])
+        else:
+            snapshot = bus.copy()
+            for c, step, in_idx, out_idx, m in self._plan:
+                if k % m == 0:
+                    self.current = c.name
+                    bus[out_idx] = step(t_ns, dt * m, snapshot[in_idx])
+        self.current = None
+
+    def wrap(self, exc: BaseException) -> BenchError:
+        """Turn any exception raised inside a component call into a BenchError naming it."""
+        if isinstance(exc, BenchError):
+            return exc
+        who = self.current or "master"
+        return ComponentError(who, f"{type(exc).__name__}: {exc}")

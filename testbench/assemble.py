@@ -1,0 +1,164 @@
+"""From a Scenario to a runnable leg system: plant, encoders, controller, wiring, schedule.
+
+The leg system, in Gauss-Seidel order::
+
+    encoder  (plant.theta1, plant.theta2 at t_k -> quantised angles)
+    controller (encoder angles -> tau)
+    plant    (tau_knee <- controller.tau; d1, d2 <- scenario; -> state at t_{k+1})
+
+On a ``serial:`` plant the real encoders quantise, so the encoder model is left out.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import subprocess
+from dataclasses import dataclass
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+
+import numpy as np
+
+from controllers.registry import ControllerContext, resolve
+from plant_models.leg import derive
+
+from . import __version__
+from .algorithm import Algorithm
+from .criteria import check_signals, evaluate
+from .errors import InputError, Problem
+from .fmu import FmuComponent
+from .observer import Event, RunInfo
+from .scenario import Scenario
+from .sensors import Encoders
+from .system import System
+
+ROOT = Path(__file__).resolve().parent.parent
+STATE_PARAMS = ("theta1_0", "theta2_0", "omega1_0", "omega2_0")
+
+
+@dataclass
+class Assembly:
+    scenario: Scenario
+    system: System
+    algorithm: Algorithm
+    equilibrium: dict[str, float]  # signal -> rad
+    teq: float
+    externals: np.ndarray
+    edges: list[tuple[int, Event]]
+    info: RunInfo
+
+    def evaluate(self, recorder, faulted: bool):
+        return evaluate(self.scenario.criteria, recorder, self.equilibrium,
+                        self.scenario.disturbances, faulted)
+
+
+def _physical(params: dict) -> dict:
+    return {k: float(v) for k, v in params.items() if k in derive.PARAMS}
+
+
+def build_plant(sc: Scenario, theta1o: float, th2o: float):
+    """The plant component named ``plant`` for the scenario's plant URL."""
+    run = sc.run
+    if run.plant_kind == "serial":
+        raise InputError(Problem(sc.path, "run.plant", "an fmu:PATH plant (the serial HIL "
+                                 "adapter is not part of this build yet)", repr(run.plant)))
+    params = dict(sc.plant_params)
+    ini = sc.initial
+    start = {"theta1_0": theta1o + math.radians(ini.theta1_deg),
+             "theta2_0": th2o + math.radians(ini.theta2_deg),
+             "omega1_0": ini.omega1, "omega2_0": ini.omega2}
+    for k, v in start.items():
+        params.setdefault(k, v)  # an explicit [plant] theta1_0 wins over [initial]
+    return FmuComponent("plant", run.plant_path, params,
+                        inputs=("tau_knee", *sc.plant_inputs),
+                        outputs=("theta1", "theta2", "omega1", "omega2", "com_x"))
+
+
+def assemble(sc: Scenario) -> Assembly:
+    """Build the system; every problem found here is bad input (exit 2)."""
+    run = sc.run
+    theta1o = math.radians(run.theta1o_deg)
+    phys = _physical(sc.plant_params)
+    try:
+        th2o, teq = derive.equilibrium(theta1o, phys)
+    except ValueError as e:
+        raise InputError(Problem(sc.path, "run.theta1o_deg", "an angle with an equilibrium",
+                                 f"{run.theta1o_deg} ({e})")) from None
+    factory = resolve(sc.controller.type, sc.path)
+    ctx = ControllerContext("controller", run.dt_ns * sc.controller.divider * 1e-9, theta1o,
+                            dict(sc.plant_params), sc.path)
+    try:
+        controller = factory(ctx, dict(sc.controller.params))
+    except InputError:
+        raise
+    except Exception as e:  # a user's factory failing is still a scenario problem
+        raise InputError(Problem(sc.path, "controller", f"a controller built by {sc.controller.type}",
+                                 f"{type(e).__name__}: {e}")) from None
+    plant = build_plant(sc, theta1o, th2o)
+    components = []
+    connections = []
+    if run.plant_kind == "fmu":
+        s = sc.sensors
+        components.append(Encoders("encoder", (s.theta1_resolution, s.theta2_resolution),
+                                   (s.theta1_noise_std, s.theta2_noise_std), s.seed))
+        connections += ["plant.theta1 -> encoder.theta1", "plant.theta2 -> encoder.theta2",
+                        "encoder.theta1 -> controller.theta1",
+                        "encoder.theta2 -> controller.theta2"]
+    else:
+        connections += ["plant.theta1 -> controller.theta1", "plant.theta2 -> controller.theta2"]
+    components += [controller, plant]
+    connections.append("controller.tau -> plant.tau_knee")
+    externals = [f"plant.{i}" for i in sc.plant_inputs]
+    system = System(components, connections, externals, source=sc.path)
+    equilibrium = {"plant.theta1": theta1o, "plant.theta2": th2o,
+                   "encoder.theta1": theta1o, "encoder.theta2": th2o}
+    problems = check_signals(sc.criteria, system.signal_names, equilibrium, sc.path)
+    if problems:
+        raise InputError(problems)
+    dividers = {"controller": sc.controller.divider, "encoder": sc.controller.divider}
+    algorithm = Algorithm(system, run.dt_ns, run.algorithm, dividers)
+    schedule = sc.schedule()
+    table = schedule.table(run.dt_ns, run.n_steps)
+    edges = schedule.events(run.dt_ns, run.n_steps)
+    info = RunInfo(sc.path, run.dt_ns, run.stop_ns, run_metadata(sc, plant, th2o, teq),
+                   ((Path(sc.path).name, sc.source),))
+    return Assembly(sc, system, algorithm, equilibrium, teq, table, edges, info)
+
+
+def git_revision() -> str:
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"],
+                             capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def run_metadata(sc: Scenario, plant, th2o: float, teq: float) -> dict[str, str]:
+    versions = {}
+    for pkg in ("fmpy", "numpy", "scipy", "control", "mcap", "sympy"):
+        try:
+            versions[f"version.{pkg}"] = importlib_metadata.version(pkg)
+        except importlib_metadata.PackageNotFoundError:
+            versions[f"version.{pkg}"] = "not installed"
+    md = {
+        "scenario": sc.path,
+        "scenario.name": sc.run.name,
+        "plant": sc.run.plant,
+        "plant.fmu_guid": getattr(plant, "guid", ""),
+        "step_ns": str(sc.run.dt_ns),
+        "stop_ns": str(sc.run.stop_ns),
+        "algorithm": sc.run.algorithm,
+        "controller": sc.controller.type,
+        "equilibrium.theta1o": repr(math.radians(sc.run.theta1o_deg)),
+        "equilibrium.theta2o": repr(th2o),
+        "equilibrium.teq": repr(teq),
+        "sets": " ".join(sc.sets),
+        "git_revision": git_revision(),
+        "version.testbench": __version__,
+        "python": platform.python_version(),
+        **versions,
+    }
+    md.update({f"resolved.{k}": v for k, v in sc.metadata().items()})
+    return md

@@ -1,0 +1,233 @@
+"""The ``testbench`` command line (contract: ../shared/CLI.md).
+
+Exit codes: 0 passed · 1 a criterion failed · 2 bad input · 3 component fault ·
+4 link lost / watchdog · 130 interrupted. With ``--json`` stdout carries exactly one JSON
+object whatever the outcome; human text goes to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, BenchError, InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse exits 2 on bad flags already; keep its message but name the command."""
+
+    def error(self, message: str):  # noqa: D401
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+def _json_default(o: Any):
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    return str(o)
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def emit_json(obj: dict) -> None:
+    sys.stdout.write(json.dumps(obj, default=_json_default, allow_nan=False) + "\n")
+
+
+# ------------------------------------------------------------------------- run
+def _load(path: str, sets: list[str]):
+    from .scenario import load_scenario
+
+    return load_scenario(path, sets)
+
+
+def cmd_run(args) -> int:
+    from .assemble import assemble
+    from .mcap_log import McapLogger
+    from .runner import run
+
+    sets = list(args.set or [])
+    if args.plant:
+        sets.insert(0, f"run.plant={json.dumps(args.plant)}")
+    base = {"scenario": args.scenario, "outcome": "bad_input", "exit_code": EXIT_BAD_INPUT,
+            "fault": None, "steps": 0, "sim_time_s": 0.0, "wall_s": 0.0,
+            "realtime_factor": None, "log": None, "criteria": [], "signals": {},
+            "realtime": None}
+    try:
+        sc = _load(args.scenario, sets)
+        asm = assemble(sc)
+    except InputError as e:
+        return _bad_input(e, args, base)
+    out = Path(args.out) if args.out else Path("runs") / f"{sc.run.name}.mcap"
+    observers = []
+    try:
+        observers.append(McapLogger(out))
+    except OSError as e:
+        return _bad_input(InputError(f"--out: cannot write {out}: {e.strerror or e}"), args, base)
+    if not args.quiet and sys.stderr.isatty():
+        observers.append(_Progress(sc.run.n_steps))
+    if not args.quiet and not args.json:
+        print(asm.system.connection_table(), file=sys.stderr)
+    res = run(asm.algorithm, sc.run.n_steps, asm.info, observers, asm.externals, asm.edges,
+              asm.evaluate)
+    for o in observers:
+        if isinstance(o, _Progress):
+            o.close()
+    rec = res.recorder
+    signals = {}
+    if rec is not None and len(rec.t):
+        for name in asm.system.signal_names:
+            x = rec[name]
+            x = x[~(x != x)]  # drop NaN (encoder before its first sample)
+            if len(x):
+                signals[name] = {"min": _finite(float(x.min())), "max": _finite(float(x.max())),
+                                 "final": _finite(float(x[-1]))}
+    report = {**base, "outcome": res.outcome, "exit_code": res.exit_code, "fault": res.fault,
+              "steps": res.steps, "sim_time_s": res.sim_time_s, "wall_s": round(res.wall_s, 4),
+              "realtime_factor": _finite(round(res.realtime_factor, 2)), "log": str(out),
+              "criteria": [r.to_json() for r in res.criteria], "signals": signals,
+              "realtime": res.realtime}
+    if args.json:
+        emit_json(report)
+    elif not args.quiet:
+        _print_run(report, res)
+    return res.exit_code
+
+
+def _print_run(report: dict, res) -> None:
+    w = sys.stderr.write
+    w(f"{report['scenario']}: {report['outcome']} (exit {report['exit_code']})\n")
+    w(f"  {report['steps']} steps, {report['sim_time_s']:.3f} s simulated in "
+      f"{report['wall_s']:.2f} s wall ({report['realtime_factor']}x real time)\n")
+    for r in res.criteria:
+        mark = "PASS" if r.passed else "FAIL"
+        w(f"  [{mark}] {r.name}: {r.message}\n")
+    if report["fault"]:
+        f = report["fault"]
+        w(f"  fault: {f['kind']} in {f['component']} at step {f['step']} (t = {f['t']:.3f} s): "
+          f"{f['message']}\n")
+    w(f"  log: {report['log']}\n")
+
+
+def _bad_input(e: InputError, args, base: dict) -> int:
+    for line in str(e).splitlines():
+        print(f"error: {line}", file=sys.stderr)
+    if getattr(args, "json", False):
+        emit_json({**base, "fault": None, "message": str(e)})
+    return EXIT_BAD_INPUT
+
+
+class _Progress:
+    """A progress bar on stderr (only when it is a terminal), updated every 500 steps."""
+
+    def __init__(self, n: int):
+        from rich.progress import Progress
+
+        self._p = Progress(transient=True)
+        self._task = self._p.add_task("simulating", total=n)
+        self._p.start()
+
+    def on_start(self, system, info, bus):
+        pass
+
+    def on_step(self, k, t_ns, bus):
+        if k % 500 == 0:
+            self._p.update(self._task, completed=k)
+
+    def on_event(self, event):
+        pass
+
+    def on_stop(self, summary):
+        self.close()
+
+    def close(self):
+        self._p.stop()
+
+
+# -------------------------------------------------------------------- validate
+def cmd_validate(args) -> int:
+    from .assemble import assemble
+
+    worst = 0
+    results = []
+    for path in args.scenarios:
+        try:
+            asm = assemble(_load(path, list(args.set or [])))
+            results.append({"scenario": path, "valid": True, "problems": []})
+            if not args.json:
+                print(f"{path}: ok ({asm.scenario.run.n_steps} steps, "
+                      f"{len(asm.scenario.criteria)} criteria)", file=sys.stderr)
+                if args.verbose:
+                    print(asm.system.connection_table(), file=sys.stderr)
+        except InputError as e:
+            worst = EXIT_BAD_INPUT
+            results.append({"scenario": path, "valid": False,
+                             "problems": [str(p) for p in e.problems]})
+            for line in str(e).splitlines():
+                print(f"error: {line}", file=sys.stderr)
+    if args.json:
+        emit_json({"outcome": "passed" if worst == 0 else "bad_input", "exit_code": worst,
+                   "scenarios": results})
+    return worst
+
+
+# ------------------------------------------------------------------------ main
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="testbench", description="FMI co-simulation and HIL testbench for "
+                "underactuated legged robots")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    r = sub.add_parser("run", help="run a scenario and log it to MCAP")
+    r.add_argument("scenario", help="scenario TOML file")
+    r.add_argument("--out", help="MCAP log to write (default runs/<name>.mcap)")
+    r.add_argument("--plant", help="plant URL: fmu:PATH or serial:PYSERIAL_URL")
+    r.add_argument("--hil", help="HIL configuration for a serial: plant (default hil/leg.toml)")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one scenario value, e.g. plant.M1=17.5 (repeatable)")
+    r.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    r.set_defaults(func=cmd_run)
+
+    v = sub.add_parser("validate", help="check scenario files without running them")
+    v.add_argument("scenarios", nargs="+", metavar="SCENARIO.toml")
+    v.add_argument("--set", action="append", metavar="KEY=VALUE")
+    v.add_argument("--json", action="store_true")
+    v.add_argument("--verbose", "-v", action="store_true", help="print the connection table")
+    v.set_defaults(func=cmd_validate)
+
+    try:
+        from . import analyze
+    except ImportError:  # analyze needs the sympy model; keep the rest of the CLI usable
+        analyze = None
+    if analyze is not None and hasattr(analyze, "add_parser"):
+        analyze.add_parser(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = args.func(args)
+    except InputError as e:
+        for line in str(e).splitlines():
+            print(f"error: {line}", file=sys.stderr)
+        if getattr(args, "json", False):
+            emit_json({"outcome": "bad_input", "exit_code": EXIT_BAD_INPUT, "message": str(e)})
+        code = EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        code = EXIT_INTERRUPTED
+    except BenchError as e:
+        print(f"error: {e}", file=sys.stderr)
+        code = e.exit_code
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

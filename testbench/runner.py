@@ -1,0 +1,194 @@
+"""The run loop, with its single fault path.
+
+    start every component -> observers.on_start -> for k: externals, edge events,
+    algorithm.step(k), clock, observers.on_step
+    except anything -> the fault (kind, component, step, t, message)
+    finally -> safe_stop() on every component -> fault event -> criteria events ->
+               observers.on_stop (the MCAP log is finished) -> components closed
+
+Whatever happens inside, ``run`` returns a :class:`RunResult`; it never raises for a fault
+in a component, an observer or an interrupt.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .algorithm import Algorithm
+from .errors import EXIT_CRITERIA, EXIT_PASSED, BenchError, Interrupted
+from .observer import Event, Observer, Recorder, RunInfo
+
+Evaluate = Callable[[Recorder, bool], list]  # (recorder, faulted) -> CriterionResults
+
+
+class Clock:
+    """Simulation clock: never waits. A real-time clock (HIL) implements the same method."""
+
+    realtime = False
+
+    def start(self) -> None:
+        pass
+
+    def wait_until(self, k: int) -> None:
+        pass
+
+    def stats(self) -> dict | None:
+        return None
+
+
+@dataclass
+class RunResult:
+    outcome: str
+    exit_code: int
+    steps: int
+    sim_time_s: float
+    wall_s: float
+    fault: dict[str, Any] | None
+    criteria: list = field(default_factory=list)
+    recorder: Recorder | None = None
+    realtime: dict | None = None
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.sim_time_s / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[Observer] = (),
+        externals: np.ndarray | None = None, edges: Sequence[tuple[int, Event]] = (),
+        evaluate: Evaluate | None = None, clock: Clock | None = None) -> RunResult:
+    """Run ``n_steps`` steps. ``externals[k]`` is written to the external inputs before
+    step k; ``edges`` are (k, event) pairs emitted before step k."""
+    system = algorithm.system
+    dt_ns = algorithm.dt_ns
+    clock = clock or Clock()
+    recorder = Recorder()
+    observers = [recorder, *observers]
+    bus = system.new_bus()
+    ext_idx = system.external_idx
+    edges = sorted(edges, key=lambda e: e[0])
+    k = -1
+    done = 0
+    fault: BenchError | None = None
+    started: list[Observer] = []
+    wall0 = time.perf_counter()
+    previous_term = _install_sigterm()
+    try:
+        if externals is not None and len(ext_idx):
+            bus[ext_idx] = externals[0]
+        algorithm.start(bus, 0)
+        for obs in observers:
+            obs.on_start(system, info, bus)
+            started.append(obs)
+        emit = [o.on_event for o in observers]
+        on_step = [o.on_step for o in observers]
+        step = algorithm.step
+        ei, n_edges = 0, len(edges)
+        next_edge = edges[0][0] if edges else -1
+        clock.start()
+        for k in range(n_steps):
+            if externals is not None:
+                bus[ext_idx] = externals[k]
+            while k == next_edge:
+                for f in emit:
+                    f(edges[ei][1])
+                ei += 1
+                next_edge = edges[ei][0] if ei < n_edges else -1
+            step(k, bus)
+            clock.wait_until(k + 1)
+            t_ns = (k + 1) * dt_ns
+            for f in on_step:
+                f(k, t_ns, bus)
+            done = k + 1
+    except KeyboardInterrupt:
+        fault = Interrupted("interrupted (Ctrl-C or SIGTERM)")
+    except BaseException as e:  # noqa: BLE001 - the single fault path takes everything
+        fault = algorithm.wrap(e)
+    finally:
+        _restore_sigterm(previous_term)
+        for c in system.components:
+            try:
+                c.safe_stop()
+            except BaseException:  # noqa: BLE001 - safe_stop must not stop the others
+                pass
+        wall = time.perf_counter() - wall0
+        fault_info = None
+        if fault is not None:
+            step_k = max(k, 0)
+            fault_info = {
+                "kind": getattr(fault, "kind", fault.outcome),
+                "component": getattr(fault, "component", None),
+                "step": step_k,
+                "t": step_k * dt_ns * 1e-9,
+                "message": str(fault),
+            }
+            _emit(started, Event(step_k * dt_ns, "fault", fault_info["component"] or "master",
+                                 str(fault), dict(fault_info)))
+        results = []
+        if evaluate is not None and recorder in started:
+            try:
+                results = evaluate(recorder, fault is not None)
+            except BaseException as e:  # noqa: BLE001 - a criterion bug must not lose the log
+                print(f"criteria evaluation failed: {e}", file=sys.stderr)
+            for r in results:
+                _emit(started, Event(done * dt_ns, "criterion", "scenario", r.message or r.name,
+                                     r.to_json()))
+        if fault is not None:
+            outcome, code = fault.outcome, fault.exit_code
+        elif all(r.passed for r in results):
+            outcome, code = "passed", EXIT_PASSED
+        else:
+            outcome, code = "criteria_failed", EXIT_CRITERIA
+        result = RunResult(outcome, code, done, done * dt_ns * 1e-9, wall, fault_info, results,
+                           recorder, clock.stats())
+        summary = {"outcome": outcome, "exit_code": code, "steps": done,
+                   "sim_time_s": result.sim_time_s, "fault": fault_info,
+                   "criteria": [r.to_json() for r in results]}
+        for obs in started:
+            try:
+                obs.on_stop(summary)
+            except BaseException as e:  # noqa: BLE001
+                print(f"observer {type(obs).__name__} failed to stop: {e}", file=sys.stderr)
+        for c in system.components:
+            try:
+                c.close()
+            except BaseException as e:  # noqa: BLE001
+                print(f"closing {c.name} failed: {e}", file=sys.stderr)
+    return result
+
+
+def _emit(observers: Sequence[Observer], event: Event) -> None:
+    for obs in observers:
+        try:
+            obs.on_event(event)
+        except BaseException as e:  # noqa: BLE001
+            print(f"observer {type(obs).__name__} lost an event: {e}", file=sys.stderr)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _install_sigterm():
+    """SIGTERM takes the same path as Ctrl-C (exit 130), when we are the main thread."""
+    try:
+        return signal.signal(signal.SIGTERM, _raise_interrupt)
+    except ValueError:  # not the main thread
+        return None
+
+
+def _restore_sigterm(previous) -> None:
+    if previous is not None:
+        try:
+            signal.signal(signal.SIGTERM, previous)
+        except ValueError:
+            pass
+
+
+__all__ = ["Clock", "RunResult", "run"]
