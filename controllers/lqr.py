@@ -8,6 +8,8 @@ at t_k uses the measurement at t_k): process noise = disturbance torques on both
 (std ``process_std`` N·m through E), measurement noise = encoder quantisation (q²/12) plus
 the stated sensor noise.
 
+The filter starts at the first measurement (at rest), not at the equilibrium.
+
 Per step:  x̂ = x̄ + M (y − C x̄);  u = sat(Teq − K x̂);  x̄ ← Ad x̂ + Bd (u − Teq).
 The filter is propagated with the *saturated* torque, so saturation never winds it up.
 """
@@ -31,10 +33,17 @@ C_MEAS = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
 
 @dataclass(frozen=True)
 class LqrConfig:
-    q: tuple[float, ...] = (400.0, 100.0, 10.0, 1.0)  # weights on x1, x2 (rad) and x3, x4 (rad/s)
+    # weights on x1, x2 (rad) and x3, x4 (rad/s). Tuned on leg_disturbance(_link2): heavier
+    # angle weights than (400, 100, 10, 1) halve the recovery time; the quantisation-driven
+    # wander at rest (±0.05° in θ2) hardly depends on Q, it comes from the 0.000125 rad pivot
+    # encoder (×4.7 along the equilibrium family)
+    q: tuple[float, ...] = (10000.0, 1000.0, 1.0, 1.0)
     r: float = 1.0  # weight on the torque deviation (N·m)
     torque_limit: float = 13.3  # N·m, the paper's W1 low-frequency bound
-    process_std: float = 0.5  # N·m, disturbance torque level for the Kalman filter (W3: 0.5 N·m)
+    # N·m, disturbance level the Kalman filter expects. 0.5 (W3's level) makes the filter so
+    # fast that quantisation noise reaches the torque (1.1 N·m rms at rest); 0.02 is smooth
+    # (0.2 N·m rms) but too slow to catch the 0.5 N·m pulse before saturation; 0.1 passes both
+    process_std: float = 0.1
     theta1_resolution: float = 0.000125  # rad (W7), sets the measurement noise
     theta2_resolution: float = 0.000025
     sensor_noise_std: float = 0.0  # rad, extra white noise on both encoders
@@ -126,12 +135,15 @@ class LqrController:
         self._out = np.zeros(1)
 
     def start(self, t0_ns: int) -> np.ndarray:
-        self._xbar = np.zeros(4)
+        self._xbar = None
         self._out[0] = self.design.teq
         return self._out.copy()
 
     def step(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
         d = self.design
+        if self._xbar is None:  # start the filter at the first measurement, at rest:
+            self._xbar = np.zeros(4)  # from x̄ = 0 a released leg would see a step error
+            self._xbar[:2] = u - d.theta_o
         xhat = self._F @ self._xbar + d.M @ (u - d.theta_o)
         v = float(self._k @ xhat)
         tau = d.teq + v
