@@ -161,9 +161,8 @@ def parse_disturbances(items: list[Any], c: Checker, plant_inputs: tuple[str, ..
         inp = t.string("input", choices=plant_inputs)
         shape = t.string("shape", choices=SHAPES)
         start = t.number("start", ge=0.0)
-        if start is not None and stop_time is not None and start >= stop_time:
-            c.bad(t.field("start"), f"a time before run.stop_time ({stop_time:g} s)", repr(start))
-            start = None
+        # a start at or after run.stop_time is accepted and never applied: shortening a run
+        # with --set run.stop_time=... must not turn the rest of the scenario into bad input
         if shape is None:
             continue
         keys = SHAPE_KEYS[shape]

@@ -347,9 +347,15 @@ def test_noise_needs_std_not_amplitude(tmp_path):
     ]
 
 
-def test_disturbance_starting_after_the_run(tmp_path):
-    bad(tmp_path, edit(BASE, "start = 29.0", "start = 50.0"),
-        "disturbance[1].start: expected a time before run.stop_time (50 s), got 50.0")
+def test_disturbance_starting_after_the_run_is_never_applied(tmp_path):
+    # shortening a run (--set run.stop_time=...) must not make later pulses bad input
+    sc = load_scenario(write(tmp_path, edit(BASE, "start = 29.0", "start = 50.0")),
+                       require_plant=False)
+    table = sc.schedule().table(sc.run.dt_ns, sc.run.n_steps)
+    assert len(sc.disturbances) == 2
+    assert all(ev.data.get("label") != sc.disturbances[1].label
+               for _, ev in sc.schedule().events(sc.run.dt_ns, sc.run.n_steps))
+    assert table.shape[0] == sc.run.n_steps
 
 
 def test_duplicate_labels(tmp_path):
