@@ -1,0 +1,36 @@
+# make run   — set up .venv, build the FMUs if missing or stale, run the default leg scenario
+# make test  — the same set-up, then the test suite
+# make bench — the benchmarks under bench/ (print ratios measured in one run)
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: run test bench fmus setup clean
+
+$(STAMP): pyproject.toml
+	@command -v gcc >/dev/null 2>&1 || { apt-get update && apt-get install -y gcc; }
+	$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "Python >= 3.11 needed"'
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+fmus: $(STAMP)
+	$(BIN)/python -m plant_models.build
+
+run: fmus
+	$(BIN)/testbench run scenarios/leg_disturbance.toml --out runs/leg_disturbance.mcap
+
+test: fmus
+	$(BIN)/python -m pytest
+
+bench: fmus
+	$(BIN)/python bench/leg_master.py
+	$(BIN)/python bench/mcap_logger.py
+
+clean:
+	rm -rf build runs $(VENV)
