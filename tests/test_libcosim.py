@@ -62,3 +62,28 @@ def test_libcosim_runs_the_fmu_like_fmpy(fmu_path):
     err = np.abs(cosim[:, 1:] - ref[:, 1:]).max()
     assert err < 1e-9, err
     assert np.ptp(cosim[:, 1]) > 0.1  # it moved
+
+
+def test_libcosim_and_our_master_give_the_same_trajectory(fmu_path):
+    """The unchanged FMU under libcosim and under testbench's own master (FmuComponent,
+    Gauss-Seidel algorithm, run loop). Same binary, same 1 ms steps: tolerance 1e-9."""
+    from testbench.algorithm import Algorithm
+    from testbench.fmu import FmuComponent
+    from testbench.observer import RunInfo
+    from testbench.runner import run
+    from testbench.system import System
+
+    leg = fmu_path("Leg")
+    cosim = run_libcosim(leg)
+    sv = dict(REFERENCE.start_values)
+    tau = sv.pop("tau_knee")
+    plant = FmuComponent("plant", leg, sv, inputs=("tau_knee", "d1", "d2"), outputs=OUTPUTS)
+    system = System([plant], externals=["plant.tau_knee", "plant.d1", "plant.d2"])
+    n = int(round(STOP_S * 1e9 / STEP_NS))
+    table = np.tile([tau, 0.0, 0.0], (n, 1))
+    res = run(Algorithm(system, STEP_NS), n, RunInfo("<test>", STEP_NS, n * STEP_NS), (), table)
+    assert res.outcome == "passed" and res.steps == n
+    ours = np.column_stack([res.recorder[f"plant.{c}"] for c in OUTPUTS])[1:]
+    np.testing.assert_allclose(res.recorder.t[1:], cosim[:, 0], rtol=0, atol=1e-12)
+    err = np.abs(ours - cosim[:, 1:]).max()
+    assert err < 1e-9, err
