@@ -130,30 +130,37 @@ class LqrController:
         self.name = name
         self.design = d
         self.limit = float(torque_limit)
-        self._F = np.eye(4) - d.M @ C_MEAS
-        self._k = -d.K[0]
+        # one step in two products over w = [x̄; y − θo]: x̂ = [F, M] w with F = I − M C,
+        # v = −K x̂ = Kw·w and x̄⁺ = Ad x̂ + Bd (τ − Teq) = Hw·w + Bd (τ − Teq)
+        FM = np.hstack([np.eye(4) - d.M @ C_MEAS, d.M])
+        self._Kw = (-d.K[0]) @ FM
+        self._Hw = d.Ad @ FM
+        self._bd = d.Bd[:, 0].copy()
+        self._w = np.zeros(6)
         self._out = np.zeros(1)
 
     def start(self, t0_ns: int) -> np.ndarray:
-        self._xbar = None
+        self._started = False
         self._out[0] = self.design.teq
         return self._out.copy()
 
     def step(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
-        d = self.design
-        if self._xbar is None:  # start the filter at the first measurement, at rest:
-            self._xbar = np.zeros(4)  # from x̄ = 0 a released leg would see a step error
-            self._xbar[:2] = u - d.theta_o
-        xhat = self._F @ self._xbar + d.M @ (u - d.theta_o)
-        v = float(self._k @ xhat)
-        tau = d.teq + v
+        d, w = self.design, self._w
+        np.subtract(u, d.theta_o, out=w[4:])
+        if not self._started:  # start the filter at the first measurement, at rest:
+            w[:4] = 0.0  # from x̄ = 0 a released leg would see a step error
+            w[:2] = w[4:]
+            self._started = True
+        tau = d.teq + float(self._Kw @ w)
         if not math.isfinite(tau):
             raise ComponentError(self.name, f"non-finite torque command at t = {t_ns * 1e-9:.6f} s")
         if tau > self.limit:
             tau = self.limit
         elif tau < -self.limit:
             tau = -self.limit
-        self._xbar = d.Ad @ xhat + d.Bd[:, 0] * (tau - d.teq)
+        xbar = self._Hw @ w
+        xbar += self._bd * (tau - d.teq)
+        w[:4] = xbar
         self._out[0] = tau
         return self._out
 
