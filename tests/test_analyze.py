@@ -1,0 +1,321 @@
+"""``testbench analyze leg`` against independent computations.
+
+Oracles, each computed here without testbench.analyze:
+- ``derive.linearize``: the full symbolic Jacobian of the sympy model (analyze lambdifies only
+  H and ∂G/∂θ), rel 1e-10 (both double precision from the same expressions);
+- the paper's own (correct) sub-expressions in ``plant_models/leg/paper.py``: h11, h12, Δ, the
+  positive g11, g12 and eq. (6), evaluated by sympy at the derived θ2o, rel 1e-10;
+- the corrected denominator s⁴ − (h11 g22 + h22 g11 − 2 h12 g12)/Δ s² + det g/Δ, from h and g
+  alone, whose roots must be eig(A), rel 1e-9 (simple roots, κ ~ 10);
+- the Poisson integral of log|S(jω)| for a real stabilising (LQG) controller, by scipy quad,
+  which must equal eq. (10)'s right-hand side plus the controller's own RHP-pole terms (rel 1e-6,
+  quad's tolerance);
+- the paper's measured steady state θ2 ≈ −3.15° (§5, Experimental Results).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+from scipy.integrate import quad
+from scipy.linalg import solve_continuous_are
+
+from plant_models.leg import derive as D
+from plant_models.leg import paper
+from testbench import analyze as AN
+from testbench.analyze_fmu import TOLERANCE, check_fmu
+from testbench.errors import InputError
+
+NUM = {D.P[k]: v for k, v in D.PARAMS.items()}
+
+
+@pytest.fixture(scope="module")
+def leg_fmu(fmu_path):
+    return fmu_path("Leg")
+
+
+@pytest.fixture(scope="module")
+def r90(leg_fmu):
+    return AN.analyze_leg(90.0, fmu_path=leg_fmu)
+
+
+def paper_num(expr, theta1o_deg: float = 90.0) -> float:
+    th1o = math.radians(theta1o_deg)
+    th2o, _ = D.equilibrium(th1o)
+    return float(sp.sympify(expr).subs({paper.th1o: th1o, paper.th2o: th2o, **NUM}))
+
+
+# ---------------------------------------------------------------- equilibrium and linear model
+
+
+def test_equilibrium_at_90_deg_and_the_measured_steady_state(r90):
+    assert r90.theta1o_rad == math.pi / 2
+    # derive.equilibrium at θ1o = 90°: −3.138697° (4 decimals quoted in the brief)
+    assert math.degrees(r90.theta2o_rad) == pytest.approx(-3.1387, abs=5e-5)
+    # paper §5: "θ2 settles to −3.15°" (θ1 to 89.78°): within 0.05°, the paper's rounding plus
+    # the closed loop's steady-state error
+    assert math.degrees(r90.theta2o_rad) == pytest.approx(-3.15, abs=0.05)
+    # eq. (3): Teq = M2 g Lc2 cos(θ1o + θ2o)
+    p = D.PARAMS
+    assert r90.teq_nm == pytest.approx(p["M2"] * p["g"] * p["Lc2"] * math.cos(math.pi / 2 + r90.theta2o_rad), rel=1e-12)
+
+
+@pytest.mark.parametrize("deg", [80.0, 90.0, 100.0])
+def test_A_B_E_equal_the_full_symbolic_jacobian(deg):
+    r = AN.analyze_leg(deg, check_fmu_derivatives=False)
+    A, B, E = D.linearize(math.radians(deg))
+    np.testing.assert_allclose(r.A, A, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(r.B, B, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(r.E, E, rtol=1e-10, atol=1e-12)
+
+
+def test_h_and_g_are_the_papers_correct_subexpressions(r90):
+    h = [[paper.h11, paper.h12], [paper.h12, paper.h22]]
+    np.testing.assert_allclose(r90.h, [[paper_num(e) for e in row] for row in h], rtol=1e-10)
+    # the paper's g (positive, −∂G/∂θ): g11 = g1, g12 = g21 = g22 = g2
+    g = [[paper.g1, paper.g2], [paper.g2, paper.g2]]
+    np.testing.assert_allclose(r90.g, [[paper_num(e) for e in row] for row in g], rtol=1e-10)
+    assert (r90.g > 0).all()
+
+
+def test_open_loop_poles_are_the_roots_of_the_corrected_denominator(r90):
+    h, g = r90.h, r90.g
+    delta = np.linalg.det(h)
+    s2 = np.roots([1.0, -(h[0, 0] * g[1, 1] + h[1, 1] * g[0, 0] - 2 * h[0, 1] * g[0, 1]) / delta,
+                   np.linalg.det(g) / delta]).astype(complex)
+    expected = np.sort_complex(np.concatenate([np.sqrt(s2), -np.sqrt(s2)]))
+    np.testing.assert_allclose(r90.open_loop_poles, expected, rtol=1e-9)
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(np.array(r90.A))), expected, rtol=1e-9)
+    # two real RHP poles, two LHP mirror images (§2: "symmetric about the imaginary axis")
+    assert np.allclose(r90.open_loop_poles.imag, 0) and (r90.open_loop_poles.real > 0).sum() == 2
+    np.testing.assert_allclose(r90.G1.poles, expected, rtol=1e-9)
+    np.testing.assert_allclose(r90.G2.poles, expected, rtol=1e-9)
+
+
+def test_zeros_are_plus_minus_sqrt_g_over_h_with_the_papers_positive_g(r90):
+    z1 = math.sqrt(paper_num(paper.g12) / paper_num(paper.h12))
+    z2 = math.sqrt(paper_num(paper.g11) / paper_num(paper.h11))
+    np.testing.assert_allclose(r90.G1.zeros, [-z1, z1], rtol=1e-9)
+    np.testing.assert_allclose(r90.G2.zeros, [-z2, z2], rtol=1e-9)
+    assert r90.G1.rhp_zero == pytest.approx(z1, rel=1e-9)
+    assert r90.G2.rhp_zero == pytest.approx(z2, rel=1e-9)
+
+
+def test_gains_against_the_corrected_closed_form(r90):
+    delta = paper_num(paper.Delta)
+    assert r90.G1.hf_gain == pytest.approx(-paper_num(paper.h12) / delta, rel=1e-9)
+    assert r90.G2.hf_gain == pytest.approx(paper_num(paper.h11) / delta, rel=1e-9)
+    # DC gain = C (−A)⁻¹ B, by a linear solve (no python-control)
+    dc = np.linalg.solve(-np.array(r90.A), np.array(r90.B))[:2, 0]
+    assert [r90.G1.dc_gain, r90.G2.dc_gain] == pytest.approx(list(dc), rel=1e-9)
+    assert r90.G1.closed_form_matches and r90.G2.closed_form_matches
+
+
+def test_controllability_and_observability(r90):
+    assert r90.eq6_value == pytest.approx(paper_num(paper.eq6), rel=1e-10)
+    assert abs(r90.eq6_value) > 1.0  # eq. (6) non-zero: controllable
+    assert r90.ctrb_rank == 4 and r90.obsv_rank == 4
+
+
+# ---------------------------------------------------------------- Freudenberg–Looze, eq. (10)
+
+
+def _lqg(A, B, c):
+    """An observer-based controller u = K(s) y stabilising (A, B, c): (Ak, Bk, Ck)."""
+    K = B.T @ solve_continuous_are(A, B, np.eye(4), np.eye(1))  # R = 1
+    L = solve_continuous_are(A.T, c.T, np.eye(4), np.eye(1)) @ c.T
+    return A - B @ K - L @ c, L, -K
+
+
+@pytest.mark.parametrize("row", [0, 1])
+def test_fl_rhs_equals_the_poisson_integral_for_a_stabilising_controller(r90, row):
+    """∫₀^∞ log|S(jω)| 2z/(z²+ω²) dω = π Σ log|(p̄+z)/(p−z)| over the RHP poles of the loop,
+    i.e. eq. (10)'s right-hand side plus one term per RHP pole of the controller (the parity
+    interlacing property forces an unstable controller here: one real pole lies beyond z)."""
+    tf = r90.G1 if row == 0 else r90.G2
+    z = tf.rhp_zero
+    assert z is not None and 0 < tf.fl_integral_rhs < math.inf
+    # by hand, eq. (10) with the two real RHP poles
+    p1, p2 = sorted(p.real for p in tf.rhp_poles)
+    assert tf.fl_integral_rhs == pytest.approx(
+        math.pi * math.log(abs((p1 + z) * (p2 + z) / ((p1 - z) * (p2 - z)))), rel=1e-12)
+    A, B = np.array(r90.A), np.array(r90.B)
+    c = np.eye(4)[row:row + 1]
+    Ak, Bk, Ck = _lqg(A, B, c)
+    closed = np.block([[A, B @ Ck], [Bk @ c, Ak]])
+    assert (np.linalg.eigvals(closed).real < 0).all()
+
+    def S(w):
+        s = 1j * w
+        G = (c @ np.linalg.solve(s * np.eye(4) - A, B))[0, 0]
+        Kc = (Ck @ np.linalg.solve(s * np.eye(4) - Ak, Bk))[0, 0]
+        return 1 / (1 - G * Kc)  # y = G u + d, u = Kc y
+
+    # ω = z tan t turns the weight 2z/(z²+ω²) dω into 2 dt on [0, π/2)
+    integral, err = quad(lambda t: 2 * math.log(abs(S(z * math.tan(t)))), 0, math.pi / 2,
+                         limit=400, epsabs=1e-10, epsrel=1e-10)
+    controller_rhp = [p for p in np.linalg.eigvals(Ak) if p.real > 0]
+    assert controller_rhp, "expected an unstable controller (parity interlacing)"
+    extra = math.pi * sum(math.log(abs((np.conj(p) + z) / (p - z))) for p in controller_rhp)
+    assert integral == pytest.approx(tf.fl_integral_rhs + extra, rel=1e-6)
+    assert integral >= tf.fl_integral_rhs  # eq. (10) as the lower bound
+
+
+# ---------------------------------------------------------------- the FMU cross-check
+
+
+def test_fmu_finite_differences_match(r90):
+    f = r90.fmu
+    assert f is not None and r90.fmu_matches
+    assert f.max_abs_diff < TOLERANCE and f.residual_at_equilibrium < 1e-12
+    np.testing.assert_allclose(f.A_fd, r90.A, atol=TOLERANCE)
+
+
+def test_fmu_check_catches_the_printed_A32_and_unset_parameters(r90, leg_fmu):
+    x0 = np.array([r90.theta1o_rad, r90.theta2o_rad, 0, 0])
+    u0 = np.array([r90.teq_nm, 0, 0])
+    BE = np.hstack([r90.B, r90.E])
+    A_printed = np.array(r90.A)
+    A_printed[2, 1] = r90.paper_printed["A32"]
+    assert not check_fmu(leg_fmu, r90.params, x0, u0, A_printed, BE).matches
+    # a 20 % heavier link 1: the FMU follows the parameter, so the defaults no longer match
+    heavy = AN.analyze_leg(90.0, {"M1": D.PARAMS["M1"] * 1.2}, fmu_path=leg_fmu)
+    assert heavy.fmu_matches
+    x0h = np.array([heavy.theta1o_rad, heavy.theta2o_rad, 0, 0])
+    u0h = np.array([heavy.teq_nm, 0, 0])
+    assert not check_fmu(leg_fmu, D.PARAMS, x0h, u0h, np.array(heavy.A),
+                         np.hstack([heavy.B, heavy.E])).matches
+
+
+# ---------------------------------------------------------------- the paper as printed
+
+
+def test_paper_printed_table_shows_the_errata(r90):
+    pr, co = r90.paper_printed, r90.paper_corrected
+    assert pr["A32"] == pytest.approx(paper_num(paper.A[2, 1]), rel=1e-10)
+    assert abs(pr["A32"] - co["A32"]) > 1.0
+    A = np.array(r90.A)
+    assert co["G_den_s2_coeff"] == pytest.approx(-(A[2, 0] + A[3, 1]), rel=1e-12)
+    assert pr["G_den_s2_coeff"] == pytest.approx(-(A[2, 0] + A[3, 0]), rel=1e-10)
+    assert pr["G1_hf_gain"] == 1.0 != co["G1_hf_gain"]
+    assert pr["eq6_value"] == pytest.approx(co["eq6_value"], rel=1e-10)  # eq. (6) is right
+    assert not np.allclose(pr["open_loop_poles"], co["open_loop_poles"], rtol=1e-2)
+    assert pr["theta2o_deg"] == pytest.approx(co["theta2o_deg"], abs=1e-9)  # agree at 90° only
+    r85 = AN.analyze_leg(85.0, check_fmu_derivatives=False)
+    assert abs(r85.paper_printed["theta2o_deg"] - r85.paper_corrected["theta2o_deg"]) > 1.0
+
+
+# ---------------------------------------------------------------- JSON and CLI
+
+JSON_NAMES = {
+    "model", "complex_format", "parameters", "equilibrium", "states", "input", "disturbances",
+    "h", "g", "delta", "A", "B", "E", "open_loop_poles", "transfer_functions",
+    "controllability", "observability", "fmu_check", "self_consistent", "paper_printed",
+    "paper_corrected"}
+TF_NAMES = {"output", "num", "den", "zeros", "poles", "hf_gain", "hf_gain_closed_form",
+            "dc_gain", "zero_squared_closed_form", "rhp_zero", "rhp_poles", "fl_integral_rhs",
+            "closed_form_max_rel_error", "closed_form_matches"}
+
+
+def test_json_has_every_name_and_is_strict_json(r90):
+    j = json.loads(json.dumps(r90.to_json(), allow_nan=False))
+    assert set(j) == JSON_NAMES
+    assert set(j["equilibrium"]) == {"theta1o_rad", "theta1o_deg", "theta2o_rad",
+                                     "theta2o_deg", "teq_nm"}
+    for name in ("G1", "G2"):
+        assert set(j["transfer_functions"][name]) == TF_NAMES
+    assert set(j["controllability"]) == {"eq6_value", "rank", "controllable"}
+    assert set(j["observability"]) == {"C", "rank", "observable"}
+    assert {"max_abs_diff", "fmu_matches", "tolerance", "fd_step"} <= set(j["fmu_check"])
+    assert set(j["paper_printed"]) == set(j["paper_corrected"])
+    assert {"A32", "G_den_s2_coeff", "G1_hf_gain", "G1_fl_integral_rhs"} <= set(j["paper_printed"])
+    assert np.array(j["A"]).shape == (4, 4) and np.array(j["B"]).shape == (4, 1)
+    poles = np.array(j["open_loop_poles"])  # [re, im] pairs
+    assert poles.shape == (4, 2)
+    np.testing.assert_allclose(poles[:, 0] + 1j * poles[:, 1], r90.open_loop_poles)
+    assert j["fmu_check"]["fmu_matches"] is True and j["self_consistent"] is True
+
+
+def _cli(argv):
+    parser = argparse.ArgumentParser(prog="testbench")
+    AN.add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_cli_json_prints_one_object(capsys):
+    assert _cli(["analyze", "leg", "--theta1-deg", "90", "--json"]) == 0
+    j = json.loads(capsys.readouterr().out)
+    assert j["equilibrium"]["theta1o_deg"] == 90.0
+    assert j["transfer_functions"]["G1"]["fl_integral_rhs"] > 0
+
+
+def test_cli_report_shows_the_tables(capsys):
+    assert _cli(["analyze", "leg"]) == 0
+    out = capsys.readouterr().out
+    for text in ("θ2o = -3.1387°", "FL RHS", "A32", "FMU matches", "±3.18075"):
+        assert text in out
+
+
+@pytest.mark.parametrize("value", ["0", "abc", "nan", "inf", "200"])
+def test_theta_without_equilibrium_is_bad_input(value):
+    with pytest.raises(InputError, match="--theta1-deg") as e:
+        _cli(["analyze", "leg", "--theta1-deg", value, "--json"])
+    assert e.value.exit_code == 2
+    assert "an angle with an equilibrium" in str(e.value)
+
+
+def test_analyze_leg_rejects_no_equilibrium_and_bad_parameters():
+    with pytest.raises(InputError, match="--theta1-deg"):
+        AN.analyze_leg(0.0, check_fmu_derivatives=False)
+    with pytest.raises(InputError, match="params: M3") as e:
+        AN.analyze_leg(90.0, {"M3": 1.0, "M1": "heavy"}, check_fmu_derivatives=False)
+    assert len(e.value.problems) == 2
+
+
+def test_equilibrium_ranges_are_tight():
+    for lo, hi in AN.equilibrium_ranges_deg():
+        for inside in (lo + 1e-6, hi - 1e-6):
+            D.equilibrium(math.radians(inside))
+        for outside in (lo - 1e-6, hi + 1e-6):
+            with pytest.raises(ValueError):
+                D.equilibrium(math.radians(outside))
+
+
+def test_disk_cache_round_trips(tmp_path, monkeypatch):
+    monkeypatch.setattr(AN, "CACHE_DIR", tmp_path)
+    H, dG = AN._symbolic_H_dG()  # writes
+    (path,) = tmp_path.glob("leg_H_dG_*.txt")
+    H2, dG2 = AN._symbolic_H_dG()  # reads
+    assert H2 == H and dG2 == dG
+    path.write_text("not sympy(\n")
+    H3, _ = AN._symbolic_H_dG()  # a broken cache is recomputed, not trusted
+    assert H3 == D.derive().H
+
+
+def test_fmu_failures_are_typed_errors(r90, leg_fmu, tmp_path):
+    import re
+    import zipfile
+
+    from testbench.errors import ComponentError
+
+    x0 = np.array([r90.theta1o_rad, r90.theta2o_rad, 0, 0])
+    args = (r90.params, x0, np.array([r90.teq_nm, 0, 0]), np.array(r90.A),
+            np.hstack([r90.B, r90.E]))
+    with pytest.raises(InputError, match="no such file"):
+        check_fmu(tmp_path / "missing.fmu", *args)
+    # the same FMU with a foreign GUID in its description: fmi2Instantiate refuses it
+    forged = tmp_path / "Leg.fmu"
+    with zipfile.ZipFile(leg_fmu) as src, zipfile.ZipFile(forged, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                data = re.sub(rb'guid="[^"]+"', b'guid="{00000000-0000-0000-0000-000000000000}"', data)
+            dst.writestr(item, data)
+    with pytest.raises(ComponentError, match="model exchange set-up"):
+        check_fmu(forged, *args)
