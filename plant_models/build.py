@@ -38,7 +38,7 @@ FRAMEWORK = tuple(HERE / "fmi" / f for f in ("fmi2_framework.c", "fmi2_modelexch
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 TOOL_FILES = (Path(__file__).resolve(), HERE / "modeldesc.py")
 #: "module:attribute" of every model's ModelSpec
-MODELS = ("plant_models.leg.fmu_spec:LEG",)
+MODELS = ("plant_models.leg.fmu_spec:LEG", "plant_models.biped.fmu_spec:BIPED")
 CFLAGS = ("-shared", "-fPIC", "-O2", "-std=c11", "-Wall", "-Wextra", "-fvisibility=hidden")
 
 

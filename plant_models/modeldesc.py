@@ -24,6 +24,7 @@ UNITS: dict[str, dict[str, int]] = {
     "1": {},
     "s": {"s": 1},
     "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
     "kg": {"kg": 1},
     "rad": {"rad": 1},
     "rad/s": {"rad": 1, "s": -1},
