@@ -206,6 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
         analyze = None
     if analyze is not None and hasattr(analyze, "add_parser"):
         analyze.add_parser(sub)
+
+    from . import poincare  # biped: testbench poincare
+
+    poincare.add_parser(sub)
     return p
 
 

@@ -30,7 +30,9 @@ from .errors import InputError, Problem
 from .fields import Checker, Table, show
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("run", "plant", "initial", "controller", "sensors", "disturbance", "criteria")
+# "poincare" is read by testbench/poincare.py (biped Poincaré sweep), ignored by runs
+SECTIONS = ("run", "plant", "initial", "controller", "sensors", "disturbance", "criteria",
+            "poincare")
 LIST_SECTIONS = ("disturbance", "criteria")
 RUN_KEYS = ("name", "description", "plant", "step", "stop_time", "algorithm", "theta1o_deg")
 INITIAL_KEYS = ("theta1_deg", "theta2_deg", "omega1", "omega2")

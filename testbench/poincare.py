@@ -1,0 +1,302 @@
+"""``testbench poincare SCENARIO``: the biped paper's §V procedure, run on the co-simulation master.
+
+For each ω1⁻ of the sweep: start the plant FMU at x⁺ = Δ(σ(ω1⁻)) (σ(ω) = (θ1d, −θ1d, θ3d,
+ω, −ω, 0), eq. 5 and §V), run controller + plant on the master (System + Algorithm, the
+controller at its own rate) until the FMU reports the next impact, and record
+λ(ω1⁻) = ω1 just before it (the FMU's ``omega1_minus``, located inside the step), or why λ is
+undefined:
+
+- ``fell``: an angle left (−π, π), or θ1 ran backwards behind its post-impact value;
+- ``not_settled``: at the last controller sample before the impact max(|y1|, |y2|) > y_tol;
+- ``no_impact``: no impact within ``time_limit`` s.
+
+``y_tol`` defaults to 1e-3 rad. Why: Theorem 1 needs y ≡ 0 at impact, but a sampled
+finite-time controller only holds |y| at the level its sample period allows (a few 1e-5 rad at
+5 kHz, measured), while a trajectory that has not converged still carries the post-impact
+error (order 1e-2 rad or more for ε = 0.1). 1e-3 sits between the two with a decade each side.
+
+Fixed points: sign changes of δλ = λ − ω between consecutive defined samples, refined with
+brentq (xtol 1e-6); slope λ′ by a central difference (h = 5e-3); stable iff |λ′| < 1; the
+period, peak torque and J = ∫ u1² + u2² dt over the cycle from one more run at the fixed point.
+
+Scenario: [run] (plant, step, stop_time unused), [plant] FMU parameters, [controller]
+(``hzd``; rate_hz), [poincare] omega_min, omega_max, points, y_tol, time_limit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import brentq
+
+from controllers.registry import ControllerContext, resolve
+from plant_models.biped import derive
+
+from .algorithm import Algorithm
+from .errors import InputError, Problem
+from .fmu import FmuComponent
+from .system import System
+
+STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
+POINCARE_KEYS = ("omega_min", "omega_max", "points", "y_tol", "time_limit")
+
+
+@dataclass(frozen=True)
+class Setup:
+    fmu: Path
+    plant_params: dict
+    controller_type: str
+    controller_params: dict
+    dt_ns: int
+    divider: int
+    theta1d: float
+    theta3d: float
+    omega_min: float = 1.0
+    omega_max: float = 2.2
+    points: int = 61
+    y_tol: float = 1e-3
+    time_limit: float = 3.0
+    source: str = "<scenario>"
+
+
+@dataclass
+class Step:
+    """One closed-loop step from Δ(σ(ω))."""
+
+    omega: float
+    lam: float | None
+    reason: str  # "ok", "fell", "not_settled", "no_impact"
+    period_s: float = math.nan
+    peak_torque: float = math.nan
+    energy_J: float = math.nan
+    y_at_impact: float = math.nan
+    extra: dict = field(default_factory=dict)
+
+
+def one_step(s: Setup, omega: float) -> Step:
+    """Run the closed loop on the master from Δ(σ(ω)) until the next impact."""
+    phys = {k: float(v) for k, v in s.plant_params.items() if k in derive.PARAMS}
+    xp = derive.impact(derive.sigma(omega, s.theta1d, s.theta3d), phys)["x_plus"]
+    params = {**s.plant_params, "theta1d": s.theta1d,
+              **{f"{n}_0": float(v) for n, v in zip(STATES, xp)}}
+    plant = FmuComponent("plant", s.fmu, params, inputs=("u1", "u2"),
+                         outputs=(*STATES, "impacts", "omega1_minus", "t_impact"))
+    ctx = ControllerContext("controller", s.dt_ns * s.divider * 1e-9, 0.0,
+                            {**s.plant_params, "theta1d": s.theta1d}, s.source)
+    controller = resolve(s.controller_type, s.source)(ctx, dict(s.controller_params))
+    conns = [f"plant.{n} -> controller.{n}" for n in STATES]
+    conns += ["controller.u1 -> plant.u1", "controller.u2 -> plant.u2"]
+    system = System([controller, plant], conns, source=s.source)
+    alg = Algorithm(system, s.dt_ns, dividers={"controller": s.divider})
+    bus = system.new_bus()
+    sl = system.slot
+    i_th = [sl[f"plant.{n}"] for n in STATES[:3]]
+    i_imp, i_wm, i_ti = sl["plant.impacts"], sl["plant.omega1_minus"], sl["plant.t_impact"]
+    i_u = [sl["controller.u1"], sl["controller.u2"]]
+    i_y = [sl["controller.y1"], sl["controller.y2"]]
+    dt = s.dt_ns * 1e-9
+    n_max = int(math.ceil(s.time_limit / dt))
+    theta1_start = float(xp[0])
+    peak, energy = 0.0, 0.0
+    try:
+        alg.start(bus, 0)
+        for k in range(n_max):
+            alg.step(k, bus)
+            u1, u2 = bus[i_u[0]], bus[i_u[1]]
+            peak = max(peak, abs(u1), abs(u2))
+            if bus[i_imp] >= 1:
+                t_imp = float(bus[i_ti])
+                energy += (u1 * u1 + u2 * u2) * (t_imp - k * dt)
+                # y as the controller saw it at its last sample before the impact
+                y_imp = max(abs(bus[i_y[0]]), abs(bus[i_y[1]]))
+                settled = y_imp <= s.y_tol
+                lam = float(bus[i_wm])
+                return Step(omega, lam if settled else None, "ok" if settled else "not_settled",
+                            t_imp, peak, energy, y_imp)
+            energy += (u1 * u1 + u2 * u2) * dt
+            th = bus[i_th]
+            if np.any(np.abs(th) >= math.pi) or th[0] < theta1_start - 1e-3:
+                return Step(omega, None, "fell", extra={"t": (k + 1) * dt})
+        return Step(omega, None, "no_impact")
+    finally:
+        for c in system.components:
+            c.safe_stop()
+        for c in system.components:
+            c.close()
+
+
+def lam(s: Setup, omega: float) -> float | None:
+    return one_step(s, omega).lam
+
+
+def fixed_points(s: Setup, samples: list[Step]) -> list[dict]:
+    out = []
+    for a, b in zip(samples, samples[1:]):
+        if a.lam is None or b.lam is None:
+            continue
+        da, db = a.lam - a.omega, b.lam - b.omega
+        if da == 0 or da * db < 0:
+            def f(w):
+                v = lam(s, w)
+                if v is None:
+                    raise ValueError(f"lambda undefined at {w} inside a defined bracket")
+                return v - w
+            w = a.omega if da == 0 else brentq(f, a.omega, b.omega, xtol=1e-6)
+            h = 5e-3
+            lp, lm = lam(s, w + h), lam(s, w - h)
+            slope = (lp - lm) / (2 * h) if lp is not None and lm is not None else math.nan
+            st = one_step(s, w)
+            out.append({"omega": w, "slope": slope, "stable": bool(abs(slope) < 1),
+                        "period_s": st.period_s, "peak_torque": st.peak_torque,
+                        "energy_J": st.energy_J})
+    return out
+
+
+# ----------------------------------------------------------------- scenario and CLI
+
+
+def load_setup(path: str, sets: list[str], overrides: dict) -> Setup:
+    """The scenario through the shared loader (run, plant, controller, --set), plus [poincare]."""
+    from .scenario import apply_sets, load_scenario
+
+    sc = load_scenario(path, sets)
+    raw = tomllib.loads(Path(path).read_text())
+    apply_sets(raw, sets)
+    pc = dict(raw.get("poincare", {}))
+    pc.update({k: v for k, v in overrides.items() if v is not None})
+    problems = []
+    for key in pc:
+        if key not in POINCARE_KEYS:
+            problems.append(Problem(path, f"poincare.{key}", f"one of {list(POINCARE_KEYS)}", repr(key)))
+    vals = {}
+    for key in POINCARE_KEYS:
+        if key not in pc:
+            continue
+        v = pc[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            problems.append(Problem(path, f"poincare.{key}", "a number", repr(v)))
+        elif key == "points" and (int(v) != v or v < 2):
+            problems.append(Problem(path, "poincare.points", "a whole number >= 2", repr(v)))
+        elif key in ("y_tol", "time_limit", "omega_min", "omega_max") and not v > 0:
+            problems.append(Problem(path, f"poincare.{key}", "a number > 0", repr(v)))
+        else:
+            vals[key] = int(v) if key == "points" else float(v)
+    if vals.get("omega_min", 1.0) >= vals.get("omega_max", 2.2):
+        problems.append(Problem(path, "poincare.omega_min", "omega_min < omega_max",
+                                f"{vals.get('omega_min', 1.0)} >= {vals.get('omega_max', 2.2)}"))
+    theta1d = float(sc.plant_params.get("theta1d", math.pi / 8))
+    if not 0 < theta1d < math.pi / 2:
+        problems.append(Problem(path, "plant.theta1d", "an angle in (0, pi/2) rad", repr(theta1d)))
+    ctl = dict(sc.controller.params)
+    for key in ("epsilon",):
+        if key in ctl and not (isinstance(ctl[key], (int, float)) and ctl[key] > 0):
+            problems.append(Problem(path, f"controller.{key}", "a number > 0", repr(ctl[key])))
+    if problems:
+        raise InputError(problems)
+    setup = Setup(sc.run.plant_path, dict(sc.plant_params), sc.controller.type, ctl,
+                  sc.run.dt_ns, sc.controller.divider, theta1d,
+                  float(ctl.get("theta3d", math.pi / 6)), source=path, **vals)
+    # build the controller once, so its own parameter checks report as bad input
+    ctx = ControllerContext("controller", setup.dt_ns * setup.divider * 1e-9, 0.0,
+                            {**setup.plant_params, "theta1d": theta1d}, path)
+    resolve(setup.controller_type, path)(ctx, dict(ctl))
+    return setup
+
+
+def sweep(s: Setup, progress: bool = False) -> dict:
+    omegas = np.linspace(s.omega_min, s.omega_max, s.points)
+    bar = None
+    if progress:
+        from rich.progress import Progress
+
+        bar = Progress(transient=True)
+        task = bar.add_task("poincare sweep", total=len(omegas))
+        bar.start()
+    samples = []
+    try:
+        for w in omegas:
+            samples.append(one_step(s, float(w)))
+            if bar:
+                bar.update(task, advance=1)
+    finally:
+        if bar:
+            bar.stop()
+    defined = [x.omega for x in samples if x.lam is not None]
+    fps = fixed_points(s, samples)
+    return {"samples": [[x.omega, x.lam, x.reason] for x in samples],
+            "domain": [min(defined), max(defined)] if defined else None,
+            "fixed_points": fps, "_steps": samples}
+
+
+def plot(result: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = [(w, v) for w, v, _ in result["samples"] if v is not None]
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(6, 6))
+    if pts:
+        w, v = np.array(pts).T
+        a1.plot(w, v, "k-", lw=2, label="λ")
+        a1.plot(w, w, "k-", lw=0.5, label="identity")
+        a2.plot(w, v - w, "k-", lw=2)
+    a2.axhline(0, color="k", lw=0.5)
+    for fp in result["fixed_points"]:
+        a1.plot(fp["omega"], fp["omega"], "o", color="C0" if fp["stable"] else "C3")
+    a1.set_ylabel("λ(ω1⁻) (rad/s)")
+    a2.set_ylabel("δλ = λ − ω1⁻ (rad/s)")
+    a2.set_xlabel("ω1⁻ (rad/s)")
+    a1.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("poincare", help="biped: Poincaré map λ(ω1⁻), fixed points, stability",
+                              description=__doc__.split("\n")[0])
+    p.add_argument("scenario", help="scenario TOML file (biped, hzd controller, [poincare])")
+    p.add_argument("--omega-min", type=float, help="lower end of the ω1⁻ sweep, rad/s")
+    p.add_argument("--omega-max", type=float, help="upper end of the ω1⁻ sweep, rad/s")
+    p.add_argument("--points", type=int, help="number of sweep points")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one scenario value, e.g. controller.theta3d=0.2618")
+    p.add_argument("--plot", metavar="PNG", help="draw λ and δλ (paper Fig. 2)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_poincare)
+    return p
+
+
+def run_poincare(args: argparse.Namespace) -> int:
+    setup = load_setup(args.scenario, list(args.set or []),
+                       {"omega_min": args.omega_min, "omega_max": args.omega_max,
+                        "points": args.points})
+    t0 = time.perf_counter()
+    res = sweep(setup, progress=not args.quiet and sys.stderr.isatty())
+    wall = time.perf_counter() - t0
+    res.pop("_steps")
+    if args.plot:
+        plot(res, args.plot)
+    if args.json:
+        print(json.dumps(res, allow_nan=False, default=lambda o: None))
+    else:
+        print(f"{args.scenario}: {len(res['samples'])} points in {wall:.1f} s; "
+              f"λ defined on {res['domain']}", file=sys.stderr)
+        for w, v, why in res["samples"]:
+            print(f"  ω1⁻ = {w:.4f}  λ = {'%.5f' % v if v is not None else '—':>8}  {why}")
+        for fp in res["fixed_points"]:
+            print(f"fixed point ω* = {fp['omega']:.5f} rad/s, λ′ = {fp['slope']:.4f} "
+                  f"({'stable' if fp['stable'] else 'unstable'}), period {fp['period_s']:.4f} s, "
+                  f"peak torque {fp['peak_torque']:.1f} N·m, J = {fp['energy_J']:.1f}")
+        if not res["fixed_points"]:
+            print("no fixed point in the range")
+    return 0
