@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import platform
 import subprocess
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 
@@ -85,13 +85,16 @@ def assemble(sc: Scenario) -> Assembly:
     except ValueError as e:
         raise InputError(Problem(sc.path, "run.theta1o_deg", "an angle with an equilibrium",
                                  f"{run.theta1o_deg} ({e})")) from None
-    factory = resolve(sc.controller.type, sc.path)
     ctx = ControllerContext("controller", run.dt_ns * sc.controller.divider * 1e-9, theta1o,
                             dict(sc.plant_params), sc.path)
     try:
+        factory = resolve(sc.controller.type, sc.path)
         controller = factory(ctx, dict(sc.controller.params))
-    except InputError:
-        raise
+    except InputError as e:
+        # a field given by --set is reported against "--set", as load_scenario does
+        set_keys = {s.partition("=")[0].strip() for s in sc.sets}
+        raise InputError([replace(p, file="--set") if p.field in set_keys else p
+                          for p in e.problems]) from None
     except Exception as e:  # a user's factory failing is still a scenario problem
         raise InputError(Problem(sc.path, "controller", f"a controller built by {sc.controller.type}",
                                  f"{type(e).__name__}: {e}")) from None

@@ -11,6 +11,7 @@ import argparse
 import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -62,10 +63,17 @@ def cmd_run(args) -> int:
         sc = _load(args.scenario, sets)
         asm = assemble(sc)
     except InputError as e:
+        if args.plant and not any(s.partition("=")[0].strip() == "run.plant"
+                                  for s in args.set or []):  # --plant went in as a --set
+            e = InputError([replace(p, file="--plant") if (p.file, p.field) == ("--set",
+                            "run.plant") else p for p in e.problems])
         return _bad_input(e, args, base)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.run.name}.mcap"
     observers = []
-    try:
+    try:  # the logger opens its file only when the run starts: check that it can, here
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with open(out, "ab"):
+            pass
         observers.append(McapLogger(out))
     except OSError as e:
         return _bad_input(InputError(f"--out: cannot write {out}: {e.strerror or e}"), args, base)
@@ -224,8 +232,10 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "json", False):
             emit_json({"outcome": "bad_input", "exit_code": EXIT_BAD_INPUT, "message": str(e)})
         code = EXIT_BAD_INPUT
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # before or after a run (a run reports its own interrupt)
         print("interrupted", file=sys.stderr)
+        if getattr(args, "json", False):
+            emit_json({"outcome": "interrupted", "exit_code": EXIT_INTERRUPTED})
         code = EXIT_INTERRUPTED
     except BenchError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -205,10 +205,13 @@ def _recovery(t: Table, name: str | None, disturbances: tuple[Disturbance, ...] 
     after = t.strings("after", None)
     if disturbances is None or stop is None:
         return []
+    # a disturbance that ends at or after run.stop_time (e.g. a run shortened by --set) has
+    # nothing to recover from within the run: it yields no result rather than bad input
+    ending = {d.label for d in disturbances if d.end is not None}
     ends = {d.label: d for d in disturbances if d.end is not None and d.end < stop}
     if after is None:
         labels = list(ends)
-        if not labels:
+        if not ending:
             c.bad(t.field("after") if "after" in t.raw else t.prefix,
                   "a disturbance that ends before run.stop_time to recover from "
                   "(a pulse, or a sine or noise with a duration)", "none")
@@ -219,10 +222,10 @@ def _recovery(t: Table, name: str | None, disturbances: tuple[Disturbance, ...] 
             if label not in known:
                 c.bad(t.field("after"), "a disturbance label: " + ", ".join(sorted(known)),
                       repr(label))
-            elif label not in ends:
+            elif label not in ending:
                 c.bad(t.field("after"), "a disturbance that ends before run.stop_time",
                       f"{label!r}, which does not end")
-            else:
+            elif label in ends:
                 labels.append(label)
     if None in (signals, band, limit, or_next):
         return []

@@ -10,12 +10,15 @@ fmi2DoStep and one fmi2GetReal, and no Python lists are made.
 from __future__ import annotations
 
 import shutil
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real,
+                       fmi2ValueReference)
 
 from .errors import ComponentError, InputError, Problem
 
@@ -68,6 +71,28 @@ class FmuComponent:
         self._slave: FMU2Slave | None = None
         self._unzip: str | None = None
         self._instantiated = False
+        self._failed = False  # a call returned Error/Fatal: fmi2Terminate is no longer allowed
+        self._last_error = ""  # the FMU's last Error/Fatal log message, for the fault message
+
+    def _callbacks(self) -> fmi2CallbackFunctions:
+        """Callbacks whose logger writes to stderr (fmpy's default prints to stdout, which
+        would break ``--json``) and keeps the last error text for :meth:`_check`."""
+        def log(env, instance, status, category, message) -> None:
+            # the message is a printf format; fmpy's native formatting proxy is one global
+            # for the process (the last FMU registered would get every message), so take
+            # the text as is: an FMU that pre-formats only escapes '%'
+            text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
+            if status > 1:
+                self._last_error = text
+            print(f"{self.name}: [{_STATUS.get(status, status)}] {text}", file=sys.stderr)
+
+        cb = fmi2CallbackFunctions()
+        # the ctypes wrappers must outlive the instance: keep them on self
+        self._cb_refs = (fmi2CallbackLoggerTYPE(log), fmi2CallbackAllocateMemoryTYPE(calloc),
+                         fmi2CallbackFreeMemoryTYPE(free))
+        cb.logger, cb.allocateMemory, cb.freeMemory = self._cb_refs
+        self._cb = cb
+        return cb
 
     # --------------------------------------------------------------- lifecycle
     def start(self, t0_ns: int) -> np.ndarray:
@@ -78,7 +103,7 @@ class FmuComponent:
                                 instanceName=self.name)
         s = self._slave
         try:
-            s.instantiate()
+            s.instantiate(callbacks=self._callbacks())
             self._instantiated = True
             s.setupExperiment(startTime=t0_ns * 1e-9)
             if self.parameters:
@@ -119,8 +144,10 @@ class FmuComponent:
 
     def _check(self, function: str, status: int, t_ns: int) -> None:
         if status > 1:  # Warning is not a failure
+            self._failed = status > 2
+            detail = f": {self._last_error}" if self._last_error else ""
             raise ComponentError(self.name, f"{function} returned {_STATUS.get(status, status)} "
-                                 f"at t = {t_ns * 1e-9:.6f} s")
+                                 f"at t = {t_ns * 1e-9:.6f} s{detail}")
 
     def safe_stop(self) -> None:
         """A simulated plant has no actuator to disable: nothing to do, never raises."""
@@ -129,7 +156,7 @@ class FmuComponent:
         s, self._slave = self._slave, None
         if s is not None:
             try:
-                if self._instantiated:
+                if self._instantiated and not self._failed:
                     s.terminate()
             except Exception:  # terminate after an error may fail: freeing still must happen
                 pass

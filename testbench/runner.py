@@ -78,7 +78,8 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
     fault: BenchError | None = None
     started: list[Observer] = []
     wall0 = time.perf_counter()
-    previous_term = _install_sigterm()
+    stop_requested: list[int] = []  # signals noted by the handler, acted on between steps
+    previous_handlers = _install_handlers(stop_requested)
     try:
         if externals is not None and len(ext_idx):
             bus[ext_idx] = externals[0]
@@ -93,6 +94,8 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
         next_edge = edges[0][0] if edges else -1
         clock.start()
         for k in range(n_steps):
+            if stop_requested:  # a signal came in: stop before step k, the log is whole
+                raise KeyboardInterrupt
             if externals is not None:
                 bus[ext_idx] = externals[k]
             while k == next_edge:
@@ -111,7 +114,7 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
     except BaseException as e:  # noqa: BLE001 - the single fault path takes everything
         fault = algorithm.wrap(e)
     finally:
-        _restore_sigterm(previous_term)
+        _restore_handlers(previous_handlers)
         for c in system.components:
             try:
                 c.safe_stop()
@@ -128,20 +131,24 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
                 "t": step_k * dt_ns * 1e-9,
                 "message": str(fault),
             }
-            _emit(started, Event(step_k * dt_ns, "fault", fault_info["component"] or "master",
-                                 str(fault), dict(fault_info)))
+            # every observer, started or not: a fault in start() still gets its log file
+            _emit(observers, Event(step_k * dt_ns, "fault",
+                                   fault_info["component"] or "master", str(fault),
+                                   dict(fault_info)))
         results = []
+        evaluated = True
         if evaluate is not None and recorder in started:
             try:
                 results = evaluate(recorder, fault is not None)
             except BaseException as e:  # noqa: BLE001 - a criterion bug must not lose the log
                 print(f"criteria evaluation failed: {e}", file=sys.stderr)
+                evaluated = False  # criteria that could not be checked have not passed
             for r in results:
                 _emit(started, Event(done * dt_ns, "criterion", "scenario", r.message or r.name,
                                      r.to_json()))
         if fault is not None:
             outcome, code = fault.outcome, fault.exit_code
-        elif all(r.passed for r in results):
+        elif evaluated and all(r.passed for r in results):
             outcome, code = "passed", EXIT_PASSED
         else:
             outcome, code = "criteria_failed", EXIT_CRITERIA
@@ -150,7 +157,7 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
         summary = {"outcome": outcome, "exit_code": code, "steps": done,
                    "sim_time_s": result.sim_time_s, "fault": fault_info,
                    "criteria": [r.to_json() for r in results]}
-        for obs in started:
+        for obs in observers:  # on every exit path (McapLogger opens its file if need be)
             try:
                 obs.on_stop(summary)
             except BaseException as e:  # noqa: BLE001
@@ -171,23 +178,33 @@ def _emit(observers: Sequence[Observer], event: Event) -> None:
             print(f"observer {type(obs).__name__} lost an event: {e}", file=sys.stderr)
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
+def _install_handlers(stop_requested: list[int]) -> dict:
+    """SIGINT and SIGTERM take one path (exit 130), when we are the main thread.
 
+    The first signal is only noted; the loop raises KeyboardInterrupt before the next step
+    starts, so the bus, the log and the step count agree (an interrupt raised inside an
+    observer could tear an MCAP record or log a step the count leaves out). A second signal
+    raises at once, for a component that hangs.
+    """
+    def handler(signum, frame):
+        if stop_requested:
+            raise KeyboardInterrupt
+        stop_requested.append(signum)
 
-def _install_sigterm():
-    """SIGTERM takes the same path as Ctrl-C (exit 130), when we are the main thread."""
-    try:
-        return signal.signal(signal.SIGTERM, _raise_interrupt)
-    except ValueError:  # not the main thread
-        return None
-
-
-def _restore_sigterm(previous) -> None:
-    if previous is not None:
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
         try:
-            signal.signal(signal.SIGTERM, previous)
-        except ValueError:
+            previous[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread
+            pass
+    return previous
+
+
+def _restore_handlers(previous: dict) -> None:
+    for sig, handler in previous.items():
+        try:
+            signal.signal(sig, handler)
+        except (ValueError, TypeError):
             pass
 
 

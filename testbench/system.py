@@ -69,7 +69,8 @@ class System:
                 bad(f"components[{i}].name", "a non-empty name without dots", repr(c.name))
             if c.name in by_name:
                 bad(f"components[{i}].name", "a unique component name", f"{c.name!r} twice")
-            by_name[c.name] = c
+            else:  # signals resolve against the first: a later namesake must not hide it
+                by_name[c.name] = c
             for kind, names in (("inputs", c.inputs), ("outputs", c.outputs)):
                 dup = {n for n in names if list(names).count(n) > 1}
                 if dup:
@@ -102,7 +103,7 @@ class System:
                 drivers.setdefault(ext, []).append("<scenario>")
 
         for c in self.components:
-            for sig in c.inputs:
+            for sig in dict.fromkeys(c.inputs):  # a duplicated name is reported once, above
                 full = f"{c.name}.{sig}"
                 d = drivers.get(full, [])
                 if not d:
