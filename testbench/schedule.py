@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from typing import Any, Literal, Sequence
 
 import numpy as np
-from scipy.signal import lfilter
 
 from .fields import Checker, show
 from .observer import Event
@@ -100,6 +99,7 @@ class Disturbance:
         w = np.random.default_rng(self.seed).standard_normal(n)
         x = math.sqrt(1 - a * a) * w
         x[:1] = w[:1]
+        from scipy.signal import lfilter  # lazy: scipy.signal costs ~0.9 s to import
         return self.std * lfilter([1.0], [1.0, -a], x)
 
 
