@@ -77,6 +77,9 @@ def build_plant(sc: Scenario, theta1o: float, th2o: float):
 
 def assemble(sc: Scenario) -> Assembly:
     """Build the system; every problem found here is bad input (exit 2)."""
+    if sc.controller.type == "hzd":  # the biped (testbench/assemble_biped.py)
+        from .assemble_biped import assemble_biped
+        return assemble_biped(sc)
     run = sc.run
     theta1o = math.radians(run.theta1o_deg)
     phys = _physical(sc.plant_params)

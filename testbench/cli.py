@@ -77,6 +77,8 @@ def cmd_run(args) -> int:
         observers.append(McapLogger(out))
     except OSError as e:
         return _bad_input(InputError(f"--out: cannot write {out}: {e.strerror or e}"), args, base)
+    if hasattr(asm, "extra_observers"):  # e.g. the biped's impact events (assemble_biped)
+        observers += asm.extra_observers(list(observers))
     if not args.quiet and sys.stderr.isatty():
         observers.append(_Progress(sc.run.n_steps))
     if not args.quiet and not args.json:
@@ -218,6 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import poincare  # biped: testbench poincare
 
     poincare.add_parser(sub)
+    from . import biped_plots  # biped: testbench biped-plots
+
+    biped_plots.add_parser(sub)
     return p
 
 

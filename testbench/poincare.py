@@ -92,7 +92,7 @@ def one_step(s: Setup, omega: float) -> Step:
     ctx = ControllerContext("controller", s.dt_ns * s.divider * 1e-9, 0.0,
                             {**s.plant_params, "theta1d": s.theta1d}, s.source)
     controller = resolve(s.controller_type, s.source)(ctx, dict(s.controller_params))
-    conns = [f"plant.{n} -> controller.{n}" for n in STATES]
+    conns = [f"plant.{n} -> controller.{n}" for n in controller.inputs]
     conns += ["controller.u1 -> plant.u1", "controller.u2 -> plant.u2"]
     system = System([controller, plant], conns, source=s.source)
     alg = Algorithm(system, s.dt_ns, dividers={"controller": s.divider})

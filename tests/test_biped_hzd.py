@@ -27,10 +27,14 @@ def ctx():
     return ControllerContext("controller", 2e-4, 0.0, {}, "s.toml")
 
 
-def test_registered_and_requires_the_labelled_velocity_shortcut():
+def test_registered_observer_by_default_plant_velocities_only_when_asked():
     assert resolve("hzd") is make_hzd
+    assert make_hzd(ctx(), {}).inputs == ("theta1", "theta2", "theta3")
+    assert make_hzd(ctx(), {"velocities": "plant"}).inputs[3:] == ("omega1", "omega2", "omega3")
     with pytest.raises(InputError, match="controller.velocities"):
-        make_hzd(ctx(), {})
+        make_hzd(ctx(), {"velocities": "encoder"})
+    with pytest.raises(InputError, match="controller.observer_pole"):
+        make_hzd(ctx(), {"observer_pole": 1.0})
     with pytest.raises(InputError) as e:
         make_hzd(ctx(), {"velocities": "plant", "epsilon": -0.1, "alpha": 1.5, "a": [1, 2],
                          "theta1d": 2.0, "nope": 1})
@@ -53,6 +57,44 @@ def test_computed_torque_gives_the_double_integrator_law():
         np.testing.assert_allclose(ydd, psi, rtol=1e-8, atol=1e-8)
         # and ÿ computed from the generated dynamics agrees (J θ̈ + ωᵀ∇²h ω = L_f²h + L_gL_fh u)
         assert out[2] == t[0] and out[3] == t[1]
+
+
+def test_observer_tracks_the_velocity_from_the_angles_and_through_an_impact():
+    """From the angles alone the observer's ω̂ matches the plant's ω (oracle: the FMU state)
+    within 1e-3 rad/s after 20 samples, and again 20 samples after the impact."""
+    s = load_setup(SCENARIO, [], {})
+    st = one_step(s, 1.6)
+    assert st.reason == "ok" and abs(st.lam - 1.601) < 2e-3
+    from testbench.fmu import FmuComponent
+    from testbench.poincare import STATES
+
+    xp = derive.impact(derive.sigma(1.6, math.pi / 8, math.pi / 6), {})["x_plus"]
+    plant = FmuComponent("plant", s.fmu, {f"{n}_0": float(v) for n, v in zip(STATES, xp)},
+                         inputs=("u1", "u2"), outputs=(*STATES, "impacts"))
+    c = HzdController("c", HzdConfig(), math.pi / 8)
+    y = plant.start(0)
+    c.start(0)
+    errs, n_imp, k_imp = [], 0, None
+    for k in range(6000):
+        out = c.step(k * 200_000, 200_000, y[:3])
+        errs.append(np.abs(out[4:7] - y[3:6]).max())
+        y = plant.step(k * 200_000, 200_000, out[:2]).copy()
+        if y[6] > n_imp:
+            n_imp, k_imp = y[6], k + 1
+            break
+    plant_after = [plant.step((k_imp + j) * 200_000, 200_000, c.step(
+        (k_imp + j) * 200_000, 200_000, y[:3])[:2]) for j in range(1)]
+    assert max(errs[20:]) < 1e-3
+    assert k_imp is not None
+    y = plant_after[-1].copy()
+    errs2 = []
+    for j in range(1, 40):
+        out = c.step((k_imp + j) * 200_000, 200_000, y[:3])
+        errs2.append(np.abs(out[4:7] - y[3:6]).max())
+        y = plant.step((k_imp + j) * 200_000, 200_000, out[:2]).copy()
+    assert c.impacts_seen == 1
+    assert max(errs2[20:]) < 1e-3
+    plant.close()
 
 
 def test_psi_alpha_is_finite_time():
