@@ -47,6 +47,7 @@ class Assembly:
     externals: np.ndarray
     edges: list[tuple[int, Event]]
     info: RunInfo
+    clock: object = None  # a RealtimeClock for a serial plant; None: simulation time
 
     def evaluate(self, recorder, faulted: bool):
         return evaluate(self.scenario.criteria, recorder, self.equilibrium,
@@ -57,12 +58,21 @@ def _physical(params: dict) -> dict:
     return {k: float(v) for k, v in params.items() if k in derive.PARAMS}
 
 
-def build_plant(sc: Scenario, theta1o: float, th2o: float):
-    """The plant component named ``plant`` for the scenario's plant URL."""
+def build_plant(sc: Scenario, theta1o: float, th2o: float, hil: str | None = None):
+    """The plant component named ``plant`` for the scenario's plant URL. A ``serial:`` plant
+    is the drive/encoder board (hil/component.py) configured by the HIL file ``hil``
+    (default hil/leg.toml); a link too slow for the step size is bad input."""
     run = sc.run
     if run.plant_kind == "serial":
-        raise InputError(Problem(sc.path, "run.plant", "an fmu:PATH plant (the serial HIL "
-                                 "adapter is not part of this build yet)", repr(run.plant)))
+        from hil.component import HilPlant, check_link_budget
+        from hil.config import load_hil
+
+        cfg = load_hil(hil)
+        check_link_budget(cfg, run.dt_ns * 1e-9, sc.path)
+        if cfg.protocol == "odrive":
+            raise InputError(Problem(cfg.path, "link.protocol", "'binary' (the ODrive ASCII "
+                                     "plant is not part of this build yet)", "'odrive'"))
+        return HilPlant("plant", run.plant_target, cfg, inputs=("tau_knee", *sc.plant_inputs))
     params = dict(sc.plant_params)
     ini = sc.initial
     start = {"theta1_0": theta1o + math.radians(ini.theta1_deg),
@@ -75,7 +85,7 @@ def build_plant(sc: Scenario, theta1o: float, th2o: float):
                         outputs=("theta1", "theta2", "omega1", "omega2", "com_x"))
 
 
-def assemble(sc: Scenario) -> Assembly:
+def assemble(sc: Scenario, hil: str | None = None) -> Assembly:
     """Build the system; every problem found here is bad input (exit 2)."""
     if sc.controller.type == "hzd":  # the biped (testbench/assemble_biped.py)
         from .assemble_biped import assemble_biped
@@ -101,9 +111,15 @@ def assemble(sc: Scenario) -> Assembly:
     except Exception as e:  # a user's factory failing is still a scenario problem
         raise InputError(Problem(sc.path, "controller", f"a controller built by {sc.controller.type}",
                                  f"{type(e).__name__}: {e}")) from None
-    plant = build_plant(sc, theta1o, th2o)
+    plant = build_plant(sc, theta1o, th2o, hil)
     components = []
     connections = []
+    clock = None
+    if run.plant_kind == "serial":  # real time; the clock's per-step figures are logged
+        from .realtime import ClockStats, RealtimeClock
+
+        clock = RealtimeClock(run.dt_ns, run.n_steps, plant.cfg.overrun_limit, plant.cfg.spin_us)
+        components.append(ClockStats(clock))
     if run.plant_kind == "fmu":
         s = sc.sensors
         components.append(Encoders("encoder", (s.theta1_resolution, s.theta2_resolution),
@@ -129,7 +145,7 @@ def assemble(sc: Scenario) -> Assembly:
     edges = schedule.events(run.dt_ns, run.n_steps)
     info = RunInfo(sc.path, run.dt_ns, run.stop_ns, run_metadata(sc, plant, th2o, teq),
                    ((Path(sc.path).name, sc.source),))
-    return Assembly(sc, system, algorithm, equilibrium, teq, table, edges, info)
+    return Assembly(sc, system, algorithm, equilibrium, teq, table, edges, info, clock)
 
 
 def git_revision() -> str:

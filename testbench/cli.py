@@ -61,7 +61,7 @@ def cmd_run(args) -> int:
             "realtime": None}
     try:
         sc = _load(args.scenario, sets)
-        asm = assemble(sc)
+        asm = assemble(sc, args.hil)
     except InputError as e:
         if args.plant and not any(s.partition("=")[0].strip() == "run.plant"
                                   for s in args.set or []):  # --plant went in as a --set
@@ -74,7 +74,12 @@ def cmd_run(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         with open(out, "ab"):
             pass
-        observers.append(McapLogger(out))
+        logger = McapLogger(out)
+        if asm.clock is not None:  # real time: the log is written by a thread, off the loop
+            from .realtime import QueuedObserver
+
+            logger = QueuedObserver(logger)
+        observers.append(logger)
     except OSError as e:
         return _bad_input(InputError(f"--out: cannot write {out}: {e.strerror or e}"), args, base)
     if hasattr(asm, "extra_observers"):  # e.g. the biped's impact events (assemble_biped)
@@ -84,7 +89,7 @@ def cmd_run(args) -> int:
     if not args.quiet and not args.json:
         print(asm.system.connection_table(), file=sys.stderr)
     res = run(asm.algorithm, sc.run.n_steps, asm.info, observers, asm.externals, asm.edges,
-              asm.evaluate)
+              asm.evaluate, clock=asm.clock)
     for o in observers:
         if isinstance(o, _Progress):
             o.close()
@@ -209,6 +214,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true")
     v.add_argument("--verbose", "-v", action="store_true", help="print the connection table")
     v.set_defaults(func=cmd_validate)
+
+    from hil import commands as hil_commands  # emulate, hil zero
+
+    hil_commands.add_parsers(sub)
 
     try:
         from . import analyze

@@ -1,0 +1,142 @@
+"""The HIL configuration file (``hil/leg.toml``): link, encoders, limits, real time.
+
+Every problem in the file is reported at once as :class:`~testbench.errors.InputError`.
+Counts become radians here: ``theta = direction * (count - offset) * 2*pi/cpr + zero_pose``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from testbench.errors import InputError, Problem
+
+DEFAULT_PATH = Path(__file__).resolve().parent / "leg.toml"
+
+
+@dataclass(frozen=True)
+class HilConfig:
+    path: str
+    protocol: Literal["binary", "odrive"] = "binary"
+    baud: int = 1_000_000
+    host_watchdog_s: float = 0.010
+    board_watchdog_s: float = 0.020
+    open_timeout_s: float = 2.0
+    cpr: tuple[int, int] = (50266, 251327)
+    direction: tuple[int, int] = (1, 1)
+    offset_counts: tuple[int, int] = (0, 0)
+    zero_pose_rad: tuple[float, float] = (0.0, 0.0)
+    max_speed_rad_s: float = 50.0
+    torque_limit_nm: float = 13.3
+    slew_nm_per_s: float = 5000.0
+    overrun_limit: int = 10
+    spin_us: float = 100.0
+
+    def radians(self, count1: int, count2: int) -> tuple[float, float]:
+        c = (count1, count2)
+        return tuple(self.direction[i] * (c[i] - self.offset_counts[i]) * 2 * math.pi
+                     / self.cpr[i] + self.zero_pose_rad[i] for i in range(2))  # type: ignore
+
+    @property
+    def resolution_rad(self) -> tuple[float, float]:
+        return (2 * math.pi / self.cpr[0], 2 * math.pi / self.cpr[1])
+
+
+_KEYS = {
+    ("link", "protocol"): ("protocol", str), ("link", "baud"): ("baud", int),
+    ("link", "host_watchdog_ms"): ("host_watchdog_s", 1e-3),
+    ("link", "board_watchdog_ms"): ("board_watchdog_s", 1e-3),
+    ("link", "open_timeout_s"): ("open_timeout_s", 1.0),
+    ("encoders", "cpr"): ("cpr", "ints"), ("encoders", "direction"): ("direction", "dirs"),
+    ("encoders", "offset_counts"): ("offset_counts", "ints0"),
+    ("encoders", "zero_pose_rad"): ("zero_pose_rad", "floats"),
+    ("encoders", "max_speed_rad_s"): ("max_speed_rad_s", 1.0),
+    ("limits", "torque_nm"): ("torque_limit_nm", 1.0),
+    ("limits", "slew_nm_per_s"): ("slew_nm_per_s", 1.0),
+    ("realtime", "overrun_limit"): ("overrun_limit", int),
+    ("realtime", "spin_us"): ("spin_us", 1.0),
+}
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def load_hil(path: str | Path | None = None) -> HilConfig:
+    path = Path(path) if path else DEFAULT_PATH
+    src = str(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise InputError(Problem(src, "", "a readable HIL configuration", e.strerror or str(e)))
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(Problem(src, "", "valid TOML", str(e)))
+    problems: list[Problem] = []
+    kw = {}
+    for section, table in raw.items():
+        if not isinstance(table, dict):
+            problems.append(Problem(src, section, "a [table]", repr(table)))
+            continue
+        for key, v in table.items():
+            spec = _KEYS.get((section, key))
+            field = f"{section}.{key}"
+            if spec is None:
+                known = sorted(f"{s}.{k}" for s, k in _KEYS)
+                problems.append(Problem(src, field, f"one of {known}", "an unknown key"))
+                continue
+            name, kind = spec
+            if kind is str:
+                if v not in ("binary", "odrive"):
+                    problems.append(Problem(src, field, "'binary' or 'odrive'", repr(v)))
+                    continue
+            elif kind is int:
+                if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                    problems.append(Problem(src, field, "an integer > 0", repr(v)))
+                    continue
+            elif isinstance(kind, float):
+                if not _num(v) or v <= 0:
+                    problems.append(Problem(src, field, "a number > 0", repr(v)))
+                    continue
+                v = float(v) * kind
+            else:
+                ok = isinstance(v, list) and len(v) == 2
+                if kind == "ints":
+                    ok = ok and all(isinstance(x, int) and not isinstance(x, bool) and x > 0
+                                    for x in v)
+                elif kind == "ints0":
+                    ok = ok and all(isinstance(x, int) and not isinstance(x, bool) for x in v)
+                elif kind == "dirs":
+                    ok = ok and all(x in (1, -1) and not isinstance(x, bool) for x in v)
+                else:
+                    ok = ok and all(_num(x) for x in v)
+                if not ok:
+                    expect = {"ints": "two integers > 0", "ints0": "two integers",
+                              "dirs": "two of +1 / -1", "floats": "two numbers"}[kind]
+                    problems.append(Problem(src, field, expect, repr(v)))
+                    continue
+                v = tuple(float(x) for x in v) if kind == "floats" else tuple(int(x) for x in v)
+            kw[name] = v
+    if problems:
+        raise InputError(problems)
+    return HilConfig(src, **kw)
+
+
+def write_offsets(path: str | Path, offsets: tuple[int, int], pose: tuple[float, float]) -> None:
+    """Rewrite ``offset_counts`` and ``zero_pose_rad`` in place, keeping the file's comments."""
+    path = Path(path)
+    text = path.read_text()
+    for key, value in (("offset_counts", f"[{offsets[0]}, {offsets[1]}]"),
+                       ("zero_pose_rad", f"[{pose[0]!r}, {pose[1]!r}]")):
+        pattern = re.compile(rf"^(\s*{key}\s*=\s*)\[[^\]]*\]", re.M)
+        if pattern.search(text):
+            text = pattern.sub(lambda m: m.group(1) + value, text, count=1)
+        elif "[encoders]" in text:
+            text = text.replace("[encoders]", f"[encoders]\n{key} = {value}", 1)
+        else:
+            text += f"\n[encoders]\n{key} = {value}\n"
+    path.write_text(text)
+    load_hil(path)  # what we wrote must read back

@@ -1,0 +1,261 @@
+"""Real time for HIL runs: a clock with absolute deadlines, and logging off the hot path.
+
+:class:`RealtimeClock` implements the run loop's clock (``start``/``wait_until``/``stats``,
+see :class:`testbench.runner.Clock`). Deadlines are absolute, ``t0 + k * dt`` on
+``time.monotonic_ns``, so a late step never shifts the ones after it. ``wait_until`` sleeps
+until ``spin`` before the deadline (the OS wakes a sleeper up to a few hundred µs late), then
+spins on the clock to the deadline itself.
+
+Per step it records, in preallocated arrays:
+
+- lateness[k]: how far past its deadline step k started (ns, >= 0);
+- compute[k]: how long step k took, from its start to the call that waits for step k+1;
+- an *overrun* when step k finished after step k+1's deadline. After ``overrun_limit``
+  consecutive overruns the clock raises a ComponentError (kind ``overrun``, exit 3), which
+  takes the run loop's one fault path: safe stop, logged fault, finished log;
+- a *lost step* when a step started a whole period or more late (its slot had passed).
+
+:func:`enter_realtime` asks for SCHED_FIFO and mlockall; when the OS refuses (no
+CAP_SYS_NICE / RLIMIT_RTPRIO, no CAP_IPC_LOCK) it warns and the run goes on in SCHED_OTHER.
+
+:class:`QueuedObserver` moves an observer (the MCAP logger) to a writer thread: the run loop
+only copies the bus into a queue, and every step is still written, in order.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ComponentError
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass
+class RealtimeState:
+    sched_fifo: bool
+    mlockall: bool
+    warnings: list[str]
+    previous_policy: int | None = None
+    previous_switch: float | None = None
+
+
+def enter_realtime(priority: int = 50, lock_memory: bool = True, warn=None) -> RealtimeState:
+    """SCHED_FIFO for the calling thread (and threads it creates later), mlockall, and a
+    short GIL switch interval (a busy thread would otherwise hold the GIL for 5 ms)."""
+    warn = warn or (lambda m: print(f"warning: {m}", file=sys.stderr))
+    warnings: list[str] = []
+    fifo = False
+    prev = None
+    try:
+        prev = os.sched_getscheduler(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        fifo = True
+    except (OSError, AttributeError) as e:
+        warnings.append(f"SCHED_FIFO not permitted ({e}); running with the normal scheduler, "
+                        "expect more lateness (grant CAP_SYS_NICE or an rtprio limit)")
+    locked = False
+    if lock_memory:
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+                locked = True
+            else:
+                err = ctypes.get_errno()
+                warnings.append(f"mlockall not permitted ({os.strerror(err)}); page faults "
+                                "may add lateness (grant CAP_IPC_LOCK or a memlock limit)")
+        except (OSError, AttributeError) as e:
+            warnings.append(f"mlockall unavailable ({e})")
+    for w in warnings:
+        warn(w)
+    state = RealtimeState(fifo, locked, warnings, prev if fifo else None, sys.getswitchinterval())
+    sys.setswitchinterval(1e-4)
+    return state
+
+
+def leave_realtime(state: RealtimeState) -> None:
+    if state.previous_policy is not None:
+        try:
+            os.sched_setscheduler(0, state.previous_policy, os.sched_param(0))
+        except OSError:
+            pass
+    if state.mlockall:
+        try:
+            ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").munlockall()
+        except OSError:
+            pass
+    if state.previous_switch is not None:
+        sys.setswitchinterval(state.previous_switch)
+
+
+class RealtimeClock:
+    """Absolute monotonic deadlines every ``dt_ns``, for up to ``n_steps`` steps."""
+
+    realtime = True
+
+    def __init__(self, dt_ns: int, n_steps: int, overrun_limit: int = 10, spin_us: float = 300,
+                 priority: int = 50, lock_memory: bool = True, quiet: bool = False):
+        self.dt_ns = int(dt_ns)
+        self.n = int(n_steps)
+        self.overrun_limit = int(overrun_limit)
+        self.spin_ns = int(spin_us * 1000)
+        self.priority = priority
+        self.lock_memory = lock_memory
+        self.quiet = quiet
+        self.lateness = np.zeros(self.n + 1, dtype=np.int64)
+        self.compute = np.zeros(self.n + 1, dtype=np.int64)
+        self.overruns = 0
+        self.consecutive = 0
+        self.steps = 0
+        self.rt: RealtimeState | None = None
+        self._t0 = 0
+        self._step_start = 0
+
+    # the last step's figures, for the `clock` component that logs them
+    @property
+    def last(self) -> tuple[float, float, int]:
+        k = self.steps
+        return (self.lateness[k] * 1e-3, self.compute[k - 1] * 1e-3 if k else 0.0,
+                self.overruns)
+
+    def start(self) -> None:
+        warn = (lambda m: None) if self.quiet else None
+        self.rt = enter_realtime(self.priority, self.lock_memory, warn)
+        self._t0 = time.monotonic_ns()
+        self._step_start = self._t0
+
+    def wait_until(self, k: int) -> None:
+        now = time.monotonic_ns()
+        self.compute[k - 1] = now - self._step_start
+        deadline = self._t0 + k * self.dt_ns
+        if now > deadline:
+            self.overruns += 1
+            self.consecutive += 1
+            if self.consecutive == 1 and not self.quiet and self.overruns in (1, 10, 100, 1000):
+                print(f"warning: step {k - 1} overran its period by "
+                      f"{(now - deadline) / 1e3:.0f} µs ({self.overruns} overruns so far)",
+                      file=sys.stderr)
+            if self.consecutive >= self.overrun_limit:
+                self.steps = k
+                self.lateness[k] = now - deadline
+                raise ComponentError("clock", f"{self.consecutive} consecutive overruns of "
+                                     f"the {self.dt_ns / 1e6:g} ms period", kind="overrun")
+        else:
+            self.consecutive = 0
+            wake = deadline - self.spin_ns
+            if wake > now:
+                time.sleep((wake - now) * 1e-9)
+            while time.monotonic_ns() < deadline:
+                pass
+        start = time.monotonic_ns()
+        if k <= self.n:
+            self.lateness[k] = start - deadline
+        self._step_start = start
+        self.steps = k
+
+    def stats(self) -> dict:
+        """The CLI.md ``realtime`` object (plus compute time and what the OS granted).
+        Also leaves real-time scheduling: the run loop calls this once, at the end."""
+        if self.rt is not None:
+            leave_realtime(self.rt)
+        n = self.steps
+        late = self.lateness[1:n + 1] / 1e3 if n else np.zeros(1)
+        comp = self.compute[:n] / 1e3 if n else np.zeros(1)
+
+        def pct(x):
+            return {"p50": round(float(np.percentile(x, 50)), 1),
+                    "p99": round(float(np.percentile(x, 99)), 1),
+                    "max": round(float(x.max()), 1)}
+
+        return {"lateness_us": pct(late), "overruns": int(self.overruns),
+                "lost_steps": int(np.count_nonzero(self.lateness[1:n + 1] >= self.dt_ns)),
+                "compute_us": pct(comp), "period_us": self.dt_ns / 1e3,
+                "overrun_limit": self.overrun_limit,
+                "sched_fifo": bool(self.rt and self.rt.sched_fifo),
+                "mlockall": bool(self.rt and self.rt.mlockall)}
+
+
+class ClockStats:
+    """Component ``clock``: logs each step's lateness and the previous step's compute time
+    (µs) and the overrun count, so the MCAP log carries them per step. No inputs."""
+
+    inputs: tuple[str, ...] = ()
+    outputs = ("lateness_us", "compute_us", "overruns")
+
+    def __init__(self, clock: RealtimeClock, name: str = "clock"):
+        self.name = name
+        self.clock = clock
+        self._y = np.zeros(3)
+
+    def start(self, t0_ns: int) -> np.ndarray:
+        return np.zeros(3)
+
+    def step(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+        self._y[:] = self.clock.last
+        return self._y
+
+    def safe_stop(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+_STOP = object()
+
+
+class QueuedObserver:
+    """Runs ``inner``'s callbacks on a writer thread, in the order the run loop made them.
+    ``on_step`` costs the loop one bus copy and one queue put; ``on_stop`` waits for the
+    writer to drain, so the log is complete. An exception in the writer is re-raised there."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._drain, name="log-writer", daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        # FIFO (low priority) when permitted: a normal-priority thread preempted while it
+        # holds the GIL would stall the real-time loop behind every other process
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        except (OSError, AttributeError):
+            pass
+        while True:
+            item = self._q.get()
+            if item is _STOP:
+                return
+            fn, args = item
+            if self._error is not None and fn != self.inner.on_stop:
+                continue  # after a failure only on_stop runs: it finishes the file
+            try:
+                fn(*args)
+            except BaseException as e:  # noqa: BLE001 - reported from on_stop
+                self._error = self._error or e
+
+    def on_start(self, system, info, bus) -> None:
+        self._q.put((self.inner.on_start, (system, info, bus.copy())))
+
+    def on_step(self, k: int, t_ns: int, bus: np.ndarray) -> None:
+        self._q.put((self.inner.on_step, (k, t_ns, bus.copy())))
+
+    def on_event(self, event) -> None:
+        self._q.put((self.inner.on_event, (event,)))
+
+    def on_stop(self, summary) -> None:
+        self._q.put((self.inner.on_stop, (summary,)))
+        self._q.put(_STOP)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error

@@ -1,0 +1,97 @@
+"""testbench/realtime.py: absolute deadlines, overrun policy, the queued log writer."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from testbench.errors import ComponentError
+from testbench.realtime import ClockStats, QueuedObserver, RealtimeClock
+
+
+def test_deadlines_are_absolute_and_stats_have_the_cli_fields():
+    clock = RealtimeClock(2_000_000, 50, overrun_limit=1000, quiet=True)
+    clock.start()
+    t0 = time.monotonic_ns()
+    for k in range(50):
+        if k == 10:
+            time.sleep(0.005)  # one long step: the steps after it are not shifted
+        clock.wait_until(k + 1)
+    wall = time.monotonic_ns() - t0
+    st = clock.stats()
+    assert set(st) >= {"lateness_us", "overruns", "lost_steps"}
+    assert set(st["lateness_us"]) == {"p50", "p99", "max"}
+    assert st["overruns"] >= 1
+    # 50 steps of 2 ms take 100 ms whatever the late step did (5 ms of slack on a busy box)
+    assert 0.099e9 <= wall <= 0.110e9
+
+
+def test_consecutive_overruns_stop_the_run_as_a_fault():
+    clock = RealtimeClock(1_000_000, 100, overrun_limit=3, quiet=True)
+    clock.start()
+    with pytest.raises(ComponentError, match="3 consecutive overruns") as e:
+        for k in range(100):
+            time.sleep(0.0015)
+            clock.wait_until(k + 1)
+    assert e.value.kind == "overrun" and clock.steps == 3
+    clock.stats()
+
+
+def test_clock_component_reports_the_last_step():
+    clock = RealtimeClock(1_000_000, 10, quiet=True)
+    c = ClockStats(clock)
+    assert c.inputs == () and len(c.start(0)) == 3
+    clock.start()
+    clock.wait_until(1)
+    y = c.step(0, 1_000_000, np.zeros(0))
+    assert y[0] >= 0 and y[1] >= 0 and y[2] == clock.overruns
+    clock.stats()
+
+
+class _Rec:
+    def __init__(self):
+        self.calls = []
+
+    def on_start(self, system, info, bus):
+        self.calls.append(("start", bus[0]))
+
+    def on_step(self, k, t_ns, bus):
+        self.calls.append(("step", k, bus[0]))
+
+    def on_event(self, event):
+        self.calls.append(("event", event))
+
+    def on_stop(self, summary):
+        self.calls.append(("stop", summary))
+
+
+def test_queued_observer_keeps_order_and_copies_the_bus():
+    inner = _Rec()
+    q = QueuedObserver(inner)
+    bus = np.zeros(2)
+    q.on_start(None, None, bus)
+    for k in range(1000):
+        bus[0] = k  # the loop reuses its bus: the writer must see each step's values
+        q.on_step(k, k, bus)
+        if k == 500:
+            q.on_event("e")
+    q.on_stop({"ok": 1})
+    steps = [c for c in inner.calls if c[0] == "step"]
+    assert [c[2] for c in steps] == list(range(1000))
+    assert inner.calls[0] == ("start", 0.0) and inner.calls[-1] == ("stop", {"ok": 1})
+    assert inner.calls.index(("event", "e")) == 502
+
+
+def test_queued_observer_runs_on_stop_after_a_failure():
+    class Bad(_Rec):
+        def on_step(self, k, t_ns, bus):
+            raise OSError("disk full")
+
+    inner = Bad()
+    q = QueuedObserver(inner)
+    q.on_step(0, 0, np.zeros(1))
+    with pytest.raises(OSError, match="disk full"):
+        q.on_stop({})
+    assert inner.calls[-1] == ("stop", {})

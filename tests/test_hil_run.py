@@ -1,0 +1,274 @@
+"""HIL runs against the emulator, over real pseudo-terminals and real pyserial I/O.
+
+Every test starts ``testbench emulate --pty`` as a process and runs ``testbench run`` (or the
+HIL plant directly) against the port it prints. What the hardware saw is asserted from the
+emulator's own event lines: the zero-torque disable frame, or its watchdog.
+
+The runs use their own copy of hil/leg.toml with a large overrun limit and watchdogs of
+0.2 s (host) and 0.3 s (board) instead of 10 ms / 20 ms: this 2-core machine is shared with
+other test suites (load averages of 10-25 seen), where a 10 ms stall of either process is
+common. The mechanisms under test are the same; only the times are longer.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil import protocol as p
+from hil.component import HilPlant
+from hil.config import load_hil
+from testbench.errors import ComponentError, LinkError
+from testbench.logread import read_log
+
+ROOT = Path(__file__).resolve().parent.parent
+SCEN = "scenarios/leg_settle.toml"  # starts 1 deg / -4.7 deg off equilibrium
+CLI = [sys.executable, "-m", "testbench.cli"]
+
+
+class Emulator:
+    def __init__(self, *args: str):
+        self.proc = subprocess.Popen([*CLI, "emulate", "--pty", "--scenario", SCEN, *args], cwd=ROOT,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        assert line.startswith("PORT "), line + self.proc.stderr.read()
+        self.port = line.split(None, 1)[1].strip()
+        self.events: list[dict] = []
+
+    def stop(self) -> list[dict]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        out, _ = self.proc.communicate(timeout=10)
+        self.events = [json.loads(x) for x in out.splitlines() if x.startswith("{")]
+        return self.events
+
+    def kinds(self) -> list[str]:
+        return [e["event"] for e in self.events]
+
+
+@pytest.fixture
+def hil_toml(tmp_path) -> Path:
+    text = (ROOT / "hil/leg.toml").read_text()
+    for a, b in (("overrun_limit = 10", "overrun_limit = 100000"),
+                 ("host_watchdog_ms = 10", "host_watchdog_ms = 200"),
+                 ("board_watchdog_ms = 20", "board_watchdog_ms = 300")):
+        assert a in text
+        text = text.replace(a, b)
+    path = tmp_path / "leg.toml"
+    path.write_text(text)
+    return path
+
+
+def run_cli(*args: str, timeout: float = 60) -> tuple[int, dict]:
+    r = subprocess.run([*CLI, "run", SCEN, "--json", "--quiet", *args], cwd=ROOT,
+                       capture_output=True, text=True, timeout=timeout)
+    return r.returncode, json.loads(r.stdout)
+
+
+@pytest.fixture(scope="module")
+def built(fmu_path):
+    return fmu_path("Leg")
+
+
+def test_hil_run_matches_simulation_within_derived_bound(built, hil_toml, tmp_path):
+    """2 s of leg_settle: the HIL log follows the simulated one within the
+    bound of hil/bound.py (quantisation, one step of latency plus the measured lateness,
+    amplifier lag), and the realtime stats are in the JSON."""
+    from controllers.lqr import LqrConfig, design
+    from hil.bound import hil_bound_series
+
+    sets = ["--set", "run.stop_time=2"]  # settling takes longer: criteria may fail (exit 1)
+    code, sim = run_cli(*sets, "--out", str(tmp_path / "sim.mcap"))
+    assert code in (0, 1) and sim["fault"] is None, sim
+    emu = Emulator()
+    try:
+        code, hil = run_cli(*sets, "--plant", f"serial:{emu.port}", "--hil", str(hil_toml),
+                            "--out", str(tmp_path / "hil.mcap"))
+    finally:
+        emu.stop()
+    assert code in (0, 1) and hil["fault"] is None, hil
+    rt = hil["realtime"]
+    assert set(rt) >= {"lateness_us", "overruns", "lost_steps"}
+    assert set(rt["lateness_us"]) == {"p50", "p99", "max"}
+    a, b = read_log(tmp_path / "sim.mcap"), read_log(tmp_path / "hil.mcap")
+    assert b.complete and len(b["plant.theta1"]) == 2001  # t0 + every step logged
+    assert len(b["clock.lateness_us"]) == 2001
+    # HIL row k+1 is the pose at ~t_k; sim row k is the state at t_k (row 0 = t0)
+    th_sim = np.stack([a["plant.theta1"][:-1], a["plant.theta2"][:-1]])
+    th_hil = np.stack([b["plant.theta1"][1:], b["plant.theta2"][1:]])
+    dtheta = np.maximum(np.abs(np.diff(th_sim, prepend=th_sim[:, :1])),
+                        np.abs(np.diff(th_hil, prepend=th_hil[:, :1])))
+    u = b["controller.tau"][1:]
+    du = np.abs(np.diff(u, prepend=u[0]))
+    delay = (b["clock.lateness_us"][1:] + b["clock.compute_us"][1:]) * 1e-6
+    cfg = load_hil(hil_toml)
+    d = design(math.radians(90.0), 1e-3, LqrConfig())
+    bound = hil_bound_series(d, 1e-3, (0.000125, 0.000025), cfg.resolution_rad, dtheta, du,
+                             delay, 2e-4)
+    err = np.abs(th_hil - th_sim)
+    print(f"max |hil - sim| = {err.max(axis=1)} rad, bound max {bound.max(axis=1)} "
+          f"median {np.median(bound, axis=1)} rad, worst err/bound {(err / bound).max():.3f}, "
+          f"realtime {rt}")
+    assert np.all(err <= bound), ((err / bound).max(), err.max(axis=1), bound.max(axis=1))
+    # and the run did move: link 2 starts 0.082 rad off
+    assert np.ptp(th_sim[1]) > 0.05
+
+
+def test_link_dropped_exits_4_and_board_watchdog_fires(built, hil_toml, tmp_path):
+    emu = Emulator("--fault", "drop@0.5")
+    try:
+        code, rep = run_cli("--set", "run.stop_time=3", "--plant", f"serial:{emu.port}",
+                            "--hil", str(hil_toml), "--out", str(tmp_path / "x.mcap"))
+    finally:
+        emu.stop()
+    assert code == 4 and rep["outcome"] == "link_lost", rep
+    assert "watchdog" in emu.kinds(), emu.events  # nothing can reach a dropped board
+    log = read_log(tmp_path / "x.mcap")
+    assert any(e.kind == "fault" and e.data["kind"] == "link_lost" for e in log.events)
+
+
+def test_amplifier_fault_exits_3_and_disable_frame_arrives(built, hil_toml, tmp_path):
+    emu = Emulator("--fault", "amp@0.3")
+    try:
+        code, rep = run_cli("--set", "run.stop_time=3", "--plant", f"serial:{emu.port}",
+                            "--hil", str(hil_toml), "--out", str(tmp_path / "x.mcap"))
+    finally:
+        emu.stop()
+    assert code == 3 and rep["fault"]["kind"] == "amplifier_fault", rep
+    assert "disable" in emu.kinds(), emu.events
+    log = read_log(tmp_path / "x.mcap")
+    assert any(e.kind == "fault" and e.data["kind"] == "amplifier_fault" for e in log.events)
+
+
+def test_sigterm_exits_130_and_disable_frame_arrives(built, hil_toml, tmp_path):
+    emu = Emulator()
+    try:
+        proc = subprocess.Popen([*CLI, "run", SCEN, "--json", "--quiet", "--set",
+                                 "run.stop_time=30", "--plant", f"serial:{emu.port}", "--hil",
+                                 str(hil_toml), "--out", str(tmp_path / "x.mcap")], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end:  # until the emulator says the drive is enabled
+            line = emu.proc.stdout.readline()
+            if '"enabled"' in line:
+                break
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        emu.stop()
+    rep = json.loads(out)
+    assert proc.returncode == 130 and rep["outcome"] == "interrupted", (rep, err)
+    assert "disable" in emu.kinds(), emu.events
+    assert read_log(tmp_path / "x.mcap").complete
+
+
+def test_stall_longer_than_host_watchdog_is_link_lost(built, hil_toml, tmp_path):
+    emu = Emulator("--fault", "stall@0.3:0.8")
+    try:
+        code, rep = run_cli("--set", "run.stop_time=2", "--plant", f"serial:{emu.port}",
+                            "--hil", str(hil_toml), "--out", str(tmp_path / "x.mcap"))
+    finally:
+        emu.stop()
+    assert code == 4 and "host watchdog" in rep["fault"]["message"], rep
+    # the host's disable frame waited in the stalled board's buffer, or its watchdog fired
+    assert {"disable", "watchdog"} & set(emu.kinds()), emu.events
+
+
+def test_encoder_glitch_is_a_fault(built, hil_toml, tmp_path):
+    emu = Emulator("--fault", "glitch@0.3")
+    try:
+        code, rep = run_cli("--set", "run.stop_time=2", "--plant", f"serial:{emu.port}",
+                            "--hil", str(hil_toml), "--out", str(tmp_path / "x.mcap"))
+    finally:
+        emu.stop()
+    assert code == 3 and rep["fault"]["kind"] == "encoder_glitch", rep
+    assert "disable" in emu.kinds(), emu.events
+
+
+@pytest.mark.parametrize("protocol, ms, hz", [
+    ("binary", "3.472", 288),  # (13 + 27) bytes * 10 bits / 115200 baud
+    ("odrive", "3.906", 256),  # (13 + 4 + 4 + 24) bytes of ASCII * 10 / 115200
+])
+def test_link_budget_refuses_115200_baud_at_1khz(tmp_path, protocol, ms, hz):
+    toml = tmp_path / "slow.toml"
+    toml.write_text((ROOT / "hil/leg.toml").read_text().replace("baud = 1000000", "baud = 115200")
+                    .replace('protocol = "binary"', f'protocol = "{protocol}"'))
+    code, rep = run_cli("--plant", "serial:/dev/null-never-opened", "--hil", str(toml))
+    assert code == 2
+    assert f"at most {hz} Hz" in rep["message"] and f"{ms} ms" in rep["message"], rep
+
+
+def test_nonfinite_command_is_never_sent(built, hil_toml):
+    emu = Emulator()
+    plant = HilPlant("plant", emu.port, load_hil(hil_toml))
+    try:
+        plant.start(0)
+        plant.step(0, 1_000_000, np.array([1.3, 0, 0]))
+        with pytest.raises(ComponentError, match="nan"):
+            plant.step(1_000_000, 1_000_000, np.array([math.nan, 0, 0]))
+        plant.safe_stop()
+        assert plant.stop_acknowledged
+    finally:
+        plant.close()
+        emu.stop()
+    summary = emu.events[-1]
+    assert summary["commands"] == 3 and summary["bad_frames"] == 0  # zero, enabled, disable
+
+
+def test_torque_and_slew_limits_are_enforced_before_sending(built, hil_toml):
+    emu = Emulator()
+    cfg = load_hil(hil_toml)
+    plant = HilPlant("plant", emu.port, cfg)
+    try:
+        plant.start(0)
+        plant.step(0, 1_000_000, np.array([100.0, 0, 0]))
+        assert plant._last_tau == pytest.approx(cfg.slew_nm_per_s * 1e-3)  # slew first
+        for k in range(1, 6):
+            plant.step(k * 1_000_000, 1_000_000, np.array([100.0, 0, 0]))
+        assert plant._last_tau == cfg.torque_limit_nm
+    finally:
+        plant.safe_stop()
+        plant.close()
+        emu.stop()
+
+
+def test_loop_url_without_a_board_is_link_lost(hil_toml):
+    """pyserial's loop:// echoes our own frames back: no reading ever answers."""
+    plant = HilPlant("plant", "loop://", load_hil(hil_toml))
+    try:
+        with pytest.raises(LinkError, match="configure acknowledgement"):
+            plant.start(0)
+    finally:
+        plant.safe_stop()
+        plant.close()
+
+
+def test_hil_zero_records_offsets(built, hil_toml):
+    emu = Emulator()
+    try:
+        r = subprocess.run([*CLI, "hil", "zero", str(hil_toml), "--port", emu.port,
+                            "--pose-deg", "90", "0", "--json", "--samples", "10"], cwd=ROOT,
+                           capture_output=True, text=True, timeout=30)
+    finally:
+        emu.stop()
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    cfg = load_hil(hil_toml)
+    # the emulator holds the leg at leg_settle's start, theta1 = pi/2 + 1 deg, until enabled;
+    # its encoder counts are round(theta * cpr / 2pi)
+    assert cfg.offset_counts == tuple(rep["offset_counts"])
+    assert cfg.offset_counts[0] == round((math.pi / 2 + math.radians(1.0)) * cfg.cpr[0]
+                                         / (2 * math.pi))
+    assert cfg.zero_pose_rad == pytest.approx((math.pi / 2, 0.0))
+    th = cfg.radians(*cfg.offset_counts)
+    assert th == pytest.approx((math.pi / 2, 0.0))
