@@ -1,0 +1,375 @@
+"""``testbench review RUN.mcap``: what a run log says, after the session.
+
+For a leg log: scenario, plant, duration, outcome, faults; for each disturbance in
+``/events`` the peak deviation of θ1 and θ2 from the equilibrium, the recovery time to a band
+(the scenario's recovery band, else 0.1°; ``--band-deg``), the peak knee torque; the settle
+values (mean of the last ``--settle-s`` seconds; the paper reports θ1 89.78°, θ2 −3.15°);
+real-time statistics for HIL runs. ``--against OTHER.mcap`` compares two runs on scenario
+time (RMS and max difference per signal), ``--plot PNG`` draws them
+(:mod:`testbench.review_plot`). Biped logs get the step analysis of
+:mod:`testbench.review_biped`.
+
+Definitions (the same as :mod:`testbench.criteria`, whose recovery rule is reused):
+
+* a disturbance's window runs from its start to the next disturbance's start (or the log's
+  end); peak deviation and peak torque are taken over that window;
+* recovery time: from the disturbance's end until both angles are back inside the band and
+  stay there for the rest of the window; ``null`` when they never are.
+
+Exit 0 when the log was reviewed (whatever the run's outcome, which is in the output);
+2 on bad input. A truncated log is reviewed as far as it can be read, with a warning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .criteria import Recovery, evaluate
+from .errors import EXIT_PASSED, InputError
+from .logread import ChannelData
+from .review_read import ReadLog, read
+from .schedule import Disturbance
+
+DEFAULT_BAND_DEG = 0.1
+DEFAULT_SETTLE_S = 2.0
+ANGLES = ("theta1", "theta2")
+TORQUES = ("tau_knee", "tau", "u1", "u2")  # plant inputs taken as the applied torque
+
+
+# ----------------------------------------------------------------------------- loading
+def is_plant(channel, schema: dict[str, Any] | None) -> set[str] | bool:
+    """The channel that carries the robot's angles and the torque applied to it: the FMU
+    plant, or a HIL device (the encoder channel has the angles but no torque input).
+    Returns the fields review uses (only those are parsed), or False."""
+    from . import review_biped
+
+    try:
+        outputs = schema["properties"]["outputs"]["properties"]
+        inputs = schema["properties"]["inputs"]["properties"]
+    except (KeyError, TypeError):
+        return False
+    if not (all(a in outputs for a in ANGLES) and any(t in inputs for t in TORQUES)):
+        return False
+    wanted = {*ANGLES, *TORQUES}
+    if any(c in outputs for c in review_biped.COUNTER):
+        wanted |= set(review_biped.FIELDS)
+    return wanted
+
+
+def load(path: str | Path) -> tuple[ReadLog, ChannelData]:
+    """Read the plant channel and the events of ``path`` (bad input: InputError)."""
+    log = read(path, is_plant)
+    plants = log.data.channels
+    if not plants:
+        topics = ", ".join(sorted(c.topic for c in log.channels.values()))
+        raise InputError(f"{path}: no plant channel (a component with outputs theta1 and "
+                         f"theta2 and a torque input {'/'.join(TORQUES)}); topics: {topics}")
+    name = "plant" if "plant" in plants else sorted(plants)[0]
+    plant = plants[name]
+    if len(plant.t_ns) == 0:
+        raise InputError(f"{path}: the plant channel /{name} holds no readable message"
+                         + (f" ({log.data.error})" if log.data.error else ""))
+    return log, plant
+
+
+def torque_names(plant: ChannelData) -> list[str]:
+    return [t for t in TORQUES if t in plant.inputs]
+
+
+# ----------------------------------------------------------------------------- metrics
+class _Rec:
+    """The RecorderLike that :func:`testbench.criteria.evaluate` reads: the plant channel,
+    or the samples ``window`` of it (views, no copies)."""
+
+    def __init__(self, plant: ChannelData, window: slice = slice(None)):
+        self.plant, self.window = plant, window
+        self.t = plant.t_ns[window] * 1e-9
+
+    def __getitem__(self, signal: str) -> np.ndarray:
+        name = signal.partition(".")[2]
+        x = self.plant.outputs.get(name, self.plant.inputs.get(name))
+        return x[self.window]
+
+
+def _num(x: float | None, digits: int | None = None) -> float | None:
+    """JSON-ready: None for missing or non-finite; times are rounded to the ns."""
+    if x is None or not math.isfinite(x):
+        return None
+    return float(x) if digits is None else round(float(x), digits)
+
+
+def disturbances(events) -> list[dict[str, Any]]:
+    """Pair ``disturbance_start`` / ``disturbance_end`` events by label, in start order."""
+    out: list[dict[str, Any]] = []
+    open_: dict[str, dict[str, Any]] = {}
+    for e in events:
+        label = str(e.data.get("label") or e.message.partition(":")[0] or e.source)
+        if e.kind == "disturbance_start":
+            d = {"label": label, "input": e.data.get("input"), "shape": e.data.get("shape"),
+                 "amplitude": e.data.get("amplitude"), "start_ns": e.t_ns, "end_ns": None}
+            open_[label] = d
+            out.append(d)
+        elif e.kind == "disturbance_end" and label in open_:
+            open_.pop(label)["end_ns"] = e.t_ns
+    seen: dict[str, int] = {}
+    for d in out:  # criteria match disturbances by label: make repeated labels unique
+        n = seen[d["label"]] = seen.get(d["label"], 0) + 1
+        if n > 1:
+            d["label"] = f"{d['label']}#{n}"
+    return out
+
+
+def _peak(t_ns: np.ndarray, x: np.ndarray) -> dict[str, float | None]:
+    if x.size == 0 or np.all(np.isnan(x)):
+        return {"value": None, "t_s": None}
+    i = int(np.nanargmax(np.abs(x)))
+    return {"value": _num(x[i]), "t_s": _num(t_ns[i] * 1e-9, 9)}
+
+
+def disturbance_metrics(plant: ChannelData, dist: list[dict[str, Any]], eq: dict[str, float],
+                        band_deg: float) -> list[dict[str, Any]]:
+    t_ns = plant.t_ns
+    tau = torque_names(plant)
+    comp = plant.topic.lstrip("/")
+    model = [Disturbance(str(d["input"]), "pulse", d["start_ns"] * 1e-9, d["label"],
+                         duration=None if d["end_ns"] is None
+                         else (d["end_ns"] - d["start_ns"]) * 1e-9) for d in dist]
+    span = max((t_ns[-1] - t_ns[0]) * 1e-9, 1e-9)
+    eq_sig = {f"{comp}.{a}": eq[a] for a in ANGLES}
+    out = []
+    starts = sorted(d["start_ns"] for d in dist)
+    starts_of = [d["start_ns"] for d in dist]
+    for d, m in zip(dist, model):
+        later = [s for s in starts if s > d["start_ns"]]
+        i0 = int(np.searchsorted(t_ns, d["start_ns"], "left"))
+        i1 = int(np.searchsorted(t_ns, later[0], "left")) if later else len(t_ns)
+        w = slice(i0, i1)
+        r = None
+        if d["end_ns"] is not None:
+            # the recovery rule reads from the end to the next start (that sample included):
+            # evaluate it on that window only, not on the whole log once per disturbance
+            nxt = [s for o, s in zip(dist, starts_of) if o is not d and s >= d["end_ns"]]
+            j1 = int(np.searchsorted(t_ns, min(nxt), "right")) if nxt else len(t_ns)
+            crit = Recovery(m.label, m.label, tuple(eq_sig), band_deg, span)
+            [r] = evaluate([crit], _Rec(plant, slice(i0, j1)), eq_sig, model, False)
+        peaks = {a: _peak(t_ns[w], np.degrees(plant.outputs[a][w] - eq[a])) for a in ANGLES}
+        torque = max((_peak(t_ns[w], plant.inputs[n][w]) | {"signal": n} for n in tau),
+                     key=lambda p: abs(p["value"] or 0.0), default=None)
+        recovery = None if r is None else _num(r.value, 9)
+        out.append({
+            "label": d["label"], "input": d["input"], "shape": d["shape"],
+            "amplitude": d["amplitude"], "start_s": _num(d["start_ns"] * 1e-9, 9),
+            "end_s": None if d["end_ns"] is None else _num(d["end_ns"] * 1e-9, 9),
+            "window_end_s": _num(t_ns[i1 - 1] * 1e-9, 9) if i1 > i0 else None,
+            "peak_deviation_deg": peaks, "band_deg": band_deg, "recovery_s": recovery,
+            "recovered": recovery is not None,
+            "recovery_note": None if r is None else r.message,
+            "peak_torque_nm": torque,
+        })
+    return out
+
+
+def settle(plant: ChannelData, window_s: float) -> dict[str, Any]:
+    t_ns = plant.t_ns
+    i0 = int(np.searchsorted(t_ns, t_ns[-1] - round(window_s * 1e9), "left"))
+    vals = {a: _num(math.degrees(float(np.nanmean(plant.outputs[a][i0:]))))
+            if np.isfinite(plant.outputs[a][i0:]).any() else None for a in ANGLES}
+    return {"window_s": window_s, "from_s": _num(t_ns[i0] * 1e-9, 9),
+            "to_s": _num(t_ns[-1] * 1e-9, 9), "deg": vals}
+
+
+def _meta_json(meta: dict[str, str], key: str) -> Any:
+    raw = meta.get(key)
+    if raw is None:
+        return None
+    try:
+        return json.loads(raw)
+    except ValueError:
+        return raw
+
+
+def _band_from_scenario(run: dict[str, str]) -> float | None:
+    for k, v in run.items():
+        if k.startswith("resolved.criteria[") and k.endswith("].kind") and v == "recovery":
+            try:
+                return float(run[k[:-len("kind")] + "band_deg"])
+            except (KeyError, ValueError):
+                pass
+    return None
+
+
+def _equilibrium(run: dict[str, str], plant: ChannelData) -> tuple[dict[str, float], str]:
+    try:
+        eq = {"theta1": float(run["equilibrium.theta1o"]),
+              "theta2": float(run["equilibrium.theta2o"])}
+        if all(math.isfinite(v) for v in eq.values()):
+            return eq, "run metadata"
+    except (KeyError, ValueError):
+        pass
+    first = plant.t_ns[0]
+    # no metadata (another writer, a hand-made log): the state before the first second
+    i1 = max(1, int(np.searchsorted(plant.t_ns, first + 1_000_000_000)))
+    return ({a: float(np.nanmedian(plant.outputs[a][:i1])) for a in ANGLES},
+            "median of the first second (no equilibrium in the run metadata)")
+
+
+def _realtime(log: ReadLog, run: dict[str, str], result: Any) -> dict[str, Any] | None:
+    hil = run.get("realtime") == "true" or str(run.get("plant", "")).startswith("serial:")
+    stats = result.get("realtime") if isinstance(result, dict) else None
+    for e in reversed(log.data.events):
+        if stats is None and e.kind == "run_end":
+            stats = e.data.get("realtime")
+    overruns = [e for e in log.data.events if e.kind == "overrun"]
+    if not hil and stats is None and not overruns:
+        return None
+    out = dict(stats) if isinstance(stats, dict) else {}
+    out["overrun_events"] = len(overruns)
+    if not stats:
+        out["note"] = "the log carries no real-time statistics (only overrun events counted)"
+    return out
+
+
+def summarize(log: ReadLog, plant: ChannelData, band_deg: float | None = None,
+              settle_s: float = DEFAULT_SETTLE_S) -> dict[str, Any]:
+    """Everything ``review --json`` prints for one log."""
+    md = log.data.metadata
+    run = md.get("run", {})
+    result = {k: _meta_json(md["result"], k) for k in md["result"]} if "result" in md else None
+    if result is None:  # a killed run has no result metadata; the run_end event may remain
+        ends = [e for e in log.data.events if e.kind == "run_end"]
+        result = dict(ends[-1].data) if ends else None
+    band = band_deg if band_deg is not None else (_band_from_scenario(run) or DEFAULT_BAND_DEG)
+    eq, eq_source = _equilibrium(run, plant)
+    dist = disturbances(log.data.events)
+    faults = [{"t_s": _num(e.t_ns * 1e-9, 9), "kind": e.data.get("kind", e.kind),
+               "component": e.data.get("component", e.source), "message": e.message}
+              for e in log.data.events if e.kind == "fault"]
+    t = plant.t_ns
+    warnings = []
+    if not log.data.complete:
+        warnings.append(f"the log is truncated ({log.data.error}); reviewed the "
+                        f"{log.data.message_count} messages up to t={log.last_ns * 1e-9:.3f} s "
+                        f"that could be read; `testbench recover` rewrites it as a valid file")
+    if result is None:
+        warnings.append("no run result in the log (the run did not finish writing it)")
+    for topic in log.unordered:
+        warnings.append(f"{topic}: message log times decrease somewhere (sorted for review)")
+    counts = {c.topic: log.counts.get(cid, 0) for cid, c in sorted(log.channels.items())}
+    return {
+        "log": str(log.path), "complete": log.data.complete, "warnings": warnings,
+        "library": log.library, "scenario": run.get("scenario"),
+        "scenario_name": run.get("scenario.name"), "plant": run.get("plant"),
+        "controller": run.get("controller"), "git_revision": run.get("git_revision"),
+        "plant_channel": plant.topic,
+        "duration_s": _num((t[-1] - t[0]) * 1e-9, 9), "samples": int(len(t)),
+        "outcome": result.get("outcome") if result else "unknown",
+        "exit_code": result.get("exit_code") if result else None,
+        "faults": faults,
+        "criteria": (result or {}).get("criteria") or [],
+        "equilibrium_deg": {a: _num(math.degrees(v)) for a, v in eq.items()},
+        "equilibrium_source": eq_source,
+        "band_deg": band,
+        "disturbances": disturbance_metrics(plant, dist, eq, band),
+        "settle": settle(plant, settle_s),
+        "realtime": _realtime(log, run, result),
+        "channels": counts,
+    }
+
+
+# ----------------------------------------------------------------------------- compare
+def compare(a: ChannelData, b: ChannelData) -> dict[str, Any]:
+    """b against a on scenario time: b interpolated at a's samples inside the overlap."""
+    t0, t1 = max(a.t_ns[0], b.t_ns[0]), min(a.t_ns[-1], b.t_ns[-1])
+    if t1 <= t0:
+        return {"overlap_s": None, "signals": {}}
+    i0, i1 = np.searchsorted(a.t_ns, t0, "left"), np.searchsorted(a.t_ns, t1, "right")
+    ta = a.t_ns[i0:i1]
+    with np.errstate(over="ignore"):  # a huge angle (a diverged run) becomes inf, not noise
+        pairs = [(f"{n}_deg", np.degrees(a.outputs[n]), np.degrees(b.outputs[n]))
+                 for n in ANGLES]
+    for n in torque_names(a):
+        if n in b.inputs:
+            pairs.append((f"{n}_nm", a.inputs[n], b.inputs[n]))
+    same_grid = len(ta) == len(b.t_ns) and np.array_equal(ta, b.t_ns)
+    out = {}
+    for name, xa, xb in pairs:
+        yb = xb if same_grid else np.interp(ta, b.t_ns, xb)
+        with np.errstate(invalid="ignore", over="ignore"):
+            diff = xa[i0:i1] - yb
+        ok = np.isfinite(diff)
+        if not ok.any():
+            out[name] = {"rms": None, "max": None, "t_max_s": None}
+            continue
+        j = int(np.argmax(np.where(ok, np.abs(diff), -1.0)))
+        out[name] = {"rms": _num(float(np.sqrt(np.mean(diff[ok] ** 2)))),
+                     "max": _num(float(abs(diff[j]))), "t_max_s": _num(ta[j] * 1e-9, 9)}
+    return {"overlap_s": [_num(t0 * 1e-9, 9), _num(t1 * 1e-9, 9)], "samples": int(len(ta)),
+            "interpolated": not same_grid, "signals": out}
+
+
+# ----------------------------------------------------------------------------- CLI
+def add_parser(subparsers) -> None:
+    """Register ``review`` and ``recover`` on the CLI's subparsers."""
+    p = subparsers.add_parser(
+        "review", help="summarise a run log: disturbances, recovery, settle, sim vs HIL",
+        description=__doc__.split("\n\n")[1] if __doc__ else None)
+    p.add_argument("log", metavar="RUN.mcap")
+    p.add_argument("--against", metavar="OTHER.mcap",
+                   help="a second run to compare with, aligned on scenario time")
+    p.add_argument("--plot", metavar="PNG", help="write θ1, θ2 and the torque against time")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--band-deg", type=float, metavar="DEG",
+                   help="recovery band (default: the scenario's, else 0.1°)")
+    p.add_argument("--settle-s", type=float, default=DEFAULT_SETTLE_S, metavar="S",
+                   help=f"settle values: mean over the last S seconds (default {DEFAULT_SETTLE_S:g})")
+    p.set_defaults(func=run_review)
+    from . import recover
+
+    recover.add_parser(subparsers)
+
+
+def run_review(args: argparse.Namespace) -> int:
+    for flag, v in (("--band-deg", args.band_deg), ("--settle-s", args.settle_s)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(f"{flag}: expected a number > 0, got {v:g}")
+    log, plant = load(args.log)
+    report = summarize(log, plant, args.band_deg, args.settle_s)
+    other = None
+    if args.against:
+        olog, other = load(args.against)
+        theirs = summarize(olog, other, report["band_deg"], args.settle_s)
+        report["against"] = {"log": str(olog.path), "complete": olog.data.complete,
+                             "scenario_name": theirs["scenario_name"],
+                             "plant": theirs["plant"], "realtime": theirs["realtime"],
+                             "outcome": theirs["outcome"], **compare(plant, other)}
+        if not olog.data.complete:
+            report["warnings"].append(f"{args.against}: truncated ({olog.data.error})")
+    from . import review_biped
+
+    biped = review_biped.analyze(plant)
+    if biped is not None:
+        report["biped"] = biped
+    if args.plot:
+        from . import review_plot
+
+        report["plot"] = review_plot.plot(args.plot, report, plant, log, other,
+                                          args.against)
+    for w in report["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    if args.json:
+        sys.stdout.write(json.dumps(report, allow_nan=False) + "\n")
+    else:
+        from .review_table import render
+
+        render(report)
+    return EXIT_PASSED
+
+
+__all__ = ["add_parser", "compare", "load", "summarize"]

@@ -1,0 +1,388 @@
+"""Read a testbench MCAP log fast and tolerantly, for ``testbench review`` and ``recover``.
+
+Why not :func:`testbench.logread.read_log`: it decodes every message with ``json.loads``
+through ``mcap.reader``, ~80 s per hour of 1 kHz leg log (3 channels, 10.8 million
+messages; bench/review_speed.py measures it). Here the file is walked once at the top level
+(a few records per 32 KiB chunk); each chunk is CRC-checked and decompressed; the Message
+Index records that follow it give, per channel, the offset and log time of every message;
+batches of ~4 MB of chunks, once their indexes are checked against the data, go to
+:class:`testbench.review_columns.Columns`, which parses the numbers of a channel with numpy.
+Only the channels (and fields) asked for are parsed; the others are counted.
+
+The walk also reads files without a footer (killed runs): it stops at the first record that
+is incomplete or fails its CRC, and says where. A chunk without a complete set of message
+indexes (the kill tore them, or another writer left them out) is walked record by record.
+
+Bad input (not MCAP, empty, unreadable, an MCAP file with no testbench component channel)
+raises :class:`~testbench.errors.InputError`.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import mmap
+import struct
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.records import Attachment, Channel, Header, Metadata, Schema
+
+from .errors import InputError
+from .logread import LogData
+from .observer import Event
+from .review_columns import MSG_FIXED as _MSG_FIXED
+from .review_columns import Columns as _Columns
+from .review_columns import u16 as _u16
+from .review_columns import u64 as _u64
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX = range(1, 8)
+OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 9, 12, 15
+_U64 = struct.Struct("<Q")
+_MSG = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_BATCH_BYTES = 4 << 20  # decompressed bytes parsed per numpy pass: amortises ~20 calls
+
+# (channel, its JSON schema) -> parse it? True: every field; a set of names: those fields
+Select = Callable[[Channel, dict[str, Any]], "bool | set[str] | frozenset[str]"]
+
+
+@dataclass
+class ReadLog:
+    """What one walk found. ``data`` has the parsed channels (those selected) and events."""
+
+    path: Path
+    data: LogData
+    library: str = ""
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    counts: dict[int, int] = field(default_factory=dict)  # channel id -> messages seen
+    end_offset: int = 0  # file offset after the last record read whole
+    last_ns: int = 0  # largest log time read
+    file_size: int = 0
+    unordered: list[str] = field(default_factory=list)  # topics whose log_time decreased
+
+
+def bad(path: Path, what: str) -> InputError:
+    return InputError(f"{path}: {what}")
+
+
+def component_schema(schema: Schema | None) -> dict[str, Any] | None:
+    """The JSON schema of a testbench component channel, or None if it is not one."""
+    if schema is None or schema.encoding != "jsonschema":
+        return None
+    try:
+        obj = json.loads(schema.data)
+        props = obj["properties"]
+        if {"inputs", "outputs"} <= set(props):
+            return obj
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+        pass
+    return None
+
+
+def chunk_header(body: memoryview) -> tuple[int, int, str, int, int]:
+    """(uncompressed size, uncompressed CRC, compression, data offset, data length) of a
+    Chunk record's body; the data may run past the end of a torn ``body``."""
+    usize = _U64.unpack_from(body, 16)[0]
+    crc, clen = struct.unpack_from("<II", body, 24)
+    compression = bytes(body[32:32 + clen]).decode()
+    dlen = _U64.unpack_from(body, 32 + clen)[0]
+    return usize, crc, compression, 40 + clen, dlen
+
+
+def decompress_chunk(body: memoryview, pos: int) -> bytes:
+    """The records of a whole Chunk record's body, checked against its size and CRC."""
+    usize, crc, compression, at, dlen = chunk_header(body)
+    packed = body[at:at + dlen]
+    if compression == "":
+        data = bytes(packed)
+    elif compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(packed)
+    elif compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(packed, max_output_size=usize)
+    else:
+        raise Torn(f"chunk at byte {pos}: unknown compression {compression!r}")
+    if len(data) != usize or (crc and zlib.crc32(data) != crc):
+        raise Torn(f"chunk at byte {pos} fails its size or CRC check")
+    return data
+
+
+def open_log(path: Path):
+    """``path`` opened for reading, after the checks every command makes (bad input)."""
+    try:
+        f = open(path, "rb")
+    except FileNotFoundError:
+        raise bad(path, "no such file") from None
+    except IsADirectoryError:
+        raise bad(path, "is a directory, not an MCAP log") from None
+    except OSError as e:
+        raise bad(path, f"cannot open: {e.strerror or e}") from None
+    size = f.seek(0, io.SEEK_END)
+    f.seek(0)
+    head = f.read(len(MAGIC))
+    if size == 0:
+        f.close()
+        raise bad(path, "empty file (0 bytes), not an MCAP log")
+    if head != MAGIC:
+        f.close()
+        raise bad(path, f"not an MCAP file (it starts with {head[:8]!r}, not the MCAP "
+                  f"magic {MAGIC!r})")
+    return f
+
+
+def read(path: str | Path, select: Select | None = None) -> ReadLog:
+    """Walk ``path``; parse the component channels ``select`` accepts (default: all)."""
+    path = Path(path)
+    with open_log(path) as f:
+        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            log = _Walker(path, mm, select).run()
+        finally:
+            try:
+                mm.close()
+            except BufferError:  # an exception's frames still view the map: let GC close it
+                pass
+    if not any(component_schema(log.schemas.get(c.schema_id)) for c in log.channels.values()):
+        topics = ", ".join(sorted({c.topic for c in log.channels.values()})) or "none"
+        raise bad(path, f"not a testbench run log: no component channel (/<component> with "
+                  f"a JSON schema of inputs and outputs); written by "
+                  f"{log.library or 'an unnamed writer'!r}, topics: {topics}")
+    return log
+
+
+class _Walker:
+    def __init__(self, path: Path, mm: mmap.mmap, select: Select | None):
+        self.path, self.mm, self.select = path, mm, select
+        self.view = memoryview(mm)  # slices of it are zero-copy record bodies
+        self.log = ReadLog(path, LogData({}, [], {}, {}, complete=False), file_size=len(mm))
+        self.parse: dict[int, _Columns] = {}  # channel id -> accumulator (selected ones)
+        self.events_id: int | None = None
+        self.batch: list[bytes] = []  # decompressed chunks waiting for a numpy pass
+        self.batch_size = 0
+
+    # ------------------------------------------------------------------ top level
+    def run(self) -> ReadLog:
+        mm, log = self.mm, self.log
+        pos, size = len(MAGIC), len(mm)
+        pending: tuple[bytes, dict[int, tuple[np.ndarray, np.ndarray]]] | None = None
+        error = ""
+        torn_index = True  # the readable part may end inside the pending chunk's indexes
+        while True:
+            if pos + 9 > size:
+                error = (f"no footer: the file ends at byte {size}" if pos == size else
+                         f"the file ends inside a record header at byte {pos}")
+                break
+            op = mm[pos]
+            length = _U64.unpack_from(mm, pos + 1)[0]
+            end = pos + 9 + length
+            if end > size:
+                torn_index = op == OP_MESSAGE_INDEX
+                error = (f"record at byte {pos} (opcode {op}) needs {length} bytes, "
+                         f"the file ends after {size - pos - 9}")
+                break
+            body = self.view[pos + 9:end]
+            try:
+                if op != OP_MESSAGE_INDEX and pending is not None:
+                    self._chunk(*pending)
+                    pending = None
+                if op == OP_CHUNK:
+                    pending = (decompress_chunk(body, pos), {})
+                elif op == OP_MESSAGE_INDEX:
+                    if pending is not None:
+                        cid, n = struct.unpack_from("<HI", body)
+                        # a copy: nothing may point into the map once it closes
+                        pairs = np.frombuffer(body, "<u8", n // 8, 6).reshape(-1, 2).copy()
+                        pending[1][cid] = (pairs[:, 0], pairs[:, 1])
+                elif op == OP_FOOTER:
+                    log.end_offset = end
+                    if bytes(mm[end:end + len(MAGIC)]) != MAGIC:
+                        error = f"the footer at byte {pos} is not followed by the MCAP magic"
+                    else:
+                        log.data.complete = True
+                    break
+                else:
+                    self._record(op, body)
+            except Torn as e:
+                error, pending = str(e), None
+                break
+            except Exception as e:  # noqa: BLE001 - a malformed record ends the readable part
+                error = (f"record at byte {pos} (opcode {op}) is malformed: "
+                         f"{type(e).__name__}: {e}")
+                pending = None
+                break
+            pos = end
+            log.end_offset = end
+        if pending is not None:
+            # the file ended among this chunk's indexes, which the kill may have torn: walk it
+            try:
+                self._chunk(pending[0], {} if torn_index else pending[1])
+            except Torn as e:
+                error = f"{error}; {e}"
+        self._flush()
+        log.data.error = error
+        self._finish()
+        return log
+
+    def _record(self, op: int, body: memoryview) -> None:
+        log = self.log
+        stream = ReadDataStream(io.BytesIO(body))
+        if op == OP_HEADER:
+            log.library = Header.read(stream).library
+        elif op == OP_SCHEMA:
+            s = Schema.read(stream)
+            log.schemas[s.id] = s
+        elif op == OP_CHANNEL:
+            self._channel(Channel.read(stream))
+        elif op == OP_MESSAGE:
+            self._slow_messages(bytes(body), 0, len(body), top_level=True)
+        elif op == OP_METADATA:
+            m = Metadata.read(stream)
+            log.data.metadata[m.name] = dict(m.metadata)
+        elif op == OP_ATTACHMENT:
+            a = Attachment.read(stream)
+            log.data.attachments[a.name] = a.data
+
+    def _channel(self, ch: Channel) -> None:
+        log = self.log
+        if ch.id in log.channels:
+            return
+        log.channels[ch.id] = ch
+        log.counts[ch.id] = 0
+        if ch.topic == "/events":
+            self.events_id = ch.id
+            return
+        schema = component_schema(log.schemas.get(ch.schema_id))
+        if schema is None or ch.message_encoding != "json":
+            return
+        want = True if self.select is None else self.select(ch, schema)
+        if want:
+            self.parse[ch.id] = _Columns(ch.topic, None if want is True else frozenset(want))
+
+    # ------------------------------------------------------------------ chunks
+    def _chunk(self, data: bytes, index: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+        """One decompressed chunk: batched for the fast path if it has indexes for known
+        channels (checked in :meth:`_flush`), else walked now."""
+        if not index or not all(cid in self.log.channels for cid in index):
+            self._flush()  # keep file order
+            self._slow_messages(data, 0, len(data))
+            return
+        self.batch.append((data, index))
+        self.batch_size += len(data)
+        if self.batch_size >= _BATCH_BYTES:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Check the indexes of the batched chunks against their data, then parse them."""
+        if not self.batch:
+            return
+        batch, self.batch, self.batch_size = self.batch, [], 0
+        buf = np.frombuffer(b"".join(d for d, _ in batch), np.uint8)
+        offsets: dict[int, list[np.ndarray]] = {}
+        times: dict[int, list[np.ndarray]] = {}
+        base = 0
+        for data, index in batch:
+            for cid, (t, o) in index.items():
+                offsets.setdefault(cid, []).append(o.astype(np.int64) + base)
+                times.setdefault(cid, []).append(t.astype(np.int64))
+            base += len(data)
+        offs = {cid: np.concatenate(v) for cid, v in offsets.items()}
+        if not _indexes_tile(buf, offs):
+            for data, _ in batch:  # an index that does not match its chunk: trust the data
+                self._slow_messages(data, 0, len(data))
+            return
+        log = self.log
+        for cid, o in offs.items():
+            t = np.concatenate(times[cid])
+            log.counts[cid] += len(o)
+            if len(t):
+                log.last_ns = max(log.last_ns, int(t.max()))
+            if cid in self.parse and len(o):
+                self.parse[cid].add_fast(buf, o, t)
+            elif cid == self.events_id:
+                raw = buf.data
+                for at in o.tolist():
+                    self._event(raw, at)
+
+    def _slow_messages(self, data: bytes, start: int, stop: int, top_level: bool = False) -> None:
+        """Message records one by one (a chunk without usable indexes, or top level)."""
+        if top_level:  # ``data`` is one message record's body
+            self._message(data, 0, len(data))
+            return
+        pos = start
+        while pos + 9 <= stop:
+            op = data[pos]
+            length = _U64.unpack_from(data, pos + 1)[0]
+            end = pos + 9 + length
+            if end > stop:
+                raise Torn(f"a record inside a chunk overruns it ({length} bytes)")
+            if op == OP_MESSAGE:
+                self._message(data, pos + 9, end)
+            elif op in (OP_SCHEMA, OP_CHANNEL):
+                self._record(op, memoryview(data)[pos + 9:end])
+            pos = end
+
+    def _message(self, data: bytes, start: int, end: int) -> None:
+        cid, _, t_ns, _ = _MSG.unpack_from(data, start)
+        ch = self.log.channels.get(cid)
+        if ch is None:
+            raise Torn(f"a message on channel {cid}, which no Channel record defines")
+        self.log.counts[cid] += 1
+        self.log.last_ns = max(self.log.last_ns, t_ns)
+        body = data[start + _MSG.size:end]
+        if cid == self.events_id:
+            self._event_body(t_ns, body)
+        elif cid in self.parse:
+            self.parse[cid].add_one(t_ns, body)
+
+    def _event(self, data: bytes, offset: int) -> None:
+        length = _U64.unpack_from(data, offset + 1)[0]
+        t_ns = _MSG.unpack_from(data, offset + 9)[2]
+        self._event_body(t_ns, bytes(data[offset + _MSG_FIXED:offset + 9 + length]))
+
+    def _event_body(self, t_ns: int, body: bytes) -> None:
+        try:
+            obj = json.loads(body)
+            self.log.data.events.append(Event(t_ns, str(obj["kind"]), str(obj.get("source", "")),
+                                              str(obj.get("message", "")),
+                                              dict(obj.get("data") or {})))
+        except (ValueError, KeyError, TypeError, AttributeError):
+            pass  # an event we cannot read is not worth losing the review for
+
+    def _finish(self) -> None:
+        log = self.log
+        for cid, cols in self.parse.items():
+            cd, unordered = cols.result()
+            if cd is not None:
+                log.data.channels[cd.topic.lstrip("/")] = cd
+            if unordered:
+                log.unordered.append(cols.topic)
+        log.data.events.sort(key=lambda e: e.t_ns)
+        log.data.message_count = sum(log.counts.values())
+
+
+class Torn(Exception):
+    """The readable part of the file ends here."""
+
+
+def _indexes_tile(buf: np.ndarray, offs: dict[int, np.ndarray]) -> bool:
+    """Every indexed offset is a message of its channel and the messages tile the batch
+    exactly (chunks hold nothing unindexed): then the indexes can be trusted."""
+    every = np.concatenate(list(offs.values())) if offs else np.zeros(0, np.int64)
+    if every.size == 0 or int(every.max()) + _MSG_FIXED > len(buf) or int(every.min()) < 0:
+        return False
+    for cid, o in offs.items():
+        if len(o) and not ((buf[o] == OP_MESSAGE).all() and (_u16(buf, o + 9) == cid).all()):
+            return False
+    every.sort()
+    ends = every + 9 + _u64(buf, every + 1)
+    return bool(every[0] == 0 and ends[-1] == len(buf) and (ends[:-1] == every[1:]).all())

@@ -1,0 +1,123 @@
+"""The human-readable form of a ``testbench review`` report (rich tables on stdout)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+
+def _f(x: Any, fmt: str = ".3f", unit: str = "") -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, (int, float)) and not isinstance(x, bool):
+        return f"{x:{fmt}}{unit}"
+    return str(x)
+
+
+def _peak(p: dict[str, Any] | None, fmt: str, unit: str) -> str:
+    if not p or p.get("value") is None:
+        return "—"
+    return f"{p['value']:{fmt}}{unit} ({p['t_s']:.2f} s)"
+
+
+def render(report: dict[str, Any], console: Console | None = None) -> None:
+    con = console or Console()
+    if not con.is_terminal:
+        con.width = max(con.width, 132)  # a pipe or file gets the whole table, unwrapped
+    head = Table(title=f"review: {report['log']}", show_header=False, box=None)
+    head.add_column(style="bold")
+    head.add_column()
+    rows = [
+        ("scenario", f"{report['scenario'] or '—'} ({report['scenario_name'] or '—'})"),
+        ("plant", f"{report['plant'] or '—'} (channel {report['plant_channel']})"),
+        ("controller", report["controller"] or "—"),
+        ("duration", f"{report['duration_s']:.3f} s, {report['samples']} samples"
+                     + ("" if report["complete"] else " (truncated log)")),
+        ("outcome", f"{report['outcome']}"
+                    + (f" (exit {report['exit_code']})" if report["exit_code"] is not None
+                       else "")),
+        ("faults", "; ".join(f"{f['kind']} in {f['component']} at t={f['t_s']} s: "
+                             f"{f['message']}" for f in report["faults"]) or "none"),
+        ("equilibrium", f"θ1 {_f(report['equilibrium_deg']['theta1'], '.4f', '°')}, "
+                        f"θ2 {_f(report['equilibrium_deg']['theta2'], '.4f', '°')} "
+                        f"({report['equilibrium_source']})"),
+    ]
+    s = report["settle"]
+    if report.get("biped"):  # a walking robot has no equilibrium to settle to
+        rows = rows[:-1]
+    else:
+        rows.append(("settle", f"θ1 {_f(s['deg']['theta1'], '.2f', '°')}, θ2 "
+                               f"{_f(s['deg']['theta2'], '.2f', '°')} (mean of the last "
+                               f"{s['window_s']:g} s; paper: θ1 89.78°, θ2 −3.15°)"))
+    rt = report.get("realtime")
+    if rt is not None:
+        lat = rt.get("lateness_us") or {}
+        rows.append(("real time", ", ".join(
+            [f"lateness p50 {_f(lat.get('p50'), '.0f')} / p99 {_f(lat.get('p99'), '.0f')} / "
+             f"max {_f(lat.get('max'), '.0f')} µs" if lat else "no lateness statistics",
+             f"overruns {rt.get('overruns', '—')}", f"lost steps {rt.get('lost_steps', '—')}",
+             f"overrun events {rt['overrun_events']}"])))
+    for k, v in rows:
+        head.add_row(k, v)
+    con.print(head)
+
+    if report["disturbances"]:
+        t = Table(title=f"disturbances (recovery to ±{report['band_deg']:g}°)")
+        for col in ("label", "input", "N·m", "on (s)", "peak Δθ1 (at)", "peak Δθ2 (at)",
+                    "recovery", "peak torque (at)"):
+            t.add_column(col, justify="left" if col in ("label", "input") else "right",
+                         no_wrap=True)
+        for d in report["disturbances"]:
+            tq = d["peak_torque_nm"]
+            t.add_row(d["label"], str(d["input"]), _f(d["amplitude"], "g"),
+                      f"{_f(d['start_s'], 'g')}–{_f(d['end_s'], 'g')}",
+                      _peak(d["peak_deviation_deg"]["theta1"], ".3f", "°"),
+                      _peak(d["peak_deviation_deg"]["theta2"], ".3f", "°"),
+                      _f(d["recovery_s"], ".3f", " s") if d["recovered"] else "never",
+                      _peak(tq, ".3f", " N·m"))
+        con.print(t)
+    else:
+        con.print("no disturbances in /events")
+
+    if report["criteria"]:
+        t = Table(title="criteria (as the run judged them)")
+        for col in ("name", "result", "value", "limit"):
+            t.add_column(col)
+        for c in report["criteria"]:
+            t.add_row(c.get("name", "?"), "PASS" if c.get("passed") else "FAIL",
+                      _f(c.get("value"), ".4g"), _f(c.get("limit"), ".4g"))
+        con.print(t)
+
+    ag = report.get("against")
+    if ag:
+        t = Table(title=f"against {ag['log']} (scenario time "
+                        f"{_f((ag['overlap_s'] or [None])[0], 'g')}–"
+                        f"{_f((ag['overlap_s'] or [None, None])[-1], 'g')} s)")
+        for col in ("signal", "RMS difference", "max difference", "at"):
+            t.add_column(col, justify="right")
+        for name, v in ag["signals"].items():
+            unit = "°" if name.endswith("_deg") else " N·m"
+            t.add_row(name, _f(v["rms"], ".4g", unit), _f(v["max"], ".4g", unit),
+                      _f(v["t_max_s"], ".3f", " s"))
+        con.print(t)
+
+    b = report.get("biped")
+    if b:
+        t = Table(title="biped steps (Poincaré sequence ω1⁻)", show_header=False, box=None)
+        t.add_column(style="bold")
+        t.add_column()
+        t.add_row("steps", str(b["steps"]))
+        if b["period_s"]["mean"] is not None:
+            t.add_row("step period", f"mean {b['period_s']['mean']:.4f} s, last "
+                                     f"{b['period_s']['last']:.4f} s")
+        seq = b["omega1_minus"]
+        if seq:
+            shown = ", ".join(f"{w:.4f}" for w in seq[:6]) + (" …" if len(seq) > 6 else "")
+            t.add_row("ω1⁻ (rad/s)", shown)
+        c = b["convergence"]
+        t.add_row("convergence", c["verdict"])
+        con.print(t)
+    if report.get("plot"):
+        con.print(f"plot: {report['plot']}")
