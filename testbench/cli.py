@@ -232,6 +232,10 @@ def build_parser() -> argparse.ArgumentParser:
     from . import biped_plots  # biped: testbench biped-plots
 
     biped_plots.add_parser(sub)
+
+    from . import review  # review and recover
+
+    review.add_parser(sub)
     return p
 
 
