@@ -32,6 +32,7 @@ class ControllerContext:
 Factory = Callable[[ControllerContext, dict], Any]
 _REGISTRY: dict[str, str] = {
     "lqr": "controllers.lqr:make_lqr",
+    "mu": "controllers.mu:make_mu",
     "hzd": "controllers.hzd:make_hzd",
 }
 

@@ -236,6 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import review  # review and recover
 
     review.add_parser(sub)
+    from controllers import mu_synthesis  # testbench synth leg-mu
+
+    mu_synthesis.add_parser(sub)
     return p
 
 

@@ -1,0 +1,210 @@
+"""The μ-synthesis controller on the leg: loads a state-space file written by ``testbench synth``.
+
+File (JSON, ``format = "leg-mu-controller"``, ``version = 1``): the continuous controller
+ẋk = A xk + B y, u = C xk + D y with y = θ − θo (rad, the two encoder angles minus the
+equilibrium) and u = τ − Teq (N·m), plus the equilibrium, the weights and the μ it was
+designed for (see ``controllers/mu_synthesis.py``). Positive feedback: τ = Teq + u.
+
+Discretisation: Tustin (bilinear) at the controller period of the scenario, with no
+prewarping: it maps the stable continuous controller poles inside the unit circle whatever Ts,
+and the loop crossover (a few rad/s) is far below π/Ts (3142 rad/s at 1 kHz).
+
+Saturation and windup: τ is clipped to ±torque_limit (13.3 N·m, W1). The discrete state is
+then updated in observer form, xk⁺ = Ad xk + Bd y + L (u_sat − u), with L chosen so that
+Ad − L Cd is Schur-stable (steady-state Kalman gain of (Ad, Cd)); when the torque is not
+saturated u_sat = u and the controller is exactly the designed one, when it is, the state
+tracks the torque actually applied instead of integrating the unreachable command.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import control
+import numpy as np
+
+from testbench.errors import ComponentError, InputError, Problem
+
+from .registry import ControllerContext
+
+FORMAT = "leg-mu-controller"
+VERSION = 1
+DEFAULT_FILE = Path(__file__).resolve().parent / "designs" / "leg_mu.json"
+REPO = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class MuFile:
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    theta1o: float
+    theta2o: float
+    teq: float
+    meta: dict
+
+
+def _matrix(doc: dict, key: str, shape: tuple[int | None, int | None], src: str,
+            problems: list) -> np.ndarray | None:
+    v = doc.get(key)
+    try:
+        m = np.array(v, dtype=float)
+        if m.size == 0:
+            m = m.reshape(shape[0] or 0, shape[1] or 0)
+    except (TypeError, ValueError):
+        problems.append(Problem(src, f"controller.{key}", "a matrix of numbers", repr(v)[:60]))
+        return None
+    if m.ndim != 2 or any(s is not None and s != m.shape[i] for i, s in enumerate(shape)):
+        want = "×".join("n" if s is None else str(s) for s in shape)
+        problems.append(Problem(src, f"controller.{key}", f"a {want} matrix", f"shape {m.shape}"))
+        return None
+    if not np.all(np.isfinite(m)):
+        problems.append(Problem(src, f"controller.{key}", "finite numbers", "NaN or inf"))
+        return None
+    return m
+
+
+def load(path: str | Path) -> MuFile:
+    """Read and check a controller file; InputError naming the file and field otherwise."""
+    src = str(path)
+    try:
+        doc = json.loads(Path(path).read_text())
+    except OSError as e:
+        raise InputError(Problem(src, "file", "a readable controller file", e.strerror or str(e)))
+    except json.JSONDecodeError as e:
+        raise InputError(Problem(src, "file", "JSON", f"line {e.lineno}: {e.msg}"))
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise InputError(Problem(src, "format", repr(FORMAT), repr(doc.get("format") if
+                                                                     isinstance(doc, dict) else doc)))
+    if doc.get("version") != VERSION:
+        raise InputError(Problem(src, "version", str(VERSION), repr(doc.get("version"))))
+    problems: list = []
+    ss = doc.get("controller", {})
+    A = _matrix(ss, "A", (None, None), src, problems)
+    n = A.shape[0] if A is not None else None
+    if A is not None and A.shape[0] != A.shape[1]:
+        problems.append(Problem(src, "controller.A", "a square matrix", f"shape {A.shape}"))
+    B = _matrix(ss, "B", (n, 2), src, problems)
+    C = _matrix(ss, "C", (1, n), src, problems)
+    D = _matrix(ss, "D", (1, 2), src, problems)
+    eq = doc.get("equilibrium", {})
+    vals = {}
+    for k in ("theta1o", "theta2o", "teq"):
+        v = eq.get(k)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            problems.append(Problem(src, f"equilibrium.{k}", "a finite number", repr(v)))
+        else:
+            vals[k] = float(v)
+    if problems:
+        raise InputError(problems)
+    return MuFile(A, B, C, D, vals["theta1o"], vals["theta2o"], vals["teq"],
+                  {k: v for k, v in doc.items() if k not in ("controller",)})
+
+
+def tustin(A, B, C, D, Ts: float):
+    sysd = control.c2d(control.ss(A, B, C, D), Ts, method="tustin")
+    return (np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C), np.asarray(sysd.D))
+
+
+def antiwindup_gain(Ad: np.ndarray, Cd: np.ndarray) -> np.ndarray:
+    """Steady-state Kalman gain of (Ad, Cd); zeros if the Riccati solver fails (then the
+    controller runs with plain clipping, which is safe only because the designed K is stable)."""
+    n = Ad.shape[0]
+    try:
+        L, _, _ = control.dlqe(Ad, np.eye(n), Cd, np.eye(n), np.eye(Cd.shape[0]))
+    except Exception:  # noqa: BLE001  (slycot: ill-conditioned Riccati equation)
+        return np.zeros((n, Cd.shape[0]))
+    return np.asarray(L)  # current-estimator gain; use Ad·L for the one-step form
+
+
+class MuController:
+    """Component: inputs theta1, theta2 (measured, rad); output tau (N·m, saturated)."""
+
+    inputs = ("theta1", "theta2")
+    outputs = ("tau",)
+
+    def __init__(self, name: str, f: MuFile, Ts: float, torque_limit: float = 13.3):
+        self.name = name
+        self.file = f
+        self.limit = float(torque_limit)
+        self.Ad, self.Bd, self.Cd, self.Dd = tustin(f.A, f.B, f.C, f.D, Ts)
+        self.L = self.Ad @ antiwindup_gain(self.Ad, self.Cd)[:, :1] if f.A.size else np.zeros((0, 1))
+        self._c = self.Cd[0].copy()
+        self._d = self.Dd[0].copy()
+        self._l = self.L[:, 0].copy()
+        self._theta_o = np.array([f.theta1o, f.theta2o])
+        self._x = np.zeros(f.A.shape[0])
+        self._y = np.zeros(2)
+        self._out = np.zeros(1)
+
+    def start(self, t0_ns: int) -> np.ndarray:
+        self._x[:] = 0.0
+        self._out[0] = self.file.teq
+        return self._out.copy()
+
+    def step(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+        y = np.subtract(u, self._theta_o, out=self._y)
+        v = float(self._c @ self._x + self._d @ y)
+        tau = self.file.teq + v
+        if not math.isfinite(tau):
+            raise ComponentError(self.name, f"non-finite torque command at t = {t_ns * 1e-9:.6f} s")
+        sat = min(max(tau, -self.limit), self.limit)
+        x = self.Ad @ self._x + self.Bd @ y
+        if sat != tau:
+            x += self._l * (sat - tau)
+        self._x = x
+        self._out[0] = sat
+        return self._out
+
+    def safe_stop(self) -> None:
+        self._out[0] = 0.0
+
+    def close(self) -> None:
+        pass
+
+
+def make_mu(ctx: ControllerContext, params: dict) -> MuController:
+    problems = []
+    known = {"file", "torque_limit"}
+    for k in params:
+        if k not in known:
+            problems.append(ctx.bad(k, f"one of {sorted(known)}", k))
+    limit = params.get("torque_limit", 13.3)
+    if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not limit > 0:
+        problems.append(ctx.bad("torque_limit", "a number > 0", limit))
+    fname = params.get("file", str(DEFAULT_FILE.relative_to(REPO)))
+    if not isinstance(fname, str):
+        problems.append(ctx.bad("file", "a path string", fname))
+    if problems:
+        raise InputError(problems)
+    path = Path(fname)
+    if not path.is_absolute() and not path.exists():
+        path = REPO / path
+    f = load(path)
+    if abs(f.theta1o - ctx.theta1o) > 1e-6:
+        raise InputError(Problem(str(path), "equilibrium.theta1o",
+                                 f"the scenario's theta1o = {ctx.theta1o:.6f} rad",
+                                 f"{f.theta1o:.6f} rad (redesign with synth --theta1-deg)"))
+    return MuController(ctx.name, f, ctx.dt_s, float(limit))
+
+
+def write(path: str | Path, K: control.StateSpace, equilibrium: dict, meta: dict) -> Path:
+    """Write a controller file (the inverse of :func:`load`)."""
+    doc = {
+        "format": FORMAT, "version": VERSION,
+        "description": "Leg μ controller (testbench synth leg-mu). Continuous time: "
+                       "xk' = A xk + B y, u = C xk + D y, y = [theta1, theta2] - [theta1o, "
+                       "theta2o] (rad), tau = teq + u (N.m), positive feedback.",
+        "units": {"y": "rad", "u": "N.m", "time": "s"},
+        "equilibrium": equilibrium,
+        "controller": {k: np.asarray(getattr(K, k), float).tolist() for k in "ABCD"},
+        **meta,
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    return path

@@ -1,0 +1,141 @@
+"""μ-synthesis pieces: interconnection, μ bounds on matrices with known μ, the DC proof that the
+printed W3 admits no controller with μ < 1, the controller file checks, and the committed design.
+
+Regenerating the design takes ~2 min (D-K iteration), so the regenerate check lives in
+``bench/mu_synth.py`` and is not part of this suite.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import control
+import numpy as np
+import pytest
+
+from controllers import mu, mu_synthesis as ms
+from testbench.errors import InputError
+
+LEG = ms.leg_plant()
+
+
+def test_interconnection_dimensions_and_orders():
+    P = ms.generalized_plant(LEG)
+    # 1 actuator + 4 parametric + 2 disturbances + 2 noises + u; 1 + 4 + 5 penalties + 2 y
+    assert (P.ninputs, P.noutputs) == (10, 12)
+    # plant 4, Wp1, W1, W2, W5 one each, W3 and W6 two each
+    assert P.nstates == 12
+    # the last input (u) does not reach y directly (D22 = 0, needed by hinfsyn)
+    assert np.allclose(P.D[-2:, -1], 0)
+
+
+def test_interconnection_at_dc_matches_the_weights():
+    """Oracle: each weight's DC gain, read off the printed fractions (§5)."""
+    P = ms.generalized_plant(LEG)
+    G0 = ms.freqresp(P, np.array([1e-9]))[0].real
+    u = P.ninputs - 1
+    assert G0[0, u] == pytest.approx(74 / 1472, rel=1e-6)   # Wp1(0) on u
+    assert G0[7, u] == pytest.approx(14.6 / 194, rel=1e-6)  # W1(0): 1/13.3 N·m
+    assert abs(G0[8, u]) < 1e-6                             # W2(0) = 0: a differentiator
+    assert G0[10, 7] == pytest.approx(0.000125)             # W7 on n1 -> y1
+
+
+def test_mu_bounds_on_matrices_with_known_mu():
+    rng = np.random.default_rng(1)
+    # one full block: μ = σ̄
+    M = rng.standard_normal((3, 3)) + 1j * rng.standard_normal((3, 3))
+    blk = ((3, 3),)
+    up, _ = ms.mu_upper(M[None], blk)
+    lo = ms.mu_lower(M[None], blk)
+    s = np.linalg.norm(M, 2)
+    assert up[0] == pytest.approx(s, rel=1e-9) and lo[0] == pytest.approx(s, rel=1e-6)
+    # scalar blocks on a diagonal matrix: μ = max |m_ii|
+    D = np.diag([0.3, 2.0, 1.0 + 1j]).astype(complex)
+    blk = ((1, 1),) * 3
+    up, _ = ms.mu_upper(D[None], blk)
+    lo = ms.mu_lower(D[None], blk)
+    assert up[0] == pytest.approx(2.0, rel=1e-3) and lo[0] == pytest.approx(2.0, rel=1e-6)
+    # rank one M = a bᴴ with scalar blocks: μ = Σ|a_i b_i| (Packard–Doyle), both bounds tight
+    a = rng.standard_normal(4) + 1j * rng.standard_normal(4)
+    b = rng.standard_normal(4) + 1j * rng.standard_normal(4)
+    R1 = np.outer(a, b.conj())
+    blk = ((1, 1),) * 4
+    up, _ = ms.mu_upper(R1[None], blk)
+    lo = ms.mu_lower(R1[None], blk)
+    exact = float(np.sum(np.abs(a * b)))
+    assert lo[0] <= exact * (1 + 1e-9) and lo[0] == pytest.approx(exact, rel=1e-3)
+    assert up[0] >= exact * (1 - 1e-9) and up[0] == pytest.approx(exact, rel=2e-2)
+
+
+def test_printed_W3_admits_no_controller_with_mu_below_one():
+    """μ ≥ the performance block's norm ≥ ‖W6 x‖ for the steady state forced by d1 = W3(0)."""
+    assert ms.dc_performance_bound(LEG, ms.PRINTED) == pytest.approx(2.641, abs=1e-3)
+    assert ms.dc_performance_bound(LEG, ms.DESIGN_WEIGHTS) == pytest.approx(0.2641, abs=1e-4)
+
+
+def test_dscale_fit_is_stable_and_minimum_phase():
+    w = np.logspace(-2, 2, 50)
+    target = np.abs(2 * (1j * w + 0.5) / (1j * w + 5))
+    t = ms.fit_dscale(w, target, 1)
+    assert np.all(np.real(control.poles(t)) < 0) and np.all(np.real(control.zeros(t)) < 0)
+    mag = np.abs(ms.freqresp(control.ss(t), w)[:, 0, 0])
+    assert np.max(np.abs(np.log(mag / target))) < 1e-3
+
+
+def test_fl_integral_lhs_of_a_known_sensitivity():
+    """S = s/(s+a): ∫ log|S| 2z/(z²+ω²) dω = π log(z/(z+a)) (Poisson integral, S(z) = z/(z+a))."""
+    z, a = 2.0, 3.0
+    w = np.logspace(-6, 6, 20001)
+    S = 1j * w / (1j * w + a)
+    assert ms.fl_integral_lhs(w, S, z) == pytest.approx(math.pi * math.log(z / (z + a)), abs=2e-3)
+    with pytest.raises(ValueError, match="omega"):
+        ms.fl_integral_lhs(np.array([1.0]), np.array([1.0]), z)
+
+
+def _file(tmp_path, **change):
+    doc = json.loads(mu.DEFAULT_FILE.read_text())
+    for k, v in change.items():
+        section, key = k.split("__")
+        doc[section][key] = v
+    p = tmp_path / "k.json"
+    p.write_text(json.dumps(doc))
+    return p
+
+
+def test_controller_file_bad_input_names_file_and_field(tmp_path):
+    p = _file(tmp_path, controller__B=[[1.0, 2.0, 3.0]])
+    with pytest.raises(InputError, match=r"k\.json: controller\.B: expected a \d+×2 matrix"):
+        mu.load(p)
+    doc = json.loads(p.read_text())
+    doc["controller"]["B"] = json.loads(mu.DEFAULT_FILE.read_text())["controller"]["B"]
+    doc["controller"]["D"] = [[float("nan"), 0.0]]
+    p.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"controller\.D: expected finite numbers"):
+        mu.load(p)
+    p.write_text("{")
+    with pytest.raises(InputError, match=r"k\.json: file: expected JSON"):
+        mu.load(p)
+
+
+def test_committed_design_loads_and_is_stable_in_closed_loop():
+    f = mu.load(mu.DEFAULT_FILE)
+    K = control.ss(f.A, f.B, f.C, f.D)
+    P = ms.generalized_plant(LEG, ms.DESIGN_WEIGHTS)
+    cl = ms.closed_loop(P, K)
+    assert np.all(np.linalg.eigvals(cl.A).real < 0)
+    assert f.theta2o == pytest.approx(LEG.theta2o) and f.teq == pytest.approx(LEG.teq)
+    # the μ stored in the file is what this grid gives for it (same grid, same code)
+    lo, hi, n = f.meta["omega_grid"]
+    an = ms.analyze_mu(P, K, np.logspace(math.log10(lo), math.log10(hi), n), lower=False)
+    assert an.peak == pytest.approx(f.meta["mu_upper_peak"], rel=1e-3)
+
+
+def test_mu_controller_on_the_fmu_link2_disturbances(tmp_path):
+    """The committed μ design on the Leg FMU (quantised encoders, 13.3 N·m): passes the link-2
+    pulses. (leg_mu_settle and leg_mu_disturbance do not pass yet with this design: μ = 1.9.)"""
+    from testbench.cli import main
+
+    code = main(["run", "scenarios/leg_mu_disturbance_link2.toml", "--quiet",
+                 "--out", str(tmp_path / "r.mcap")])
+    assert code == 0
