@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
+from tests.identity import zero as _zero
+
 from plant_models.biped import biped_numeric as gen
 from plant_models.biped import derive as D
 from plant_models.biped import paper
@@ -20,12 +22,7 @@ PV = D.pvec()
 
 
 def zero(expr, trials: int = 5) -> bool:
-    expr = sp.sympify(expr)
-    syms = sorted(expr.free_symbols, key=str)
-    if not syms:
-        return abs(complex(expr)) < 1e-9
-    f = sp.lambdify(syms, expr, "math")
-    return all(abs(f(*_RNG.uniform(0.3, 2.0, len(syms)))) < 1e-9 for _ in range(trials))
+    return _zero(expr, trials, _RNG)
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
+from tests.identity import zero as _zero
+
 from plant_models.leg import derive as D
 from plant_models.leg import paper
 
@@ -21,17 +23,7 @@ _RNG = np.random.default_rng(7)
 
 
 def zero(expr, trials: int = 5) -> bool:
-    """expr vanishes identically: evaluated at random points of all its symbols (|·| < 1e-9).
-
-    Numeric identity testing instead of sympy.simplify keeps the suite fast; five random
-    points make an accidental zero of a non-zero trigonometric expression practically impossible.
-    """
-    expr = sp.sympify(expr)
-    syms = sorted(expr.free_symbols, key=str)
-    if not syms:
-        return abs(complex(expr)) < 1e-9
-    f = sp.lambdify(syms, expr, "math")
-    return all(abs(f(*_RNG.uniform(0.3, 2.0, len(syms)))) < 1e-9 for _ in range(trials))
+    return _zero(expr, trials, _RNG)
 
 
 @pytest.fixture(scope="module")
