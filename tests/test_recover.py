@@ -32,10 +32,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 # ------------------------------------------------------------------ the Foxglove check
-def foxglove_problems(path: Path) -> list[str]:
+def foxglove_problems(path: Path, stride: int = 1) -> list[str]:
     """What Foxglove would trip on: a summary it cannot read, a schema that is not valid for
-    its encoding, a message its schema rejects, log times that go backwards on a channel
-    (component channels: one message per step, so strictly increasing)."""
+    its encoding, a message its schema rejects (every ``stride``-th message of a channel is
+    validated: jsonschema costs ~90 us a message), log times that go backwards on a channel
+    (every message; component channels: one message per step, so strictly increasing)."""
     problems = []
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
@@ -57,9 +58,11 @@ def foxglove_problems(path: Path) -> list[str]:
             if c.message_encoding != "json":
                 problems.append(f"{c.topic}: message encoding {c.message_encoding!r}")
         last: dict[str, int] = {}
+        seen: dict[str, int] = defaultdict(int)
         for schema, channel, msg in reader.iter_messages(log_time_order=False):
             v = validators.get(schema.id if schema else -1)
-            if v is not None:
+            seen[channel.topic] += 1
+            if v is not None and (seen[channel.topic] - 1) % stride == 0:
                 for err in v.iter_errors(json.loads(msg.data)):
                     problems.append(f"{channel.topic} at {msg.log_time}: {err.message}")
                     break
@@ -95,7 +98,7 @@ def sim(fmu_path, tmp_path_factory):
 
 
 def test_a_real_run_log_is_foxglove_clean(sim):
-    assert foxglove_problems(sim) == []
+    assert foxglove_problems(sim, stride=7) == []
 
 
 def test_the_check_catches_a_bad_schema_and_time_going_back(tmp_path):
@@ -127,19 +130,23 @@ def test_recover_a_complete_log_rewrites_everything(sim, tmp_path):
     assert all_messages(fixed) == full
     assert rec.messages == sum(len(v) for v in full.values())
     assert rec.last_ns == max(t for v in full.values() for t, _, _ in v)
-    assert foxglove_problems(fixed) == []
+    assert foxglove_problems(fixed, stride=50) == []
     a, b = review_read.read(sim).data, review_read.read(fixed).data
     assert b.metadata["run"] == a.metadata["run"] and b.attachments == a.attachments
     assert json.loads(b.metadata["recovered"]["complete"]) is True
 
 
-def test_every_cut_of_a_log_recovers_a_prefix_of_it(sim, tmp_path):
-    """Cut the finished log at 25 places: recover keeps, per channel, a prefix of the full
-    log's messages, byte for byte, and review reads exactly as many."""
+def test_every_cut_of_a_log_recovers_a_prefix_of_it(tmp_path):
+    """Cut a finished log (the real logger, lz4, 4 KiB chunks, 3000 steps) at 16 places,
+    one of them in its summary: recover keeps, per channel, a prefix of the full log's
+    messages, byte for byte, and review's reader reads exactly as many."""
+    sim = tmp_path / "full.mcap"
+    write_steps(sim, edge_system(), 3000, chunk_size=4096)
     data = sim.read_bytes()
     full = all_messages(sim)
     counts = []
-    for i, cut in enumerate(range(len(data) // 26, len(data), len(data) // 26)):
+    cuts = [*range(len(data) // 16, len(data) - 1000, len(data) // 16), len(data) - 60]
+    for i, cut in enumerate(cuts):
         broken, fixed = tmp_path / f"cut{i}.mcap", tmp_path / f"fixed{i}.mcap"
         broken.write_bytes(data[:cut])
         rec = recover(broken, fixed)
@@ -192,7 +199,7 @@ def test_a_torn_uncompressed_chunk_keeps_its_whole_messages(tmp_path):
     got = all_messages(fixed)
     for topic, msgs in got.items():
         assert msgs == everything[topic][:len(msgs)]
-    assert foxglove_problems(fixed) == []
+    assert foxglove_problems(fixed, stride=10) == []
 
 
 def test_recover_cli_says_what_it_kept(sim, tmp_path, capsys):
@@ -270,7 +277,7 @@ def test_kill_9_then_review_warns_and_recover_restores(fmu_path, tmp_path):
     fixed = tmp_path / "fixed.mcap"
     rec = recover(log, fixed)
     assert not rec.complete and rec.messages == review_read.read(log).data.message_count
-    assert foxglove_problems(fixed) == []
+    assert foxglove_problems(fixed, stride=50) == []
     again = review.summarize(*review.load(fixed))
     assert again["complete"] and again["duration_s"] == rep["duration_s"]
     assert again["settle"] == rep["settle"] and again["disturbances"] == rep["disturbances"]

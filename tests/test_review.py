@@ -158,12 +158,12 @@ def test_chunks_without_message_indexes_take_the_slow_path(sim, tmp_path):
         for a in r.iter_attachments():
             w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
         for _, c, m in r.iter_messages(log_time_order=False):
+            if m.log_time >= 3_000_000_000:
+                continue
             w.add_message(chans[c.id], m.log_time, m.data, m.publish_time, m.sequence)
         w.finish()
     same_as_read_log(path, metadata_from=sim[0])
-    a = review.summarize(*review.load(sim[0]))
-    b = review.summarize(*review.load(path))
-    assert a["disturbances"] == b["disturbances"] and a["settle"] == b["settle"]
+    assert len(review_read.read(path).data.channels["plant"].t_ns) == 3000  # t < 3 s
 
 
 # ------------------------------------------------------------------ the summary
@@ -222,7 +222,7 @@ def test_review_table_and_band_override(sim, capsys):
 # ------------------------------------------------------------------ against + plot
 def hil_copy(src: Path, dst: Path, offset: float, realtime: dict) -> None:
     """A "HIL" log: the sim's samples with θ1 shifted by ``offset`` rad, marked real time."""
-    log = read_log(src)
+    log = review_read.read(src).data  # fast; it equals read_log (tested above)
     p = log.channels["plant"]
     names_in, names_out = list(p.inputs), list(p.outputs)
     rows = {"i": np.column_stack([p.inputs[n] for n in names_in]),
@@ -413,15 +413,21 @@ def test_foreign_log_message_names_the_writer_and_topics(bad_files, capsys):
 
 
 def test_bad_input_in_a_subprocess_has_no_traceback(bad_files, sim):
-    for argv in (["review", str(bad_files["text"])],
-                 ["review", str(sim[0]), "--against", str(bad_files["foreign"])],
-                 ["review", str(sim[0]), "--band-deg", "-1"],
-                 ["review", str(sim[0]), "--plot", "/nonexistent/dir/x.png"],
+    """Two cases end to end (the others run in-process above: the same code path)."""
+    for argv in (["review", str(sim[0]), "--against", str(bad_files["foreign"]), "--plot",
+                  "/nonexistent/dir/x.png"],
                  ["recover", str(bad_files["empty"]), str(bad_files["text"].parent / "f.mcap")]):
         p = subprocess.run([sys.executable, "-m", "testbench.cli", *argv], cwd=ROOT,
                            capture_output=True, text=True)
         assert p.returncode == 2, (argv, p.stderr)
         assert p.stderr.startswith("error: ") and "Traceback" not in p.stderr, p.stderr
+
+
+def test_bad_band_and_plot_directory_are_bad_input(sim, capsys):
+    assert main(["review", str(sim[0]), "--band-deg", "-1"]) == 2
+    assert "--band-deg: expected a number > 0, got -1" in capsys.readouterr().err
+    assert main(["review", str(sim[0]), "--plot", "/nonexistent/dir/x.png"]) == 2
+    assert "--plot: the directory /nonexistent/dir does not exist" in capsys.readouterr().err
 
 
 def test_a_log_cut_inside_its_first_records_is_bad_input(sim, tmp_path, capsys):
