@@ -229,9 +229,10 @@ def build_parser() -> argparse.ArgumentParser:
     from . import poincare  # biped: testbench poincare
 
     poincare.add_parser(sub)
-    from . import biped_plots  # biped: testbench biped-plots
+    from . import biped_plots, optimize_gait  # biped: testbench biped-plots, optimize-gait
 
     biped_plots.add_parser(sub)
+    optimize_gait.add_parser(sub)
 
     from . import review  # review and recover
 

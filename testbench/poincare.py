@@ -81,14 +81,19 @@ class Step:
     extra: dict = field(default_factory=dict)
 
 
-def one_step(s: Setup, omega: float) -> Step:
-    """Run the closed loop on the master from Δ(σ(ω)) until the next impact."""
+def one_step(s: Setup, omega: float, x_minus: np.ndarray | None = None) -> Step:
+    """Run the closed loop on the master from Δ(σ(ω)) until the next impact (from Δ(x_minus)
+    if given: testbench/optimize_gait.py starts on the polynomial outputs' manifold). ``extra``
+    holds y_half (max |y| at the first sample with θ1 ≥ θ1d/2), force_ratio and swing_foot_vz
+    of the impact that ends the step; on no_impact, energy_J is ∫u² over time_limit."""
     phys = {k: float(v) for k, v in s.plant_params.items() if k in derive.PARAMS}
-    xp = derive.impact(derive.sigma(omega, s.theta1d, s.theta3d), phys)["x_plus"]
+    xm = derive.sigma(omega, s.theta1d, s.theta3d) if x_minus is None else x_minus
+    xp = derive.impact(xm, phys)["x_plus"]
     params = {**s.plant_params, "theta1d": s.theta1d,
               **{f"{n}_0": float(v) for n, v in zip(STATES, xp)}}
     plant = FmuComponent("plant", s.fmu, params, inputs=("u1", "u2"),
-                         outputs=(*STATES, "impacts", "omega1_minus", "t_impact"))
+                         outputs=(*STATES, "impacts", "omega1_minus", "t_impact",
+                                               "force_ratio", "swing_foot_vz"))
     ctx = ControllerContext("controller", s.dt_ns * s.divider * 1e-9, 0.0,
                             {**s.plant_params, "theta1d": s.theta1d}, s.source)
     controller = resolve(s.controller_type, s.source)(ctx, dict(s.controller_params))
@@ -106,6 +111,8 @@ def one_step(s: Setup, omega: float) -> Step:
     n_max = int(math.ceil(s.time_limit / dt))
     theta1_start = float(xp[0])
     peak, energy = 0.0, 0.0
+    i_fr, i_vz = sl["plant.force_ratio"], sl["plant.swing_foot_vz"]
+    y_half = math.nan
     try:
         alg.start(bus, 0)
         for k in range(n_max):
@@ -120,12 +127,16 @@ def one_step(s: Setup, omega: float) -> Step:
                 settled = y_imp <= s.y_tol
                 lam = float(bus[i_wm])
                 return Step(omega, lam if settled else None, "ok" if settled else "not_settled",
-                            t_imp, peak, energy, y_imp)
+                            t_imp, peak, energy, y_imp,
+                            {"y_half": y_half, "force_ratio": float(bus[i_fr]),
+                             "swing_foot_vz": float(bus[i_vz]), "lam_raw": lam})
             energy += (u1 * u1 + u2 * u2) * dt
             th = bus[i_th]
+            if y_half != y_half and th[0] >= 0.5 * s.theta1d:
+                y_half = max(abs(bus[i_y[0]]), abs(bus[i_y[1]]))
             if np.any(np.abs(th) >= math.pi) or th[0] < theta1_start - 1e-3:
-                return Step(omega, None, "fell", extra={"t": (k + 1) * dt})
-        return Step(omega, None, "no_impact")
+                return Step(omega, None, "fell", energy_J=energy, extra={"t": (k + 1) * dt})
+        return Step(omega, None, "no_impact", energy_J=energy)
     finally:
         for c in system.components:
             c.safe_stop()

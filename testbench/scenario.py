@@ -31,9 +31,10 @@ from .fields import Checker, Table, show
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 # "poincare" is read by testbench/poincare.py (biped Poincaré sweep), ignored by runs;
-# "walk" by testbench/assemble_biped.py (biped walking run)
+# "walk" by testbench/assemble_biped.py (biped walking run), "optimize" by
+# testbench/optimize_gait.py (biped output optimisation, paper §VI)
 SECTIONS = ("run", "plant", "initial", "controller", "sensors", "disturbance", "criteria",
-            "poincare", "walk")
+            "poincare", "walk", "optimize")
 LIST_SECTIONS = ("disturbance", "criteria")
 RUN_KEYS = ("name", "description", "plant", "step", "stop_time", "algorithm", "theta1o_deg")
 INITIAL_KEYS = ("theta1_deg", "theta2_deg", "omega1", "omega2")

@@ -208,7 +208,7 @@ def test_toml_syntax_error_reports_line_and_column(tmp_path):
 def test_unknown_section(tmp_path):
     bad(tmp_path, BASE + "[plnat]\nM1 = 1.0\n",
         "plnat: expected one of the sections [run], [plant], [initial], [controller], "
-        "[sensors], [disturbance], [criteria], [poincare], [walk], got 'plnat'")
+        "[sensors], [disturbance], [criteria], [poincare], [walk], [optimize], got 'plnat'")
 
 
 def test_unknown_key_lists_allowed_keys(tmp_path):
@@ -427,7 +427,7 @@ def test_every_problem_is_reported_together(tmp_path):
     got = [str(p) for p in info.value.problems]
     assert got == [
         f"{path}: bogus: expected one of the sections [run], [plant], [initial], [controller], "
-        "[sensors], [disturbance], [criteria], [poincare], [walk], got 'bogus'",
+        "[sensors], [disturbance], [criteria], [poincare], [walk], [optimize], got 'bogus'",
         "--set: run.nope: expected one of the keys name, description, plant, step, stop_time, "
         "algorithm, theta1o_deg, got 'nope'",
         f"{path}: run.step: expected a number > 0, got -1",
@@ -466,7 +466,8 @@ def test_set_overrides_apply_before_validation(tmp_path):
     ("run.stpe=1", "--set: run.stpe: expected one of the keys name, description, plant, step, "
                    "stop_time, algorithm, theta1o_deg, got 'stpe'"),
     ("runn.step=1", "--set: runn.step: expected a key in one of the sections run, plant, "
-                    "initial, controller, sensors, disturbance, criteria, poincare, walk, got 'runn.step'"),
+                    "initial, controller, sensors, disturbance, criteria, poincare, walk, "
+                    "optimize, got 'runn.step'"),
     ("run.step", "--set: run.step: expected KEY=VALUE with KEY like run.stop_time or "
                  "disturbance[0].amplitude, got 'run.step'"),
     ("stop_time=1", "--set: stop_time: expected KEY=VALUE with KEY like run.stop_time or "
