@@ -8,8 +8,8 @@ Prints µs/step and steps/s of:
   master, plant only    testbench run loop + algorithm + FmuComponent, inputs from the scenario table
   master, leg system    encoder + LQR controller + plant, no log
   master + MCAP         the same with the MCAP logger
-and the ratios: the master's own overhead per step (all but doStep and the controller's
-arithmetic) against the bare loop's (all but doStep). Then the realtime factor of
+and the ratios: the master's own overhead per step (all but doStep and the controller's and
+encoder model's arithmetic) against the bare loop's (all but doStep). Then the realtime factor of
 `testbench run scenarios/leg_disturbance.toml --json` (50 s at 1 kHz, full logging).
 """
 
@@ -88,13 +88,15 @@ def master_leg(n: int, log: bool) -> tuple[float, float]:
     sc = load_scenario(ROOT / "scenarios" / "leg_disturbance.toml",
                        [f"run.stop_time={n * DT}"])
     asm = assemble(sc)
-    ctrl = asm.system.component("controller")
     u = np.array([1.5708, -0.05])
-    ctrl.start(0)
-    t0 = time.perf_counter()
-    for k in range(n):
-        ctrl.step(k * DT_NS, DT_NS, u)
-    ctrl_cost = (time.perf_counter() - t0) / n
+    ctrl_cost = 0.0
+    for name in ("controller", "encoder"):  # the components' own arithmetic, measured alone
+        comp = asm.system.component(name)
+        comp.start(0)
+        t0 = time.perf_counter()
+        for k in range(n):
+            comp.step(k * DT_NS, DT_NS, u)
+        ctrl_cost += (time.perf_counter() - t0) / n
     observers = []
     tmp = None
     if log:
@@ -118,14 +120,15 @@ def main() -> None:
     rows["master, plant only"] = master_plant_only(path, n)
     rows["master, leg system"], ctrl = master_leg(n, log=False)
     rows["master + MCAP"], _ = master_leg(n, log=True)
-    rows["controller arithmetic"] = ctrl
+    rows["controller+encoder arithmetic"] = ctrl
     for name, sec in rows.items():
         print(f"{name:24s} {sec * 1e6:8.2f} µs/step  {1 / sec:10.0f} steps/s")
     do = rows["doStep only"]
     bare_over = rows["bare fmpy loop"] - do
     master_over = rows["master, leg system"] - do - ctrl
     print(f"bare loop overhead (set+get)          {bare_over * 1e6:6.2f} µs/step")
-    print(f"master overhead (all but doStep+ctrl) {master_over * 1e6:6.2f} µs/step  "
+    print(f"master overhead (all but doStep and component arithmetic) "
+          f"{master_over * 1e6:6.2f} µs/step  "
           f"ratio master/bare = {master_over / bare_over:.2f}")
     print(f"master plant-only overhead            {(rows['master, plant only'] - do) * 1e6:6.2f}"
           f" µs/step  ratio = {(rows['master, plant only'] - do) / bare_over:.2f}")

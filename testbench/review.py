@@ -41,6 +41,7 @@ DEFAULT_BAND_DEG = 0.1
 DEFAULT_SETTLE_S = 2.0
 ANGLES = ("theta1", "theta2")
 TORQUES = ("tau_knee", "tau", "u1", "u2")  # plant inputs taken as the applied torque
+CLOCK = ("lateness_us", "compute_us", "overruns")  # testbench.realtime.ClockStats, per step
 
 
 # ----------------------------------------------------------------------------- loading
@@ -55,6 +56,8 @@ def is_plant(channel, schema: dict[str, Any] | None) -> set[str] | bool:
         inputs = schema["properties"]["inputs"]["properties"]
     except (KeyError, TypeError):
         return False
+    if all(c in outputs for c in CLOCK):  # the real-time clock of a HIL run
+        return set(CLOCK)
     if not (all(a in outputs for a in ANGLES) and any(t in inputs for t in TORQUES)):
         return False
     wanted = {*ANGLES, *TORQUES}
@@ -66,7 +69,8 @@ def is_plant(channel, schema: dict[str, Any] | None) -> set[str] | bool:
 def load(path: str | Path) -> tuple[ReadLog, ChannelData]:
     """Read the plant channel and the events of ``path`` (bad input: InputError)."""
     log = read(path, is_plant)
-    plants = log.data.channels
+    plants = {n: c for n, c in log.data.channels.items()
+              if all(a in c.outputs for a in ANGLES)}
     if not plants:
         topics = ", ".join(sorted(c.topic for c in log.channels.values()))
         raise InputError(f"{path}: no plant channel (a component with outputs theta1 and "
@@ -220,19 +224,57 @@ def _equilibrium(run: dict[str, str], plant: ChannelData) -> tuple[dict[str, flo
             "median of the first second (no equilibrium in the run metadata)")
 
 
+def _pct(x: np.ndarray) -> dict[str, float | None]:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": round(float(np.percentile(x, 50)), 1),
+            "p99": round(float(np.percentile(x, 99)), 1), "max": round(float(x.max()), 1)}
+
+
+def clock_stats(clock: ChannelData, dt_ns: int | None) -> dict[str, Any]:
+    """The CLI.md ``realtime`` object from the per-step clock channel, computed as
+    testbench.realtime.RealtimeClock.stats does (lateness: how late each step started; lost
+    steps: those a whole period late; compute time; overruns).
+
+    The clock component is stepped inside step j, so log row j+1 holds the lateness of step j
+    and the compute time of step j-1: rows 2.. are steps 1.. (row 0 is the start, row 1 the
+    first step's zeros). The last step's figures never reach the log, so these can differ
+    from the run's own by that one step."""
+    late = clock.outputs["lateness_us"][2:]
+    over = clock.outputs["overruns"]
+    out: dict[str, Any] = {"lateness_us": _pct(late),
+                           "overruns": int(np.nanmax(over)) if np.isfinite(over).any() else None,
+                           "lost_steps": None, "compute_us": _pct(clock.outputs["compute_us"][2:]),
+                           "steps": int(late.size), "source": "the /clock channel"}
+    if dt_ns:
+        out["lost_steps"] = int(np.count_nonzero(late >= dt_ns / 1e3))
+        out["period_us"] = dt_ns / 1e3
+    return out
+
+
 def _realtime(log: ReadLog, run: dict[str, str], result: Any) -> dict[str, Any] | None:
     hil = run.get("realtime") == "true" or str(run.get("plant", "")).startswith("serial:")
     stats = result.get("realtime") if isinstance(result, dict) else None
     for e in reversed(log.data.events):
         if stats is None and e.kind == "run_end":
             stats = e.data.get("realtime")
+    clock = next((c for c in log.data.channels.values() if all(k in c.outputs for k in CLOCK)),
+                 None)
     overruns = [e for e in log.data.events if e.kind == "overrun"]
-    if not hil and stats is None and not overruns:
+    if not hil and not stats and clock is None and not overruns:
         return None
-    out = dict(stats) if isinstance(stats, dict) else {}
+    if isinstance(stats, dict) and stats:
+        out = dict(stats, source="the run result")
+    elif clock is not None and len(clock.t_ns) > 1:
+        try:
+            dt_ns = int(run.get("step_ns") or run.get("dt_ns") or 0)
+        except ValueError:
+            dt_ns = 0
+        out = clock_stats(clock, dt_ns)
+    else:
+        out = {"note": "the log carries no real-time statistics"}
     out["overrun_events"] = len(overruns)
-    if not stats:
-        out["note"] = "the log carries no real-time statistics (only overrun events counted)"
     return out
 
 

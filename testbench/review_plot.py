@@ -90,19 +90,28 @@ def _leg(plt, report, plant: ChannelData, other: ChannelData | None, other_name:
     runs = [(plant, mine, _label(report, report["log"]))]
     if other is not None:
         runs.append((other, theirs, _label(other_report, other_name or "other")))
+        # the solid (actual) line on top: the dashed one's gaps then show it through
+        runs.sort(key=lambda r: r[1]["ls"] == "-")
     tau = torque_names(plant)
+    span = slice(None)
     for ch, style, label in runs:
-        t = ch.t_ns * 1e-9
+        if ch is not plant:  # only this run's span: the y axes then fit what is shown
+            span = slice(int(np.searchsorted(ch.t_ns, plant.t_ns[0], "left")),
+                         int(np.searchsorted(ch.t_ns, plant.t_ns[-1], "right")))
+        t = ch.t_ns[span] * 1e-9
         for ax, name in zip(axes[:2], ("theta1", "theta2")):
-            ax.plot(*_envelope(t, np.degrees(ch.outputs[name])), lw=0.9, label=label, **style)
+            ax.plot(*_envelope(t, np.degrees(ch.outputs[name][span])), lw=0.9, label=label,
+                    **style)
         for n in tau[:1]:
             if n in ch.inputs:
-                axes[2].plot(*_envelope(t, ch.inputs[n]), lw=0.9, label=label, **style)
+                axes[2].plot(*_envelope(t, ch.inputs[n][span]), lw=0.9, label=label, **style)
+        span = slice(None)
     eq = report["equilibrium_deg"]
     for ax, name in zip(axes[:2], ("theta1", "theta2")):
         if eq.get(name) is not None:
             ax.axhline(eq[name], color="0.5", lw=0.6, ls=":")
     end = plant.t_ns[-1] * 1e-9
+    axes[2].set_xlim(plant.t_ns[0] * 1e-9, end)  # this run's span, whatever the other's
     for i, d in enumerate(report["disturbances"]):
         for ax in axes:
             ax.axvspan(d["start_s"], d["end_s"] if d["end_s"] is not None else end,
@@ -116,7 +125,7 @@ def _leg(plt, report, plant: ChannelData, other: ChannelData | None, other_name:
     axes[2].set_xlabel("scenario time (s)")
     for ax in axes:
         ax.grid(True, lw=0.3)
-    axes[0].legend(loc="lower right", fontsize=8)
+    axes[0].legend(loc="best", fontsize=8)
     title = report.get("scenario_name") or Path(report["log"]).name
     fig.suptitle(f"{title}: {report['outcome']}", y=0.995)
     fig.tight_layout()

@@ -53,12 +53,20 @@ def render(report: dict[str, Any], console: Console | None = None) -> None:
                                f"{s['window_s']:g} s; paper: θ1 89.78°, θ2 −3.15°)"))
     rt = report.get("realtime")
     if rt is not None:
-        lat = rt.get("lateness_us") or {}
-        rows.append(("real time", ", ".join(
-            [f"lateness p50 {_f(lat.get('p50'), '.0f')} / p99 {_f(lat.get('p99'), '.0f')} / "
-             f"max {_f(lat.get('max'), '.0f')} µs" if lat else "no lateness statistics",
-             f"overruns {rt.get('overruns', '—')}", f"lost steps {rt.get('lost_steps', '—')}",
-             f"overrun events {rt['overrun_events']}"])))
+        def pct(name: str) -> str | None:
+            p = rt.get(f"{name}_us")
+            if not p:
+                return None
+            return (f"{name} p50 {_f(p.get('p50'), '.1f')} / p99 {_f(p.get('p99'), '.1f')} / "
+                    f"max {_f(p.get('max'), '.1f')} µs")
+
+        parts = [x for x in (pct("lateness"), pct("compute")) if x]
+        parts += [f"overruns {_f(rt.get('overruns'), 'd')}",
+                  f"lost steps {_f(rt.get('lost_steps'), 'd')}"]
+        if rt.get("note"):
+            parts = [rt["note"]]
+        rows.append(("real time", ", ".join(parts) + (f" (from {rt['source']})"
+                                                       if rt.get("source") else "")))
     for k, v in rows:
         head.add_row(k, v)
     con.print(head)

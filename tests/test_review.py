@@ -469,3 +469,47 @@ def test_a_real_biped_walk_log(fmu_path, tmp_path, capsys):
     assert np.all(np.diff(w) < 0) and 1.6 < w[-1] < w[0] < 1.9  # falling towards ω*
     c = b["convergence"]
     assert 0.4 < c["ratio"] < 0.7 and abs(c["fixed_point"] - 1.6) < 0.01
+
+
+def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
+    """``testbench emulate --pty`` serving the Leg FMU, ``testbench run --plant serial:``
+    over it for 2 s: review's real-time statistics, computed from the log's /clock channel,
+    are the ones the run printed (testbench.realtime.RealtimeClock.stats, the oracle), up to
+    the last step, whose figures are measured after its log row (so: one sample of 2000)."""
+    fmu_path("Leg")
+    relaxed = tmp_path / "leg.toml"  # a loaded CI machine must not trip the watchdogs
+    text = (ROOT / "hil/leg.toml").read_text()
+    for key, value in (("overrun_limit", 100000), ("host_watchdog_ms", 200),
+                       ("board_watchdog_ms", 300)):
+        text = "\n".join(f"{key} = {value}" if line.split("=")[0].strip() == key else line
+                         for line in text.splitlines())
+    relaxed.write_text(text + "\n")
+    cli = [sys.executable, "-m", "testbench.cli"]
+    emu = subprocess.Popen([*cli, "emulate", "--pty", "--scenario", "scenarios/leg_settle.toml"],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = emu.stdout.readline()
+        assert line.startswith("PORT "), line
+        hil = tmp_path / "hil.mcap"
+        r = subprocess.run([*cli, "run", "scenarios/leg_settle.toml", "--set", "run.stop_time=2",
+                            "--plant", f"serial:{line.split()[1]}", "--hil", str(relaxed),
+                            "--out", str(hil), "--json", "--quiet"],
+                           cwd=ROOT, capture_output=True, text=True, timeout=120)
+    finally:
+        emu.terminate()
+        emu.communicate(timeout=10)
+    run_rt = json.loads(r.stdout)["realtime"]
+    assert run_rt is not None, r.stderr
+    code, rep, _ = review_json(capsys, str(hil))
+    assert code == 0 and rep["plant"].startswith("serial:")
+    rt = rep["realtime"]
+    assert rt["steps"] == 1999 and rt["source"] == "the /clock channel"
+    for key in ("lateness_us", "compute_us"):
+        ours, theirs = rt[key], run_rt[key]
+        assert ours["max"] <= theirs["max"], key  # one sample fewer: never a larger max
+        # the median sits in the dense part: one sample moves it by ~0.1 µs; the 99th
+        # percentile (the 20th largest of 2000) may sit in a sparse tail: only bounded
+        assert ours["p50"] == pytest.approx(theirs["p50"], rel=0.05, abs=2.0), key
+        assert ours["p50"] <= ours["p99"] <= theirs["max"], key
+    assert 0 <= run_rt["overruns"] - rt["overruns"] <= 1
+    assert 0 <= run_rt["lost_steps"] - rt["lost_steps"] <= 1
