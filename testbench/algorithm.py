@@ -22,6 +22,14 @@ from .system import System
 AlgorithmName = Literal["gauss-seidel", "jacobi"]
 
 
+def as_slice(idx: np.ndarray) -> np.ndarray | slice:
+    """A run of consecutive bus indices as a slice: basic slicing is several times cheaper
+    than fancy indexing on the per-step path (a component's outputs always are one run)."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 class Algorithm:
     """Steps a :class:`System` over its bus. ``current`` names the component being called,
     so a fault can be attributed to it."""
@@ -35,7 +43,7 @@ class Algorithm:
         self.kind = kind
         dividers = dict(dividers or {})
         self._plan = [
-            (c, c.step, system.in_idx[c.name], system.out_idx[c.name],
+            (c, c.step, as_slice(system.in_idx[c.name]), as_slice(system.out_idx[c.name]),
              int(dividers.get(c.name, 1)))
             for c in system.components
         ]
@@ -46,9 +54,9 @@ class Algorithm:
         for c, _, _, out_idx, _ in self._plan:
             self.current = c.name
             y0 = c.start(t0_ns)
-            if len(y0) != len(out_idx):
+            if len(y0) != len(c.outputs):
                 raise ComponentError(c.name, f"start returned {len(y0)} values for "
-                                     f"{len(out_idx)} outputs")
+                                     f"{len(c.outputs)} outputs")
             bus[out_idx] = y0
         self.current = None
 

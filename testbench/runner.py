@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .algorithm import Algorithm
+from .algorithm import Algorithm, as_slice
 from .errors import EXIT_CRITERIA, EXIT_PASSED, BenchError, Interrupted
 from .observer import Event, Observer, Recorder, RunInfo
 
@@ -71,7 +71,8 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
     recorder = Recorder()
     observers = [recorder, *observers]
     bus = system.new_bus()
-    ext_idx = system.external_idx
+    ext_idx = as_slice(system.external_idx)
+    has_ext = externals is not None and len(system.external_idx) > 0
     edges = sorted(edges, key=lambda e: e[0])
     k = -1
     done = 0
@@ -81,7 +82,7 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
     stop_requested: list[int] = []  # signals noted by the handler, acted on between steps
     previous_handlers = _install_handlers(stop_requested)
     try:
-        if externals is not None and len(ext_idx):
+        if has_ext:
             bus[ext_idx] = externals[0]
         algorithm.start(bus, 0)
         for obs in observers:
@@ -96,7 +97,7 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
         for k in range(n_steps):
             if stop_requested:  # a signal came in: stop before step k, the log is whole
                 raise KeyboardInterrupt
-            if externals is not None:
+            if has_ext:
                 bus[ext_idx] = externals[k]
             while k == next_edge:
                 for f in emit:
