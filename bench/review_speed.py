@@ -129,25 +129,36 @@ def main() -> None:
             wrote = write_log(path, args.hours)
             print(f"wrote {path}: {args.hours:g} h at 1 kHz in {wrote:.1f} s")
         size = os.path.getsize(path)
-        t0 = time.perf_counter()
+        print(f"load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())} "
+              f"({os.cpu_count()} CPUs; wall times stretch when other work shares them)")
+        c0, t0 = time.process_time(), time.perf_counter()
         log, plant = review.load(path)
-        t1 = time.perf_counter()
+        c1, t1 = time.process_time(), time.perf_counter()
         report = review.summarize(log, plant)
-        t2 = time.perf_counter()
+        c2, t2 = time.process_time(), time.perf_counter()
         duration = report["duration_s"]
         print(f"log: {size / 1e6:.0f} MB, {log.data.message_count} messages, "
               f"{duration:.0f} s of scenario time, {len(report['disturbances'])} disturbances")
-        print(f"review.load (fast reader, plant channel + events): {t1 - t0:.2f} s")
-        print(f"review.summarize (metrics):                        {t2 - t1:.2f} s")
-        cmd = [sys.executable, "-m", "testbench.cli", "review", "--json", str(path)]
-        t3 = time.perf_counter()
-        out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-        t4 = time.perf_counter()
-        if out.returncode != 0:
-            print(out.stderr)
-            raise SystemExit(f"testbench review exited {out.returncode}")
-        print(f"testbench review --json (subprocess, end to end):  {t4 - t3:.2f} s")
-        ratio = (t4 - t3) / duration
+        print(f"review.load (fast reader, plant channel + events): {t1 - t0:6.2f} s wall, "
+              f"{c1 - c0:6.2f} s CPU")
+        print(f"review.summarize (metrics):                        {t2 - t1:6.2f} s wall, "
+              f"{c2 - c1:6.2f} s CPU")
+        runs = {}
+        with tempfile.TemporaryDirectory() as out_dir:
+            png = Path(out_dir) / "hour.png"
+            for name, extra in (("review --json", []),
+                                ("review --json --against SAME --plot PNG",
+                                 ["--against", str(path), "--plot", str(png)])):
+                cmd = [sys.executable, "-m", "testbench.cli", "review", "--json", str(path),
+                       *extra]
+                t3 = time.perf_counter()
+                out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+                runs[name] = time.perf_counter() - t3
+                if out.returncode != 0:
+                    print(out.stderr)
+                    raise SystemExit(f"testbench {name} exited {out.returncode}")
+                print(f"testbench {name} (subprocess, end to end): {runs[name]:.2f} s")
+        ratio = runs["review --json"] / duration
         print(f"ratio review_time / log_duration = {ratio:.5f} "
               f"({'under' if ratio < 60 / 3600 else 'OVER'} the 60 s per hour target, "
               f"{60 / 3600:.5f})")

@@ -36,7 +36,7 @@ from mcap.writer import CompressionType, Writer
 from . import __version__
 from .errors import EXIT_PASSED, InputError
 from .review_read import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,
-                          OP_MESSAGE, OP_METADATA, OP_SCHEMA, Torn, bad, chunk_header,
+                          OP_MESSAGE, OP_METADATA, OP_SCHEMA, Torn, chunk_header,
                           decompress_chunk, open_log)
 
 _U64 = struct.Struct("<Q")

@@ -117,8 +117,10 @@ def _leg(plt, report, plant: ChannelData, other: ChannelData | None, other_name:
             ax.axvspan(d["start_s"], d["end_s"] if d["end_s"] is not None else end,
                        color="orange", alpha=0.25, lw=0,
                        label="disturbance" if i == 0 and ax is axes[0] else None)
-        axes[0].annotate(d["label"], (d["start_s"], 1.0), xycoords=("data", "axes fraction"),
-                         fontsize=7, va="bottom", ha="left")
+        if len(report["disturbances"]) <= 12:  # more labels than that only overprint
+            axes[0].annotate(d["label"], (d["start_s"], 1.0),
+                             xycoords=("data", "axes fraction"), fontsize=7, va="bottom",
+                             ha="left")
     axes[0].set_ylabel("θ1 (deg)")
     axes[1].set_ylabel("θ2 (deg)")
     axes[2].set_ylabel(f"{tau[0] if tau else 'torque'} (N·m)")

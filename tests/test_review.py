@@ -363,6 +363,38 @@ def test_biped_diverging_sequence_is_not_converged(tmp_path, capsys):
     assert "not converging" in c["verdict"]
 
 
+def test_faults_open_disturbances_and_repeated_labels(tmp_path, capsys):
+    """A step that never ends (its window runs to the log's end, no recovery time), two
+    pulses sharing a label (made unique), and a fault event with the run's fault result."""
+    system = edge_system()
+    ev = lambda t, kind, label, **d: (t, Event(t, kind, "scenario", f"{label}: x",  # noqa
+                                               {"label": label, "input": "d1", **d}))
+    events = [ev(100_000_000, "disturbance_start", "kick", shape="pulse", amplitude=1.0),
+              ev(200_000_000, "disturbance_end", "kick", shape="pulse", amplitude=1.0),
+              ev(300_000_000, "disturbance_start", "kick", shape="pulse", amplitude=2.0),
+              ev(400_000_000, "disturbance_end", "kick", shape="pulse", amplitude=2.0),
+              ev(500_000_000, "disturbance_start", "push", shape="step", amplitude=0.5),
+              (900_000_000, Event(900_000_000, "fault", "plant", "plant: NaN in theta1",
+                                  {"kind": "component_fault", "component": "plant"}))]
+    path = tmp_path / "fault.mcap"
+    log = write_steps(path, system, 900, events=events, finish=False)
+    log.on_stop({"outcome": "fault", "exit_code": 3,
+                 "fault": {"kind": "component_fault", "component": "plant", "step": 899,
+                           "t": 0.899, "message": "plant: NaN in theta1"}})
+    code, rep, _ = review_json(capsys, str(path))
+    assert code == 0 and rep["outcome"] == "fault" and rep["exit_code"] == 3
+    assert rep["faults"] == [{"t_s": 0.9, "kind": "component_fault", "component": "plant",
+                              "message": "plant: NaN in theta1"}]
+    labels = [(d["label"], d["start_s"], d["end_s"]) for d in rep["disturbances"]]
+    assert labels == [("kick", 0.1, 0.2), ("kick#2", 0.3, 0.4), ("push", 0.5, None)]
+    push = rep["disturbances"][2]
+    assert push["recovery_s"] is None and not push["recovered"]
+    assert push["window_end_s"] == 0.9  # to the end of the log
+    assert rep["disturbances"][0]["window_end_s"] == pytest.approx(0.299)  # next start
+    assert main(["review", str(path)]) == 0
+    assert "component_fault in plant" in capsys.readouterr().out
+
+
 def test_leg_log_has_no_biped_section(sim, capsys):
     assert "biped" not in review_json(capsys, str(sim[0]))[1]
 
@@ -469,6 +501,9 @@ def test_a_real_biped_walk_log(fmu_path, tmp_path, capsys):
     assert np.all(np.diff(w) < 0) and 1.6 < w[-1] < w[0] < 1.9  # falling towards ω*
     c = b["convergence"]
     assert 0.4 < c["ratio"] < 0.7 and abs(c["fixed_point"] - 1.6) < 0.01
+    from test_recover import foxglove_problems
+
+    assert foxglove_problems(path, stride=20) == []  # impacts on /events included
 
 
 def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
@@ -513,3 +548,6 @@ def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
         assert ours["p50"] <= ours["p99"] <= theirs["max"], key
     assert 0 <= run_rt["overruns"] - rt["overruns"] <= 1
     assert 0 <= run_rt["lost_steps"] - rt["lost_steps"] <= 1
+    from test_recover import foxglove_problems
+
+    assert foxglove_problems(hil, stride=10) == []  # the HIL log, /clock included

@@ -1,0 +1,118 @@
+"""Sim versus HIL for ``testbench review``: two runs compared on scenario time, and the
+real-time statistics of a HIL run.
+
+``compare`` interpolates the second run at the first one's samples inside their overlap (no
+interpolation when the grids are the same) and reports the RMS and largest difference of
+θ1, θ2 (degrees) and the torque (N·m). Alignment is on scenario time, as logged: a HIL log's
+row k+1 is the pose measured about t_k (one step of latency), which shows up as a difference
+here, as it does in the paper's Fig. 5.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .logread import ChannelData
+from .review_read import ReadLog
+
+ANGLES = ("theta1", "theta2")
+TORQUES = ("tau_knee", "tau", "u1", "u2")  # plant inputs taken as the applied torque
+CLOCK = ("lateness_us", "compute_us", "overruns")  # testbench.realtime.ClockStats, per step
+
+
+def num(x: float | None, digits: int | None = None) -> float | None:
+    """JSON-ready: None for missing or non-finite; times are rounded to the ns (9)."""
+    if x is None or not math.isfinite(x):
+        return None
+    return float(x) if digits is None else round(float(x), digits)
+
+
+def torque_names(plant: ChannelData) -> list[str]:
+    return [t for t in TORQUES if t in plant.inputs]
+
+
+def compare(a: ChannelData, b: ChannelData) -> dict[str, Any]:
+    """b against a on scenario time: b interpolated at a's samples inside the overlap."""
+    t0, t1 = max(a.t_ns[0], b.t_ns[0]), min(a.t_ns[-1], b.t_ns[-1])
+    if t1 <= t0:
+        return {"overlap_s": None, "signals": {}}
+    i0, i1 = np.searchsorted(a.t_ns, t0, "left"), np.searchsorted(a.t_ns, t1, "right")
+    ta = a.t_ns[i0:i1]
+    with np.errstate(over="ignore"):  # a huge angle (a diverged run) becomes inf, not noise
+        pairs = [(f"{n}_deg", np.degrees(a.outputs[n]), np.degrees(b.outputs[n]))
+                 for n in ANGLES]
+    for n in torque_names(a):
+        if n in b.inputs:
+            pairs.append((f"{n}_nm", a.inputs[n], b.inputs[n]))
+    same_grid = len(ta) == len(b.t_ns) and np.array_equal(ta, b.t_ns)
+    out = {}
+    for name, xa, xb in pairs:
+        yb = xb if same_grid else np.interp(ta, b.t_ns, xb)
+        with np.errstate(invalid="ignore", over="ignore"):
+            diff = xa[i0:i1] - yb
+        ok = np.isfinite(diff)
+        if not ok.any():
+            out[name] = {"rms": None, "max": None, "t_max_s": None}
+            continue
+        j = int(np.argmax(np.where(ok, np.abs(diff), -1.0)))
+        out[name] = {"rms": num(float(np.sqrt(np.mean(diff[ok] ** 2)))),
+                     "max": num(float(abs(diff[j]))), "t_max_s": num(ta[j] * 1e-9, 9)}
+    return {"overlap_s": [num(t0 * 1e-9, 9), num(t1 * 1e-9, 9)], "samples": int(len(ta)),
+            "interpolated": not same_grid, "signals": out}
+
+
+def _pct(x: np.ndarray) -> dict[str, float | None]:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": round(float(np.percentile(x, 50)), 1),
+            "p99": round(float(np.percentile(x, 99)), 1), "max": round(float(x.max()), 1)}
+
+
+def clock_stats(clock: ChannelData, dt_ns: int | None) -> dict[str, Any]:
+    """The CLI.md ``realtime`` object from the per-step clock channel, computed as
+    testbench.realtime.RealtimeClock.stats does (lateness: how late each step started; lost
+    steps: those a whole period late; compute time; overruns).
+
+    The clock component is stepped inside step j, so log row j+1 holds the lateness of step j
+    and the compute time of step j-1: rows 2.. are steps 1.. (row 0 is the start, row 1 the
+    first step's zeros). The last step's figures never reach the log, so these can differ
+    from the run's own by that one step."""
+    late = clock.outputs["lateness_us"][2:]
+    over = clock.outputs["overruns"]
+    out: dict[str, Any] = {"lateness_us": _pct(late),
+                           "overruns": int(np.nanmax(over)) if np.isfinite(over).any() else None,
+                           "lost_steps": None, "compute_us": _pct(clock.outputs["compute_us"][2:]),
+                           "steps": int(late.size), "source": "the /clock channel"}
+    if dt_ns:
+        out["lost_steps"] = int(np.count_nonzero(late >= dt_ns / 1e3))
+        out["period_us"] = dt_ns / 1e3
+    return out
+
+
+def realtime_stats(log: ReadLog, run: dict[str, str], result: Any) -> dict[str, Any] | None:
+    hil = run.get("realtime") == "true" or str(run.get("plant", "")).startswith("serial:")
+    stats = result.get("realtime") if isinstance(result, dict) else None
+    for e in reversed(log.data.events):
+        if stats is None and e.kind == "run_end":
+            stats = e.data.get("realtime")
+    clock = next((c for c in log.data.channels.values() if all(k in c.outputs for k in CLOCK)),
+                 None)
+    overruns = [e for e in log.data.events if e.kind == "overrun"]
+    if not hil and not stats and clock is None and not overruns:
+        return None
+    if isinstance(stats, dict) and stats:
+        out = dict(stats, source="the run result")
+    elif clock is not None and len(clock.t_ns) > 1:
+        try:
+            dt_ns = int(run.get("step_ns") or run.get("dt_ns") or 0)
+        except ValueError:
+            dt_ns = 0
+        out = clock_stats(clock, dt_ns)
+    else:
+        out = {"note": "the log carries no real-time statistics"}
+    out["overrun_events"] = len(overruns)
+    return out
