@@ -271,7 +271,14 @@ def add_parser(subparsers) -> None:
     """Register ``review`` and ``recover`` on the CLI's subparsers."""
     p = subparsers.add_parser(
         "review", help="summarise a run log: disturbances, recovery, settle, sim vs HIL",
-        description=__doc__.split("\n\n")[1] if __doc__ else None)
+        description="Summarise a run log: scenario, plant, duration, outcome, faults; for each "
+                    "disturbance in /events the peak deviation of θ1 and θ2 from equilibrium, "
+                    "the recovery time to a band and the peak torque; the settle values; "
+                    "real-time statistics of HIL runs; for a biped log the steps, step "
+                    "periods and ω1⁻ at each impact (the Poincaré sequence) and whether it "
+                    "converges. Exit 0 when the log was reviewed (the run's own outcome is in "
+                    "the output), 2 on bad input; a truncated log is reviewed as far as it "
+                    "can be read, with a warning.")
     p.add_argument("log", metavar="RUN.mcap")
     p.add_argument("--against", metavar="OTHER.mcap",
                    help="a second run to compare with, aligned on scenario time")

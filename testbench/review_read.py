@@ -1,8 +1,8 @@
 """Read a testbench MCAP log fast and tolerantly, for ``testbench review`` and ``recover``.
 
 Why not :func:`testbench.logread.read_log`: it decodes every message with ``json.loads``
-through ``mcap.reader``, ~80 s per hour of 1 kHz leg log (3 channels, 10.8 million
-messages; bench/review_speed.py measures it). Here the file is walked once at the top level
+through ``mcap.reader``, ~160 s per hour of 1 kHz leg log (3 channels, 10.8 million
+messages), against ~9 s here (bench/review_speed.py measures both). Here the file is walked once at the top level
 (a few records per 32 KiB chunk); each chunk is CRC-checked and decompressed; the Message
 Index records that follow it give, per channel, the offset and log time of every message;
 batches of ~4 MB of chunks, once their indexes are checked against the data, go to
