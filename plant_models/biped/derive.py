@@ -34,6 +34,8 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
+from plant_models.params import param_vector
+
 HERE = Path(__file__).resolve().parent
 HEADER = HERE / "biped_generated.h"
 PYMODULE = HERE / "biped_numeric.py"
@@ -152,13 +154,7 @@ def derive() -> BipedEquations:
 
 
 def pvec(params: dict | None = None) -> list[float]:
-    p = dict(PARAMS)
-    if params:
-        unknown = set(params) - set(p)
-        if unknown:
-            raise KeyError(f"unknown biped parameters: {sorted(unknown)}")
-        p.update(params)
-    return [float(p[k]) for k in PARAM_NAMES]
+    return param_vector(PARAMS, PARAM_NAMES, params, "biped")
 
 
 # ----------------------------------------------------------------- numerics (generated module)

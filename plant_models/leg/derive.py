@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
+from plant_models.params import param_vector
+
 HERE = Path(__file__).resolve().parent
 HEADER = HERE / "leg_generated.h"
 PYMODULE = HERE / "leg_numeric.py"
@@ -123,13 +125,7 @@ def derive(side: int = SIDE) -> LegEquations:
 
 
 def _pvec(params: dict | None) -> list[float]:
-    p = dict(PARAMS)
-    if params:
-        unknown = set(params) - set(p)
-        if unknown:
-            raise KeyError(f"unknown leg parameters: {sorted(unknown)}")
-        p.update(params)
-    return [float(p[k]) for k in PARAM_NAMES]
+    return param_vector(PARAMS, PARAM_NAMES, params, "leg")
 
 
 @functools.lru_cache(maxsize=2)
