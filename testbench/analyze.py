@@ -80,6 +80,7 @@ class LegAnalysis:
     paper_printed: dict[str, Any] = field(default_factory=dict)
     paper_corrected: dict[str, Any] = field(default_factory=dict)
     closed_loop_fl: tuple[LoopFL, ...] = ()
+    torque_limit: dict[str, Any] | None = None  # testbench.analyze_limit.limit_report
 
     @property
     def fmu_matches(self) -> bool | None:
@@ -114,6 +115,7 @@ class LegAnalysis:
             "paper_printed": table_json(self.paper_printed),
             "paper_corrected": table_json(self.paper_corrected),
             "closed_loop_fl": [c.to_json() for c in self.closed_loop_fl],
+            "torque_limit": self.torque_limit,
         }
 
 
@@ -252,6 +254,7 @@ def analyze_leg(theta1o_deg: float = 90.0, params: dict | None = None,
     eq6 = float(h[0, 0] * g[0, 1] - h[0, 1] * g[0, 0])
     printed, corrected = paper_comparison(theta1o, th2o, p, A, h, eq6, G1, G2)
     loops = tuple(closed_loop_fl(theta1o, p, A, B, G1, controller_file))
+    limits = torque_limit_report(theta1o, p, controller_file)
     fmu = None
     if check_fmu_derivatives:
         if fmu_path is None:
@@ -267,7 +270,26 @@ def analyze_leg(theta1o_deg: float = 90.0, params: dict | None = None,
         G1=G1, G2=G2, eq6_value=eq6,
         ctrb_rank=int(np.linalg.matrix_rank(control.ctrb(A, B))),
         obsv_rank=int(np.linalg.matrix_rank(control.obsv(A, C_OUT))),
-        fmu=fmu, paper_printed=printed, paper_corrected=corrected, closed_loop_fl=loops)
+        fmu=fmu, paper_printed=printed, paper_corrected=corrected, closed_loop_fl=loops,
+        torque_limit=limits)
+
+
+def torque_limit_report(theta1o: float, p: dict[str, float],
+                        controller_file: str | Path | None) -> dict[str, Any]:
+    """testbench.analyze_limit on the μ file (Tustin at the leg scenarios' 1 ms, as
+    controllers/mu.py runs it; skipped when designed for another θ1o) and the default LQR."""
+    from controllers import lqr, mu
+    from testbench.analyze_limit import limit_report
+    from testbench.analyze_loop import LQR_PERIOD_S, lqr_controller
+
+    Ts = LQR_PERIOD_S
+    loops: dict[str, tuple] = {}
+    if controller_file is not None:
+        f = mu.load(controller_file)
+        if abs(f.theta1o - theta1o) <= 1e-6:
+            loops["mu"] = mu.tustin(f.A, f.B, f.C, f.D, Ts)
+    loops["lqr"] = lqr_controller(lqr.design(theta1o, Ts, lqr.LqrConfig(), p))
+    return limit_report(theta1o, p, loops, Ts)
 
 
 # ---------------------------------------------------------------- CLI glue

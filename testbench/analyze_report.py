@@ -116,6 +116,27 @@ def render(r: LegAnalysis, console: Console | None = None) -> None:
         pt.add_row(key, where, ps, cs, note)
     console.print(pt)
     render_loops(r, console)
+    render_limit(r, console)
+
+
+def render_limit(r: LegAnalysis, console: Console) -> None:
+    """The torque limit on the linearised leg (testbench.analyze_limit)."""
+    lim = r.torque_limit
+    if not lim:
+        return
+    lo, hi = lim["band_nm"]
+    peaks = ", ".join(f"{m['duration_s']:g} s: {m['peak_nm']:.3g}" for m in lim["min_peak_nm"])
+    console.print(f"Torque limit (u = τ − Teq in [{lo:.4g}, {hi:.4g}] N·m): least peak |u| any "
+                  f"controller needs for a {lim['min_peak_nm'][0]['amplitude_nm']:g} N·m d1 "
+                  f"pulse of {peaks} N·m")
+    t = Table(title="Unsaturated response to the 0.5 N·m, 0.3 s pulse: does it stay recoverable?")
+    for col in ("controller", "peak |u| N·m", "first over limit s", "leaves recoverable set s",
+                "verdict"):
+        t.add_column(col, justify="right")
+    for c in lim["pulse_checks"]:
+        t.add_row(c["controller"], _f(c["peak_nm"]), _f(c["first_over_limit_s"]),
+                  _f(c["leaves_recoverable_s"]), c["verdict"])
+    console.print(t)
 
 
 def render_loops(r: LegAnalysis, console: Console) -> None:

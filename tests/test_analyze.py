@@ -221,7 +221,10 @@ JSON_NAMES = {
     "model", "complex_format", "parameters", "equilibrium", "states", "input", "disturbances",
     "h", "g", "delta", "A", "B", "E", "open_loop_poles", "transfer_functions",
     "controllability", "observability", "fmu_check", "self_consistent", "paper_printed",
-    "paper_corrected", "closed_loop_fl"}
+    "paper_corrected", "closed_loop_fl", "torque_limit"}
+LIMIT_NAMES = {"band_nm", "lp_step_s", "lp_horizon_s", "min_peak_nm", "pulse_checks"}
+CHECK_NAMES = {"controller", "amplitude_nm", "duration_s", "peak_nm", "first_over_limit_s",
+               "leaves_recoverable_s", "verdict"}
 LOOP_NAMES = {"controller", "source", "loop", "sample_period_s", "status", "reason",
               "sensitivity", "z1", "lhs", "rhs", "rhs_eq10", "lhs_ge_rhs", "tolerance",
               "poisson_jensen", "matches_poisson_jensen", "rhp_zeros_of_S", "stability_margin",
@@ -234,6 +237,9 @@ TF_NAMES = {"output", "num", "den", "zeros", "poles", "hf_gain", "hf_gain_closed
 def test_json_has_every_name_and_is_strict_json(r90):
     j = json.loads(json.dumps(r90.to_json(), allow_nan=False))
     assert set(j) == JSON_NAMES
+    assert set(j["torque_limit"]) == LIMIT_NAMES
+    assert [c["controller"] for c in j["torque_limit"]["pulse_checks"]] == ["mu", "lqr"]
+    assert all(set(c) == CHECK_NAMES for c in j["torque_limit"]["pulse_checks"])
     assert set(j["equilibrium"]) == {"theta1o_rad", "theta1o_deg", "theta2o_rad",
                                      "theta2o_deg", "teq_nm"}
     for name in ("G1", "G2"):
