@@ -96,6 +96,7 @@ class HilPlant:
         self._seq = 0
         self._last_tau = 0.0
         self._last_theta: tuple[float, float] | None = None
+        self._t_theta_ns = 0  # when _last_theta was read (monotonic)
         self._y = np.zeros(len(OUTPUTS))
         self.stopped = False
         self.stop_acknowledged = False  # the board answered the zero-torque disable frame
@@ -236,15 +237,20 @@ class HilPlant:
 
     def _checked_angles(self, th, check_speed: bool):
         """An apparent motion faster than max_speed_rad_s between two readings is an encoder
-        glitch (ComponentError); otherwise th becomes the last angles."""
+        glitch (ComponentError); otherwise th becomes the last angles. The time between the
+        readings is the step, or longer when the host stalled in between (a machine that
+        froze the run for 49 ms, the leg moving on meanwhile, was not a glitch)."""
+        now = time.monotonic_ns()
         if check_speed and self._last_theta is not None:
             jump = max(abs(th[0] - self._last_theta[0]), abs(th[1] - self._last_theta[1]))
-            if jump > self.cfg.max_speed_rad_s * self._dt_s:
-                raise ComponentError(self.name, f"encoder glitch: {jump:.4f} rad in one "
-                                     f"{self._dt_s * 1e3:g} ms step (more than "
+            span = max(self._dt_s, (now - self._t_theta_ns) * 1e-9)
+            if jump > self.cfg.max_speed_rad_s * span:
+                raise ComponentError(self.name, f"encoder glitch: {jump:.4f} rad in "
+                                     f"{span * 1e3:.3g} ms (more than "
                                      f"{self.cfg.max_speed_rad_s:g} rad/s)",
                                      kind="encoder_glitch")
         self._last_theta = th
+        self._t_theta_ns = now
         return th
 
     def _convert(self, r: p.Reading, check_speed: bool = True) -> np.ndarray:

@@ -262,6 +262,17 @@ def test_torque_and_slew_limits_are_enforced_before_sending(board, hil_toml):
         plant.close()
 
 
+def test_the_encoder_speed_check_spans_the_time_since_the_last_reading(hil_toml):
+    """A jump too fast for one step but not for the time really gone by since the last
+    reading (the machine stalled the run) is motion, not a glitch; right after, it is."""
+    plant = HilPlant("plant", "loop://", load_hil(hil_toml))  # never opened: no I/O here
+    plant._last_theta, plant._t_theta_ns = (0.0, 0.0), time.monotonic_ns() - 1_000_000_000
+    assert plant._checked_angles((10.0, 0.0), True) == (10.0, 0.0)  # 10 rad in 1 s
+    with pytest.raises(ComponentError, match="encoder glitch") as e:
+        plant._checked_angles((20.0, 0.0), True)  # 10 rad in about one 1 ms step
+    assert e.value.kind == "encoder_glitch"
+
+
 def test_loop_url_without_a_board_is_link_lost(hil_toml):
     """pyserial's loop:// echoes our own frames back: no reading ever answers."""
     plant = HilPlant("plant", "loop://", load_hil(hil_toml))
