@@ -17,7 +17,7 @@ def cmd_emulate(args) -> int:
         raise InputError("emulate: give exactly one of --pty or --port DEVICE")
     return emulator.main(args.pty, args.port, list(args.fault or []), args.scenario,
                          list(args.set or []), args.tick_us, args.amp_lag_ms, args.protocol,
-                         args.hil)
+                         args.hil, args.cpu)
 
 
 def cmd_hil_zero(args) -> int:
@@ -79,6 +79,9 @@ def add_parsers(sub) -> None:
                    help="physics tick (µs)")
     e.add_argument("--amp-lag-ms", type=float, default=0.2,
                    help="amplifier time constant (ms)")
+    e.add_argument("--cpu", type=int, metavar="N",
+                   help="pin the emulator to CPU N (negative: from the last), away from the "
+                   "run's own (the HIL file's realtime.cpu)")
     e.set_defaults(func=cmd_emulate)
 
     h = sub.add_parser("hil", help="HIL set-up commands")

@@ -49,6 +49,12 @@ from . import protocol as p
 from .config import HilConfig
 
 OUTPUTS = ("theta1", "theta2", "current", "status", "faults")
+# The wait for a reading wakes at least this often. A pty's (and a USB serial port's) bytes
+# reach the port through a kernel worker, an ordinary task: queued behind a busy task on a CPU
+# (another session's job; autogroups make its nice 19 count for nothing) it waits for that
+# CPU's next reschedule, up to a 4 ms tick here (HZ=250), and the round trip with it. Each
+# wake-up of this thread is such a reschedule of its CPU, for 1-2 more wake-ups a step.
+WAIT_SLICE_S = 100e-6
 
 
 def link_budget_s(cfg: HilConfig) -> float:
@@ -108,10 +114,11 @@ class HilPlant:
 
     # ------------------------------------------------------------------ the exchange
     def _read_some(self, deadline_ns: int) -> bytes:
-        """What arrived on the port by ``deadline_ns`` (b"" if nothing did)."""
+        """What arrived on the port by ``deadline_ns``, or within WAIT_SLICE_S (b"" if
+        nothing did; callers loop to their deadline)."""
         try:
             if self._fd is not None:  # a posix port: one select, one read, nothing else
-                left = (deadline_ns - time.monotonic_ns()) * 1e-9
+                left = min((deadline_ns - time.monotonic_ns()) * 1e-9, WAIT_SLICE_S)
                 if not select.select((self._fd,), (), (), max(left, 0.0))[0]:
                     return b""
                 try:

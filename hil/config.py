@@ -38,6 +38,7 @@ class HilConfig:
     slew_nm_per_s: float = 5000.0
     overrun_limit: int = 10
     spin_us: float = 100.0
+    cpu: int | None = None  # pin the run loop to this CPU (negative: from the last); None: no
     # [odrive]: the knee motor's axis, the encoder input the pivot encoder is wired to,
     # motor turns per knee turn, counts per revolution (pivot, motor) as set in the drive
     odrive_axis: int = 0
@@ -86,6 +87,7 @@ _KEYS = {
     ("limits", "slew_nm_per_s"): ("slew_nm_per_s", 1.0),
     ("realtime", "overrun_limit"): ("overrun_limit", int),
     ("realtime", "spin_us"): ("spin_us", 1.0),
+    ("realtime", "cpu"): ("cpu", "cpu"),
     ("odrive", "axis"): ("odrive_axis", "axis"),
     ("odrive", "pivot_encoder"): ("odrive_pivot_axis", "pivot"),
     ("odrive", "gear_ratio"): ("gear_ratio", 1.0),
@@ -144,6 +146,11 @@ def load_hil(path: str | Path | None = None) -> HilConfig:
                         "encoder is wired to; the leg cannot balance without theta1)", repr(v)))
                     continue
                 v = int(m.group(1))
+            elif kind == "cpu":
+                if not isinstance(v, int) or isinstance(v, bool):
+                    problems.append(Problem(src, field, "a CPU index (negative: counted from "
+                                            "the last CPU)", repr(v)))
+                    continue
             elif kind is int:
                 if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
                     problems.append(Problem(src, field, "an integer > 0", repr(v)))

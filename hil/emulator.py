@@ -332,9 +332,10 @@ def open_pty() -> tuple[int, int, str]:
 
 def main(pty: bool, port: str | None, faults: list[str], scenario: str, sets: list[str],
          tick_us: float, amp_lag_ms: float, protocol: str = "binary",
-         hil: str | None = None) -> int:
+         hil: str | None = None, cpu: int | None = None) -> int:
     """Serve until SIGTERM/SIGINT. ``protocol`` "odrive": the ODrive's ASCII protocol
-    (hil/odrive_emulator.py), wired as the HIL file ``hil`` says (default hil/leg.toml)."""
+    (hil/odrive_emulator.py), wired as the HIL file ``hil`` says (default hil/leg.toml).
+    ``cpu``: pin the serve loop to that CPU (see hil/leg.toml, realtime.cpu)."""
     specs = [FaultSpec.parse(f) for f in faults]
     cfg = None
     if protocol == "odrive":
@@ -372,7 +373,8 @@ def main(pty: bool, port: str | None, faults: list[str], scenario: str, sets: li
     signal.signal(signal.SIGINT, stop)
     try:
         from testbench.realtime import enter_realtime
-        enter_realtime(55, warn=lambda m: print(f"emulator warning: {m}", file=sys.stderr))
+        enter_realtime(55, warn=lambda m: print(f"emulator warning: {m}", file=sys.stderr),
+                       cpu=cpu)
         board.serve()
     finally:
         board.summary()

@@ -132,7 +132,8 @@ def assemble(sc: Scenario, hil: str | None = None,
     if run.plant_kind == "serial":  # real time; the clock's per-step figures are logged
         from .realtime import ClockStats, RealtimeClock
 
-        clock = RealtimeClock(run.dt_ns, run.n_steps, plant.cfg.overrun_limit, plant.cfg.spin_us)
+        clock = RealtimeClock(run.dt_ns, run.n_steps, plant.cfg.overrun_limit, plant.cfg.spin_us,
+                              cpu=plant.cfg.cpu)
         components.append(ClockStats(clock))
     if run.plant_kind == "fmu":
         s = sc.sensors

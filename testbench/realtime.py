@@ -20,9 +20,10 @@ CAP_SYS_NICE / RLIMIT_RTPRIO, no CAP_IPC_LOCK) it warns and the run goes on in S
 For the run it also freezes and stops the garbage collector (a full collection of the run
 process's ~150 000 tracked objects, sympy's included, takes 80-100 ms here: a whole series
 of lost steps) and, if asked (``cpu``), pins the thread to one CPU.
-The clock does not pin by default: on this 2-CPU machine, next to the emulator's own
-SCHED_FIFO process, pinning measured no better (a pinned thread waits for its CPU where an
-unpinned one moves to the other).
+The clock does not pin by default (parallel runs would share the one CPU). On this 2-CPU
+machine pinning alone measured no better; pinned away from the emulator (``emulate --cpu 0``,
+``realtime.cpu = -1``), with the plant's wait woken every 100 µs (hil/component.py
+WAIT_SLICE_S), the round-trip stalls behind the pty's kernel worker halved.
 
 :class:`QueuedObserver` moves an observer (the MCAP logger) to a writer thread: the run loop
 only copies the bus into a queue, and every step is still written, in order. The writer

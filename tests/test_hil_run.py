@@ -33,7 +33,7 @@ import pytest
 from hil import protocol as p
 from hil.component import HilPlant
 from hil.config import load_hil
-from testbench.errors import ComponentError, LinkError
+from testbench.errors import ComponentError, InputError, LinkError
 from testbench.logread import read_log
 
 from tests.hil_compare import CLI, ROOT, SCEN, Emulator, hil_error_and_bound, run_cli
@@ -271,6 +271,29 @@ def test_the_encoder_speed_check_spans_the_time_since_the_last_reading(hil_toml)
     with pytest.raises(ComponentError, match="encoder glitch") as e:
         plant._checked_angles((20.0, 0.0), True)  # 10 rad in about one 1 ms step
     assert e.value.kind == "encoder_glitch"
+
+
+def test_the_run_loop_and_the_emulator_are_pinned_when_asked(built, hil_toml, tmp_path):
+    """realtime.cpu in the HIL file pins the run loop, ``emulate --cpu`` the emulator
+    (bench/hil_realtime.py uses both); the default pins neither."""
+    assert load_hil(ROOT / "hil/leg.toml").cpu is None
+    text = hil_toml.read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("[realtime]\n", '[realtime]\ncpu = "last"\n'))
+    with pytest.raises(InputError, match=r"realtime\.cpu: expected a CPU index"):
+        load_hil(bad)
+    pinned = tmp_path / "pinned.toml"
+    pinned.write_text(text.replace("[realtime]\n", "[realtime]\ncpu = -1\n"))
+    assert load_hil(pinned).cpu == -1
+    emu = Emulator("--cpu", "0")
+    try:
+        code, rep = run_cli("--set", "run.stop_time=2", "--plant", f"serial:{emu.port}",
+                            "--hil", str(pinned), "--out", str(tmp_path / "x.mcap"))
+    finally:
+        emu.stop()
+    allowed = sorted(os.sched_getaffinity(0))
+    assert code in (0, 1) and "enabled" in emu.kinds(), rep
+    assert rep["realtime"]["cpu"] == (allowed[-1] if len(allowed) > 1 else None), rep
 
 
 def test_loop_url_without_a_board_is_link_lost(hil_toml):
