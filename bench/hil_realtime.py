@@ -1,13 +1,18 @@
 """Real-time benchmark: a HIL run at 1 kHz against the emulator on this machine.
 
-    .venv/bin/python bench/hil_realtime.py [--seconds 60] [--scenario S]
+    .venv/bin/python bench/hil_realtime.py [--seconds 60] [--scenario S] [--keep LOG.mcap]
+                                           [--no-pin]
 
-Starts ``testbench emulate --pty``, runs ``testbench run SCENARIO --plant serial:<pty>`` for
-the given time with a copy of hil/leg.toml whose overrun limit and watchdogs are raised (so
-a stall is measured instead of ending the run), and prints the run's ``realtime`` statistics
-(lateness p50/p99/max, overruns, lost steps, compute time), the plant link's round trip
-(command written to its reading decoded, from ``realtime.links.plant``), the emulator's
-answer time, the load average before and after and the CPU time of both processes.
+Starts ``testbench emulate --pty --cpu 0``, runs ``testbench run SCENARIO --plant
+serial:<pty>`` for the given time with a copy of hil/leg.toml whose overrun limit and
+watchdogs are raised (so a stall is measured instead of ending the run) and whose run loop is
+pinned to the last CPU (``realtime.cpu = -1``; ``--no-pin``: neither is pinned), and prints
+the run's ``realtime`` statistics (lateness p50/p99/max, overruns, lost steps, compute time),
+the plant link's round trip (command written to its reading decoded, from
+``realtime.links.plant``), the emulator's answer time, the load average before and after and
+the CPU time of both processes. From the log's /clock channel (``--keep`` keeps the log) it
+also counts the stalls: runs of consecutive lost steps. One stall of D ms loses about D steps
+(deadlines are absolute), so a few long ones can outweigh many short ones.
 
 First it measures the floor under the same load: two bare SCHED_FIFO processes (when
 permitted) echoing a 13-byte command with a 27-byte reading at 1 kHz, over a pty and over a
@@ -17,6 +22,15 @@ waiting for a CPU; the socketpair shows the same two processes without that work
 max the stalls no process escapes here (load, the hypervisor's steal time, printed last).
 Targets (issue 5): p99 lateness under 200 µs, no lost step. Never asserted: the numbers
 depend on the machine and on what else runs on it.
+
+Where the lost steps came from here (a 2-vCPU VM, HZ=250; per-step traces, perf sched, and
+C SCHED_FIFO 99 "witness" threads sleeping 1 ms on each CPU): stalls of the whole vCPU, which
+the witnesses see too (a witness alone loses 26-66 steps per 30 s per CPU; the long stalls,
+5-75 ms, start on a 100 ms grid: the host's, not ours); and round trips held up by the pty's
+kernel worker queued behind other CPU-bound work until its CPU reschedules (see
+hil/component.py WAIT_SLICE_S; the pinning here halves those). Not from the log writer (its
+quiet-window wait: p99 11 µs, max 0.3 ms), chunk flushes (lost steps fall anywhere between
+them), garbage collection (off) or the step's own compute.
 """
 
 from __future__ import annotations
@@ -39,6 +53,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-m", "testbench.cli"]
+sys.path.insert(0, str(ROOT))  # this checkout's testbench, not an installed one
 
 
 def _cpu_s() -> float:
@@ -116,12 +131,43 @@ def echo_floor(kind: str, seconds: float) -> dict:
             "max": float(rtt.max())}
 
 
+def rep_dt_ns(stdout: str) -> int:
+    try:
+        return int(json.loads(stdout)["realtime"]["period_us"] * 1000)
+    except (ValueError, KeyError, TypeError):
+        return 1_000_000
+
+
+def stall_counts(log: Path, dt_ns: int) -> dict | None:
+    """Runs of consecutive lost steps in the log's /clock channel (row convention of
+    testbench/review_hil.py clock_stats: rows 2.. are steps 1..)."""
+    from testbench.logread import read_log
+
+    try:
+        ch = read_log(log).channels["clock"]
+    except (OSError, KeyError, ValueError):
+        return None
+    lost = ch.outputs["lateness_us"][2:] >= dt_ns / 1e3
+    edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(np.int8), 0]))
+    runs = edges[1::2] - edges[::2]  # lengths of the runs of lost steps
+    if not runs.size:
+        return {"stalls": 0, "longest": 0, "at_s": 0.0, "short": 0, "long": 0}
+    i = int(np.argmax(runs))
+    return {"stalls": int(runs.size), "longest": int(runs[i]),
+            "at_s": (edges[::2][i] + 1) * dt_ns * 1e-9, "short": int(runs[runs <= 5].sum()),
+            "long": int(runs[runs > 5].sum())}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--scenario", default="scenarios/leg_disturbance.toml")
     ap.add_argument("--floor-seconds", type=float, default=5.0,
                     help="length of each bare echo measurement (0: skip them)")
+    ap.add_argument("--keep", metavar="PATH", help="keep the run's MCAP log at PATH (its "
+                    "/clock channel has each step's lateness and compute time)")
+    ap.add_argument("--no-pin", action="store_true",
+                    help="pin neither the emulator nor the run loop to a CPU")
     args = ap.parse_args()
     if args.floor_seconds > 0:
         for kind in ("pty", "socketpair"):
@@ -135,20 +181,25 @@ def main() -> int:
         toml.write_text((ROOT / "hil/leg.toml").read_text()
                         .replace("overrun_limit = 10", "overrun_limit = 1000000000")
                         .replace("host_watchdog_ms = 10", "host_watchdog_ms = 300")
-                        .replace("board_watchdog_ms = 20", "board_watchdog_ms = 400"))
-        emu = subprocess.Popen([*CLI, "emulate", "--pty", "--scenario", args.scenario],
+                        .replace("board_watchdog_ms = 20", "board_watchdog_ms = 400")
+                        .replace("[realtime]\n", "[realtime]\n" if args.no_pin else
+                                 "[realtime]\ncpu = -1\n"))
+        log = Path(args.keep).resolve() if args.keep else Path(tmp) / "bench.mcap"
+        pin = [] if args.no_pin else ["--cpu", "0"]
+        emu = subprocess.Popen([*CLI, "emulate", "--pty", "--scenario", args.scenario, *pin],
                                cwd=ROOT, stdout=subprocess.PIPE, text=True)
         port = emu.stdout.readline().split()[1]
         try:
             r = subprocess.run([*CLI, "run", args.scenario, "--plant", f"serial:{port}",
                                 "--hil", str(toml), "--set", f"run.stop_time={args.seconds:g}",
-                                "--json", "--quiet", "--out", str(Path(tmp) / "bench.mcap")],
+                                "--json", "--quiet", "--out", str(log)],
                                cwd=ROOT, capture_output=True, text=True)
             cpu_run = _cpu_s()
         finally:
             emu.send_signal(signal.SIGTERM)
             out, _ = emu.communicate(timeout=10)
         cpu_emu = _cpu_s() - cpu_run
+        stalls = stall_counts(log, rep_dt_ns(r.stdout))
     load1 = os.getloadavg()
     steal1 = _steal_s()
     rep = json.loads(r.stdout)
@@ -166,6 +217,10 @@ def main() -> int:
     print(f"  overruns {rt.get('overruns')}, lost steps {rt.get('lost_steps')} (target 0); "
           f"SCHED_FIFO {rt.get('sched_fifo')}, mlockall {rt.get('mlockall')}, "
           f"gc stopped {rt.get('gc_stopped')}, pinned to CPU {rt.get('cpu')}")
+    if stalls:
+        print(f"  stalls (runs of lost steps) {stalls['stalls']}: the longest {stalls['longest']} "
+              f"steps at {stalls['at_s']:.3f} s; {stalls['short']} lost steps in stalls of "
+              f"<= 5 steps, {stalls['long']} in longer ones")
     print(f"  compute     {_pct(rt.get('compute_us'))}   (step start to the wait)")
     print(f"  round trip  {_pct(link.get('round_trip_us'))}   (command written -> reading "
           f"decoded); {link.get('resends', 'n/a')} resends")
