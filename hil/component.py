@@ -49,6 +49,12 @@ from . import protocol as p
 from .config import HilConfig
 
 OUTPUTS = ("theta1", "theta2", "current", "status", "faults")
+# The wait for a reading wakes at least this often. A pty's (and a USB serial port's) bytes
+# reach the port through a kernel worker, an ordinary task: queued behind a busy task on a CPU
+# (another session's job; autogroups make its nice 19 count for nothing) it waits for that
+# CPU's next reschedule, up to a 4 ms tick here (HZ=250), and the round trip with it. Each
+# wake-up of this thread is such a reschedule of its CPU, for 1-2 more wake-ups a step.
+WAIT_SLICE_S = 100e-6
 
 
 def link_budget_s(cfg: HilConfig) -> float:
@@ -96,6 +102,7 @@ class HilPlant:
         self._seq = 0
         self._last_tau = 0.0
         self._last_theta: tuple[float, float] | None = None
+        self._t_theta_ns = 0  # when _last_theta was read (monotonic)
         self._y = np.zeros(len(OUTPUTS))
         self.stopped = False
         self.stop_acknowledged = False  # the board answered the zero-torque disable frame
@@ -107,10 +114,11 @@ class HilPlant:
 
     # ------------------------------------------------------------------ the exchange
     def _read_some(self, deadline_ns: int) -> bytes:
-        """What arrived on the port by ``deadline_ns`` (b"" if nothing did)."""
+        """What arrived on the port by ``deadline_ns``, or within WAIT_SLICE_S (b"" if
+        nothing did; callers loop to their deadline)."""
         try:
             if self._fd is not None:  # a posix port: one select, one read, nothing else
-                left = (deadline_ns - time.monotonic_ns()) * 1e-9
+                left = min((deadline_ns - time.monotonic_ns()) * 1e-9, WAIT_SLICE_S)
                 if not select.select((self._fd,), (), (), max(left, 0.0))[0]:
                     return b""
                 try:
@@ -236,15 +244,20 @@ class HilPlant:
 
     def _checked_angles(self, th, check_speed: bool):
         """An apparent motion faster than max_speed_rad_s between two readings is an encoder
-        glitch (ComponentError); otherwise th becomes the last angles."""
+        glitch (ComponentError); otherwise th becomes the last angles. The time between the
+        readings is the step, or longer when the host stalled in between (a machine that
+        froze the run for 49 ms, the leg moving on meanwhile, was not a glitch)."""
+        now = time.monotonic_ns()
         if check_speed and self._last_theta is not None:
             jump = max(abs(th[0] - self._last_theta[0]), abs(th[1] - self._last_theta[1]))
-            if jump > self.cfg.max_speed_rad_s * self._dt_s:
-                raise ComponentError(self.name, f"encoder glitch: {jump:.4f} rad in one "
-                                     f"{self._dt_s * 1e3:g} ms step (more than "
+            span = max(self._dt_s, (now - self._t_theta_ns) * 1e-9)
+            if jump > self.cfg.max_speed_rad_s * span:
+                raise ComponentError(self.name, f"encoder glitch: {jump:.4f} rad in "
+                                     f"{span * 1e3:.3g} ms (more than "
                                      f"{self.cfg.max_speed_rad_s:g} rad/s)",
                                      kind="encoder_glitch")
         self._last_theta = th
+        self._t_theta_ns = now
         return th
 
     def _convert(self, r: p.Reading, check_speed: bool = True) -> np.ndarray:
