@@ -492,12 +492,30 @@ def fl_integral_lhs(omega: np.ndarray, S: np.ndarray, z1: float) -> float:
 
 
 # ------------------------------------------------------------------ CLI glue
+def pulse_band_w3(level: float = 0.5, corner: float = 0.01, area: float = 0.15,
+                  band: tuple[float, float] = (0.3, 10.0)) -> Tf:
+    """W3 for link 1 with the Fig. 6 pulses in the disturbance set: the text's 0.5 N·m below
+    0.01 rad/s plus ``area`` (N·m·s) · s/((s + lo)(s/hi + 1)), flat at ``area`` between lo and
+    hi. The text's W3 alone puts a 0.3 s pulse 100× outside the set (|W3(j1)| = 0.005 N·m), so
+    the design never shapes its response; area = 0.5 N·m × 0.3 s, the pulse of
+    scenarios/leg_mu_disturbance.toml; band: 1/(3 s) … 1/(0.1 s), its spectrum's main lobe."""
+    lo, hi = band
+    d_lp, d_bp = np.array([1 / corner, 1.0]), np.polymul([1.0, lo], [1 / hi, 1.0])
+    num = np.polyadd(level * d_bp, area * np.polymul([1.0, 0.0], d_lp))
+    return tuple(float(x) for x in num), tuple(float(x) for x in np.polymul(d_lp, d_bp))
+
+
+#: the encoder's quantisation noise at its rms, q/√12 (uniform over one count), not one count
+RMS_W7 = tuple(q / math.sqrt(12) for q in PRINTED.W7)
 #: what `synth leg-mu` designs by default (controllers/README.md: why each change)
-DESIGN_WEIGHTS = replace(PRINTED, W3=TEXT_W3, W2=((0.25, 0.0), (1.0, 5.0)))
+DESIGN_WEIGHTS = replace(PRINTED, W3=(pulse_band_w3(), TEXT_W3[1]), W2=((0.05, 0.0), (1.0, 5.0)),
+                         W7=RMS_W7)
 CHANGES = ("W3: both links 0.5 N.m at DC, corner 0.01 rad/s (the text; printed link 1 is 5 N.m, "
-           "corners 0.02 and 0.1 rad/s)",
-           "W2: scaled by 0.05 (5s/(s+5) -> 0.25s/(s+5)); encoder noise through W2 alone "
-           "forces gamma ~ 3.3 with the printed level")
+           "corners 0.02 and 0.1 rad/s); link 1 also 0.15 N.m.s flat over 0.3-10 rad/s: the "
+           "0.5 N.m, 0.3 s pulse of Fig. 6 inside the disturbance set",
+           "W2: scaled by 0.01 (5s/(s+5) -> 0.05s/(s+5)); encoder noise through W2 alone "
+           "forces gamma ~ 3.3 with the printed level",
+           "W7: one count / sqrt(12), the rms of the quantisation error (printed: one count)")
 DEFAULT_ITER, DEFAULT_POINTS = 3, 60
 
 

@@ -59,17 +59,35 @@ def test_least_peak_torque_of_the_pulse(plant):
     assert fine == pytest.approx(peaks[1], rel=0.01)
 
 
-def test_committed_mu_design_is_lost_before_it_saturates(plant):
-    """Why no anti-windup variant saved the μ design (controllers/README.md): its unsaturated
-    response to the 0.3 s pulse leaves the recoverable set at 0.58 s, 0.1 s before its
-    command first passes the band (0.68 s; peak 17.9 N·m). The default LQR stays inside
-    both (peak 11.1 N·m), and at 0.4 s it too is lost before saturating — the FMU runs agree
-    (bench/leg_survival.py: LQR survives pulses up to 0.36 s, μ up to 0.22 s)."""
-    f = mu.load(mu.DEFAULT_FILE)
-    m = al.pulse_check("mu", plant, mu.tustin(f.A, f.B, f.C, f.D, TS), TS, -0.5, 0.3)
+OLD_DESIGN = mu.DEFAULT_FILE.parent / "leg_mu_no_pulse_band.json"
+
+
+def _mu_check(plant, path, T=0.3):
+    f = mu.load(path)
+    return al.pulse_check("mu", plant, mu.tustin(f.A, f.B, f.C, f.D, TS), TS, -0.5, T)
+
+
+def test_design_without_the_pulse_band_is_lost_before_it_saturates(plant):
+    """Why no anti-windup variant saved the design of the text's W3 (μ 0.823, kept as
+    designs/leg_mu_no_pulse_band.json; controllers/README.md): its unsaturated response to the
+    0.3 s pulse leaves the recoverable set at 0.58 s, 0.1 s before its command first passes the
+    band (0.68 s; peak 17.9 N·m). The default LQR stays inside both (peak 11.1 N·m), and at
+    0.4 s it too is lost before saturating — the FMU runs agree (bench/leg_survival.py: LQR
+    survives pulses up to 0.36 s, that μ design up to 0.22 s)."""
+    m = _mu_check(plant, OLD_DESIGN)
     assert m.verdict == "lost_before_saturation"
     assert m.leaves_recoverable_s < m.first_over_limit_s
     assert m.peak_nm > plant.u_max
     K = lqr_controller(lqr.design(math.pi / 2, TS, lqr.LqrConfig(), None))
     assert al.pulse_check("lqr", plant, K, TS, -0.5, 0.3).verdict == "within_limits"
     assert al.pulse_check("lqr", plant, K, TS, -0.5, 0.4).verdict == "lost_before_saturation"
+
+
+def test_committed_design_stays_recoverable(plant):
+    """The committed design (W3 with the pulse band, μ 0.959): its unsaturated response passes
+    the band briefly (peak 13.9 N·m) but never leaves the recoverable set, so saturation
+    decides — and on the FMU it stays up for pulses up to 0.34 s (bench/leg_survival.py)."""
+    m = _mu_check(plant, mu.DEFAULT_FILE)
+    assert m.leaves_recoverable_s is None
+    assert m.verdict == "exceeds_limit"
+    assert m.peak_nm < 15.0

@@ -191,7 +191,10 @@ def test_synth_bad_input_exits_2_before_any_work(tmp_path, capsys):
     from controllers.weights_file import dump_weights
 
     bad = tmp_path / "w.toml"
-    bad.write_text(dump_weights(ms.DESIGN_WEIGHTS).replace("theta1 = 0.000125", "theta1 = nan"))
+    text = dump_weights(ms.DESIGN_WEIGHTS)
+    w7 = f"theta1 = {ms.DESIGN_WEIGHTS.W7[0]!r}"
+    assert w7 in text  # the W7 line the test breaks
+    bad.write_text(text.replace(w7, "theta1 = nan"))
     assert main(["synth", "leg-mu", "--json", "--weights", str(bad)]) == 2
     msg = json.loads(capsys.readouterr().out)["message"]
     assert "w.toml" in msg and "W7.theta1" in msg
