@@ -33,13 +33,13 @@ move θ by a few degrees); the FMU runs (bench/leg_survival.py) are the nonlinea
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 from scipy.optimize import linprog
+
+from controllers.lqr import zoh as _zoh  # exact ZOH via expm of [[A, B], [0, 0]]
 
 #: ZOH grid of the LP's input (s) and the horizon after the pulse (s): 5 s is 19 time
 #: constants of the slower unstable mode (1.58 rad/s) — longer changes nothing at 1e-9
@@ -71,14 +71,6 @@ def leg(theta1o: float, params: dict | None, torque_limit: float = 13.3) -> Line
     A, B, E = derive.linearize(theta1o, params)
     return LinearLeg(np.asarray(A, float), np.asarray(B, float), np.asarray(E, float),
                      -torque_limit - teq, torque_limit - teq)
-
-
-def _zoh(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    n, m = A.shape[0], B.shape[1]
-    big = np.zeros((n + m, n + m))
-    big[:n, :n], big[:n, n:] = A, B
-    e = expm(big * h)
-    return e[:n, :n], e[:n, n:]
 
 
 def _modal_columns(plant: LinearLeg, N: int, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -189,6 +181,3 @@ def limit_report(theta1o: float, params: dict | None, controllers: dict[str, tup
                          for n, K in controllers.items()],
     }
 
-
-def finite_or_none(x: float) -> float | None:
-    return x if math.isfinite(x) else None

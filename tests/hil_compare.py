@@ -50,6 +50,15 @@ class Emulator:
     def kinds(self) -> list[str]:
         return [e["event"] for e in self.events]
 
+    def run(self, hil: Path, out: Path, *args: str) -> tuple[int, dict]:
+        """`testbench run SCEN --plant serial:<this pty> --hil HIL --out OUT ARGS`, then stop
+        (always, so the board's events are read): (exit code, the run's JSON object)."""
+        try:
+            return run_cli(*args, "--plant", f"serial:{self.port}", "--hil", str(hil),
+                           "--out", str(out))
+        finally:
+            self.stop()
+
 
 def run_cli(*args: str, timeout: float = 60) -> tuple[int, dict]:
     """`testbench run SCEN --json --quiet ARGS`: (exit code, the JSON object)."""

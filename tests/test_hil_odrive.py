@@ -212,11 +212,7 @@ def test_odrive_run_over_a_pty_matches_simulation_within_derived_bound(built, hi
     code, sim = run_cli(*sets, "--out", str(tmp_path / "sim.mcap"))
     assert code in (0, 1) and sim["fault"] is None, sim
     emu = Emulator(hil_toml)
-    try:
-        code, hil = run_cli(*sets, "--plant", f"serial:{emu.port}", "--hil", str(hil_toml),
-                            "--out", str(tmp_path / "hil.mcap"))
-    finally:
-        emu.stop()
+    code, hil = emu.run(hil_toml, tmp_path / "hil.mcap", *sets)
     assert code in (0, 1) and hil["fault"] is None, hil
     link = hil["realtime"]["links"]["plant"]  # the round trips, read on the stepping thread
     assert link["exchanges"] == 2000 and link["resends"] == 0 and link["bad_frames"] == 0, link
@@ -281,11 +277,7 @@ def test_killed_emulator_is_link_lost(built, hil_toml, tmp_path):
 
 def test_encoder_glitch_is_a_fault_and_the_drive_is_idled(built, hil_toml, tmp_path):
     emu = Emulator(hil_toml, "--fault", "glitch@0.3")
-    try:
-        code, rep = run_cli("--set", "run.stop_time=2", "--plant", f"serial:{emu.port}",
-                            "--hil", str(hil_toml), "--out", str(tmp_path / "x.mcap"))
-    finally:
-        emu.stop()
+    code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=2")
     assert code == 3 and rep["fault"]["kind"] == "encoder_glitch", rep
     disable = [e for e in emu.events if e["event"] == "disable"]
     assert disable and disable[0]["torque"] == 0.0, emu.events  # c 0 0, then idle

@@ -89,11 +89,7 @@ def test_hil_run_matches_simulation_within_derived_bound(built, hil_toml, tmp_pa
     code, sim = run_cli(*sets, "--out", str(tmp_path / "sim.mcap"))
     assert code in (0, 1) and sim["fault"] is None, sim
     emu = Emulator()
-    try:
-        code, hil = run_cli(*sets, "--plant", f"serial:{emu.port}", "--hil", str(hil_toml),
-                            "--out", str(tmp_path / "hil.mcap"))
-    finally:
-        emu.stop()
+    code, hil = emu.run(hil_toml, tmp_path / "hil.mcap", *sets)
     assert code in (0, 1) and hil["fault"] is None, hil
     rt = hil["realtime"]
     assert set(rt) >= {"lateness_us", "overruns", "lost_steps"}
@@ -132,11 +128,7 @@ def test_link_dropped_exits_4_and_board_watchdog_fires(built, hil_toml, tmp_path
 
 def test_amplifier_fault_exits_3_and_disable_frame_arrives(built, hil_toml, tmp_path):
     emu = Emulator("--fault", "amp@0.3")
-    try:
-        code, rep = run_cli("--set", "run.stop_time=3", "--plant", f"serial:{emu.port}",
-                            "--hil", str(hil_toml), "--out", str(tmp_path / "x.mcap"))
-    finally:
-        emu.stop()
+    code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=3")
     assert code == 3 and rep["fault"]["kind"] == "amplifier_fault", rep
     assert "disable" in emu.kinds(), emu.events
     log = read_log(tmp_path / "x.mcap")
@@ -168,11 +160,7 @@ def test_sigterm_exits_130_and_disable_frame_arrives(built, hil_toml, tmp_path):
 
 def test_stall_longer_than_host_watchdog_is_link_lost(built, hil_toml, tmp_path):
     emu = Emulator("--fault", "stall@0.3:0.8")
-    try:
-        code, rep = run_cli("--set", "run.stop_time=2", "--plant", f"serial:{emu.port}",
-                            "--hil", str(hil_toml), "--out", str(tmp_path / "x.mcap"))
-    finally:
-        emu.stop()
+    code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=2")
     assert code == 4 and "host watchdog" in rep["fault"]["message"], rep
     # the host's disable frame waited in the stalled board's buffer, or its watchdog fired
     assert {"disable", "watchdog"} & set(emu.kinds()), emu.events
@@ -180,11 +168,7 @@ def test_stall_longer_than_host_watchdog_is_link_lost(built, hil_toml, tmp_path)
 
 def test_encoder_glitch_is_a_fault(built, hil_toml, tmp_path):
     emu = Emulator("--fault", "glitch@0.3")
-    try:
-        code, rep = run_cli("--set", "run.stop_time=2", "--plant", f"serial:{emu.port}",
-                            "--hil", str(hil_toml), "--out", str(tmp_path / "x.mcap"))
-    finally:
-        emu.stop()
+    code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=2")
     assert code == 3 and rep["fault"]["kind"] == "encoder_glitch", rep
     assert "disable" in emu.kinds(), emu.events
 
@@ -286,11 +270,7 @@ def test_the_run_loop_and_the_emulator_are_pinned_when_asked(built, hil_toml, tm
     pinned.write_text(text.replace("[realtime]\n", "[realtime]\ncpu = -1\n"))
     assert load_hil(pinned).cpu == -1
     emu = Emulator("--cpu", "0")
-    try:
-        code, rep = run_cli("--set", "run.stop_time=2", "--plant", f"serial:{emu.port}",
-                            "--hil", str(pinned), "--out", str(tmp_path / "x.mcap"))
-    finally:
-        emu.stop()
+    code, rep = emu.run(pinned, tmp_path / "x.mcap", "--set", "run.stop_time=2")
     allowed = sorted(os.sched_getaffinity(0))
     assert code in (0, 1) and "enabled" in emu.kinds(), rep
     assert rep["realtime"]["cpu"] == (allowed[-1] if len(allowed) > 1 else None), rep
