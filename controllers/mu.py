@@ -19,10 +19,10 @@ Bumpless start: at the first step the state is set to the least-squares solution
 Cd x + Dd y0 = 0 (commanding Teq) and, weighted by 0.01, x = Ad x + Bd y0 (at rest for the first
 measurement y0), the way the LQR's Kalman filter starts at the first measurement. The rest
 condition is the weaker one because the design has near-integrating modes (a pole at
-−0.014 rad/s, 1 − λ(Ad) ≈ 1.4e-5): at full weight a quantisation-sized y0 (half a count) already
+−0.0086 rad/s, 1 − λ(Ad) ≈ 8.6e-6): at full weight a quantisation-sized y0 (half a count) already
 sets them to the DC-gain response, a real disturbance of the start. With a zero state the
-feed-through alone answers a 1° θ1 start offset with D y0 ≈ 111 N·m (the committed design:
-D = [6338, −8996] N·m/rad, so one θ1 count is 0.79 N·m of torque), which
+feed-through alone answers a 1° θ1 start offset with D y0 ≈ 114 N·m (the committed design:
+D = [6540, −8624] N·m/rad, so one θ1 count is 0.82 N·m of torque), which
 saturates the 13.3 N·m drive for the whole first swing and throws the leg over.
 """
 

@@ -379,7 +379,7 @@ def _fit_all(omega, an: MuAnalysis, max_order: int, tol: float) -> tuple[list, t
 
 
 def dk_iteration(leg: LegPlant, weights: Weights = PRINTED, omega: np.ndarray | None = None,
-                 n_iter: int = 4, max_d_order: int = 2, fit_tol: float = 0.1,
+                 n_iter: int = 4, max_d_order: int = 4, fit_tol: float = 0.1,
                  progress=None) -> DkResult:
     """D-K iteration; keeps the controller with the smallest μ upper bound."""
     omega = np.logspace(-3, 4, 120) if omega is None else omega
@@ -430,7 +430,8 @@ def reduce(res: DkResult, mu_limit: float | None = None, progress=None) -> DkRes
     with the order, then the neighbours of the answer are checked."""
     tick = progress or (lambda *_: None)
     K = res.K
-    limit = mu_limit if mu_limit is not None else max(1.0, 1.05 * res.analysis.peak)
+    peak = res.analysis.peak
+    limit = mu_limit if mu_limit is not None else (1.0 if peak < 1.0 else 1.05 * peak)
     n_unstable = int(np.sum(np.linalg.eigvals(K.A).real >= 0))
     cache: dict[int, tuple] = {}
 
@@ -508,15 +509,20 @@ def pulse_band_w3(level: float = 0.5, corner: float = 0.01, area: float = 0.15,
 #: the encoder's quantisation noise at its rms, q/√12 (uniform over one count), not one count
 RMS_W7 = tuple(q / math.sqrt(12) for q in PRINTED.W7)
 #: what `synth leg-mu` designs by default (controllers/README.md: why each change)
-DESIGN_WEIGHTS = replace(PRINTED, W3=(pulse_band_w3(), TEXT_W3[1]), W2=((0.05, 0.0), (1.0, 5.0)),
-                         W7=RMS_W7)
-CHANGES = ("W3: both links 0.5 N.m at DC, corner 0.01 rad/s (the text; printed link 1 is 5 N.m, "
-           "corners 0.02 and 0.1 rad/s); link 1 also 0.15 N.m.s flat over 0.3-10 rad/s: the "
-           "0.5 N.m, 0.3 s pulse of Fig. 6 inside the disturbance set",
-           "W2: scaled by 0.01 (5s/(s+5) -> 0.05s/(s+5)); encoder noise through W2 alone "
+#: link 1's low-frequency corner: the text's 0.01 rad/s models disturbances lasting ~100 s, and
+#: the controller then "rejects" a pulse for that long after it ended (a θ2 tail of 0.38° 8 s
+#: after the 0.2 N·m pulse); 0.1 rad/s, the printed W3's own link-2 corner, cuts it to 0.03°
+W3_LINK1_CORNER = 0.1
+DESIGN_WEIGHTS = replace(PRINTED, W3=(pulse_band_w3(corner=W3_LINK1_CORNER), TEXT_W3[1]),
+                         W2=((0.025, 0.0), (1.0, 5.0)), W7=RMS_W7)
+CHANGES = ("W3: both links 0.5 N.m at DC (the text; printed link 1 is 5 N.m), corners 0.1 rad/s "
+           "(link 1; the printed link-2 corner) and 0.01 rad/s (link 2, the text); link 1 also "
+           "0.15 N.m.s flat over 0.3-10 rad/s: the 0.5 N.m, 0.3 s pulse of Fig. 6 inside the "
+           "disturbance set",
+           "W2: scaled by 0.005 (5s/(s+5) -> 0.025s/(s+5)); encoder noise through W2 alone "
            "forces gamma ~ 3.3 with the printed level",
            "W7: one count / sqrt(12), the rms of the quantisation error (printed: one count)")
-DEFAULT_ITER, DEFAULT_POINTS = 3, 60
+DEFAULT_ITER, DEFAULT_POINTS = 5, 80
 
 
 def synthesize(theta1o: float, weights: Weights, omega: np.ndarray, n_iter: int,
