@@ -254,7 +254,7 @@ def analyze_leg(theta1o_deg: float = 90.0, params: dict | None = None,
     eq6 = float(h[0, 0] * g[0, 1] - h[0, 1] * g[0, 0])
     printed, corrected = paper_comparison(theta1o, th2o, p, A, h, eq6, G1, G2)
     loops = tuple(closed_loop_fl(theta1o, p, A, B, G1, controller_file))
-    limits = torque_limit_report(theta1o, p, controller_file)
+    limits = torque_limit_report(theta1o, p, teq, A, B, E, controller_file)
     fmu = None
     if check_fmu_derivatives:
         if fmu_path is None:
@@ -274,12 +274,12 @@ def analyze_leg(theta1o_deg: float = 90.0, params: dict | None = None,
         torque_limit=limits)
 
 
-def torque_limit_report(theta1o: float, p: dict[str, float],
+def torque_limit_report(theta1o: float, p: dict[str, float], teq: float, A, B, E,
                         controller_file: str | Path | None) -> dict[str, Any]:
     """testbench.analyze_limit on the μ file (Tustin at the leg scenarios' 1 ms, as
     controllers/mu.py runs it; skipped when designed for another θ1o) and the default LQR."""
     from controllers import lqr, mu
-    from testbench.analyze_limit import limit_report
+    from testbench.analyze_limit import LinearLeg, limit_report
     from testbench.analyze_loop import LQR_PERIOD_S, lqr_controller
 
     Ts = LQR_PERIOD_S
@@ -289,7 +289,7 @@ def torque_limit_report(theta1o: float, p: dict[str, float],
         if abs(f.theta1o - theta1o) <= 1e-6:
             loops["mu"] = mu.tustin(f.A, f.B, f.C, f.D, Ts)
     loops["lqr"] = lqr_controller(lqr.design(theta1o, Ts, lqr.LqrConfig(), p))
-    return limit_report(theta1o, p, loops, Ts)
+    return limit_report(LinearLeg.at(A, B, E, teq), loops, Ts)
 
 
 # ---------------------------------------------------------------- CLI glue

@@ -34,6 +34,7 @@ move θ by a few degrees); the FMU runs (bench/leg_survival.py) are the nonlinea
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -44,6 +45,7 @@ from controllers.lqr import zoh as _zoh  # exact ZOH via expm of [[A, B], [0, 0]
 #: ZOH grid of the LP's input (s) and the horizon after the pulse (s): 5 s is 19 time
 #: constants of the slower unstable mode (1.58 rad/s) — longer changes nothing at 1e-9
 LP_STEP_S, LP_HORIZON_S = 0.005, 5.0
+TORQUE_LIMIT_NM = 13.3  # W1: the drive's limit in every leg scenario
 
 
 @dataclass(frozen=True)
@@ -54,7 +56,13 @@ class LinearLeg:
     u_min: float  # N·m, deviation from Teq
     u_max: float
 
-    @property
+    @classmethod
+    def at(cls, A, B, E, teq: float, torque_limit: float = TORQUE_LIMIT_NM) -> "LinearLeg":
+        """The linearisation at an equilibrium holding Teq, the band ±torque_limit about 0."""
+        return cls(np.asarray(A, float), np.asarray(B, float), np.asarray(E, float),
+                   -torque_limit - teq, torque_limit - teq)
+
+    @cached_property
     def W(self) -> np.ndarray:
         """Rows: real left eigenvectors of the unstable modes (the plant's are real)."""
         lam, V = np.linalg.eig(self.A.T)
@@ -64,13 +72,11 @@ class LinearLeg:
         return np.real(V[:, keep]).T
 
 
-def leg(theta1o: float, params: dict | None, torque_limit: float = 13.3) -> LinearLeg:
+def leg(theta1o: float, params: dict | None, torque_limit: float = TORQUE_LIMIT_NM) -> LinearLeg:
     from plant_models.leg import derive
 
     _, teq = derive.equilibrium(theta1o, params)
-    A, B, E = derive.linearize(theta1o, params)
-    return LinearLeg(np.asarray(A, float), np.asarray(B, float), np.asarray(E, float),
-                     -torque_limit - teq, torque_limit - teq)
+    return LinearLeg.at(*derive.linearize(theta1o, params), teq, torque_limit)
 
 
 def _modal_columns(plant: LinearLeg, N: int, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -84,14 +90,24 @@ def _modal_columns(plant: LinearLeg, N: int, h: float) -> tuple[np.ndarray, np.n
     return np.array(cols[::-1]).T, M
 
 
-def recoverable(plant: LinearLeg, x0: np.ndarray, h: float = LP_STEP_S,
-                horizon: float = LP_HORIZON_S) -> bool:
-    """Whether x0 can be brought back with u in the band (module docstring)."""
+def recoverability_test(plant: LinearLeg, h: float = LP_STEP_S, horizon: float = LP_HORIZON_S):
+    """x0 -> whether x0 can be brought back with u in the band (module docstring). The LP's
+    matrix is built once here; each call solves one LP."""
     N = int(round(horizon / h))
     G, WPhiN = _modal_columns(plant, N, h)
-    r = linprog(np.zeros(N), A_eq=G, b_eq=-(WPhiN @ x0), bounds=[(plant.u_min, plant.u_max)] * N,
-                method="highs")
-    return r.status == 0
+    bounds = [(plant.u_min, plant.u_max)] * N
+
+    def test(x0: np.ndarray) -> bool:
+        r = linprog(np.zeros(N), A_eq=G, b_eq=-(WPhiN @ x0), bounds=bounds, method="highs")
+        return r.status == 0
+
+    return test
+
+
+def recoverable(plant: LinearLeg, x0: np.ndarray, h: float = LP_STEP_S,
+                horizon: float = LP_HORIZON_S) -> bool:
+    """Whether x0 can be brought back with u in the band (one state; see recoverability_test)."""
+    return recoverability_test(plant, h, horizon)(x0)
 
 
 def min_peak_torque(plant: LinearLeg, amplitude: float, duration: float, channel: int = 0,
@@ -142,6 +158,7 @@ def pulse_check(name: str, plant: LinearLeg, K: tuple[np.ndarray, ...], Ts: floa
     (y = θ1, θ2) against a d1 pulse from t = 0; recoverability tested every ``every`` s."""
     Ak, Bk, Ck, Dk = (np.asarray(m, float) for m in K)
     Phi, Gam = _zoh(plant.A, np.hstack([plant.B, plant.E[:, :1]]), Ts)
+    back = recoverability_test(plant)
     x, xi = np.zeros(4), np.zeros(Ak.shape[0])
     peak, over, lost = 0.0, None, None
     stride = max(1, int(round(every / Ts)))
@@ -155,7 +172,7 @@ def pulse_check(name: str, plant: LinearLeg, K: tuple[np.ndarray, ...], Ts: floa
         xi = Ak @ xi + Bk @ y
         d = amplitude if t < duration - 1e-12 else 0.0
         x = Phi @ x + Gam @ np.array([u, d])
-        if lost is None and k % stride == 0 and not recoverable(plant, x):
+        if lost is None and k % stride == 0 and not back(x):
             lost = t + Ts
     if over is None and lost is None:
         verdict = "within_limits"
@@ -166,11 +183,10 @@ def pulse_check(name: str, plant: LinearLeg, K: tuple[np.ndarray, ...], Ts: floa
     return PulseCheck(name, amplitude, duration, peak, over, lost, verdict)
 
 
-def limit_report(theta1o: float, params: dict | None, controllers: dict[str, tuple],
-                 Ts: float, amplitude: float = -0.5,
+def limit_report(plant: LinearLeg, controllers: dict[str, tuple], Ts: float,
+                 amplitude: float = -0.5,
                  durations: tuple[float, ...] = (0.1, 0.2, 0.3, 1.0, 3.0)) -> dict[str, Any]:
     """The JSON block of ``testbench analyze leg``: least peak torques and the checks."""
-    plant = leg(theta1o, params)
     return {
         "band_nm": [round(plant.u_min, 4), round(plant.u_max, 4)],
         "lp_step_s": LP_STEP_S, "lp_horizon_s": LP_HORIZON_S,
