@@ -8,6 +8,7 @@ Prints µs/step and steps/s of:
   master, plant only    testbench run loop + algorithm + FmuComponent, inputs from the scenario table
   master, leg system    encoder + LQR controller + plant, no log
   master + MCAP         the same with the MCAP logger
+  criteria evaluation   the scenario's pass/fail criteria on the recording, once per run
 and the ratios: the master's own overhead per step (all but doStep and the controller's and
 encoder model's arithmetic) against the bare loop's (all but doStep). Then the realtime factor of
 `testbench run scenarios/leg_disturbance.toml --json` (50 s at 1 kHz, full logging).
@@ -84,6 +85,9 @@ def master_plant_only(path: Path, n: int) -> float:
     return res.wall_s / res.steps
 
 
+EVAL_S: list[float] = []  # wall time of each run's criteria evaluation (master_leg)
+
+
 def master_leg(n: int, log: bool) -> tuple[float, float]:
     sc = load_scenario(ROOT / "scenarios" / "leg_disturbance.toml",
                        [f"run.stop_time={n * DT}"])
@@ -102,8 +106,15 @@ def master_leg(n: int, log: bool) -> tuple[float, float]:
     if log:
         tmp = tempfile.NamedTemporaryFile(suffix=".mcap", delete=False)
         observers.append(McapLogger(tmp.name))
+    def timed_evaluate(recorder, faulted):
+        t0 = time.perf_counter()
+        try:
+            return asm.evaluate(recorder, faulted)
+        finally:
+            EVAL_S.append(time.perf_counter() - t0)
+
     res = run(asm.algorithm, sc.run.n_steps, asm.info, observers, asm.externals, asm.edges,
-              asm.evaluate)
+              timed_evaluate)
     if tmp:
         os.unlink(tmp.name)
     return res.wall_s / res.steps, ctrl_cost
@@ -134,6 +145,10 @@ def main() -> None:
           f" µs/step  ratio = {(rows['master, plant only'] - do) / bare_over:.2f}")
     print(f"MCAP logging cost                     "
           f"{(rows['master + MCAP'] - rows['master, leg system']) * 1e6:6.2f} µs/step")
+    ev = min(EVAL_S)
+    print(f"criteria evaluation (leg_disturbance's Fig. 6 criteria, {n} samples) "
+          f"{ev * 1e3:6.2f} ms = {ev / (rows['master, leg system'] * n):.4f} of the run's wall "
+          f"(target: 50 ms for a 50 s run)")
     with tempfile.TemporaryDirectory() as d:
         out = subprocess.run([sys.executable, "-m", "testbench.cli", "run",
                               str(ROOT / "scenarios" / "leg_disturbance.toml"), "--json",
