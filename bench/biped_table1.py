@@ -19,7 +19,7 @@ integrated by DOP853 (rtol = atol = 1e-10) to the impact event θ1 = θ1d, Ĵ as
 - ``outputs``: outputs (6) with θ3 measured relative to a leg, or θ3d counter-clockwise /
   from the horizontal: λ(1.55) against the paper's 1.574.
 - ``units``: Ĵ and peak for other actuator pairs (hip motor between the legs) and a gear
-  ratio, from the Gram integrals ∫u uᵀ dt of the same runs.
+  ratio, from the Gram integrals ∫u uᵀ dt of the same runs; and Ĵ per unit time (mean power).
 """
 
 from __future__ import annotations
@@ -310,6 +310,13 @@ def h_units() -> None:
         j1 = float(np.trace(T @ runs["Table I a, Δ(σ(1.55))"]["gram"] @ T.T))
         print(f"{name:38s} " + "; ".join(cells) + f"; before/after = {j0 / j1:.2f} "
               "(paper 1.79)", flush=True)
+    # Ĵ per unit time (the mean power ∫u·u dt / T_I): "an approximation of the average energy
+    # consumed over a walking cycle" (§VI), read as an average over the step's duration.
+    cells = [f"{lab}: Ĵ/T = {r['J'] / r['T']:7.1f} (T = {r['T']:.4f} s)" for lab, r in runs.items()]
+    p0, p1 = (runs[k]["J"] / runs[k]["T"] for k in ("outputs (6), Δ(σ(1.55))",
+                                                       "Table I a, Δ(σ(1.55))"))
+    print(f"{'mean power Ĵ/T over the step':38s} " + "; ".join(cells)
+          + f"; before/after = {p0 / p1:.2f} (paper 1.79)", flush=True)
 
 
 SECTIONS = {"baseline": baseline, "psi": h_psi, "impact": h_impact, "walk": h_walk, "offset": h_offset,
