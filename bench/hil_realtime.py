@@ -14,6 +14,14 @@ the CPU time of both processes. From the log's /clock channel (``--keep`` keeps 
 also counts the stalls: runs of consecutive lost steps. One stall of D ms loses about D steps
 (deadlines are absolute), so a few long ones can outweigh many short ones.
 
+When the run fails a criterion it prints each one with the run's own message, and for a
+failed recovery what failed it after the deadline (already outside then, or back inside in
+time and out again later) and whether a stall overlapped that. The bench's 60 s run
+judges the last pulse's recovery (ends 35.3 s, deadline 43.3 s) up to 60 s, the 0.2 N·m one
+from 26 to 29 s: a stall of tens of ms in those ~20 s can push the leg, which wanders up to
+~0.06-0.08° at rest, out of the 0.1° band for ~1 s, and the run ends "criteria_failed". The
+criteria are the scenario's, not loosened here: a failed one says what it measured.
+
 First it measures the floor under the same load: two bare SCHED_FIFO processes (when
 permitted) echoing a 13-byte command with a 27-byte reading at 1 kHz, over a pty and over a
 socketpair. A pty hands every write to a kernel worker thread (the tty flip buffer's
@@ -54,6 +62,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-m", "testbench.cli"]
 sys.path.insert(0, str(ROOT))  # this checkout's testbench, not an installed one
+
+from testbench import review_hil  # noqa: E402
+from testbench.logread import read_log  # noqa: E402
 
 
 def _cpu_s() -> float:
@@ -138,24 +149,81 @@ def rep_dt_ns(stdout: str) -> int:
         return 1_000_000
 
 
-def stall_counts(log: Path, dt_ns: int) -> dict | None:
-    """Runs of consecutive lost steps in the log's /clock channel (row convention of
-    testbench/review_hil.py clock_stats: rows 2.. are steps 1..)."""
-    from testbench.logread import read_log
-
-    try:
-        ch = read_log(log).channels["clock"]
-    except (OSError, KeyError, ValueError):
-        return None
-    lost = ch.outputs["lateness_us"][2:] >= dt_ns / 1e3
-    edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(np.int8), 0]))
-    runs = edges[1::2] - edges[::2]  # lengths of the runs of lost steps
+def stall_counts(found: list) -> dict:
+    """The runs of consecutive lost steps (testbench/review_hil.py stalls) in numbers."""
+    runs = np.array([s.steps for s in found], dtype=int)
     if not runs.size:
         return {"stalls": 0, "longest": 0, "at_s": 0.0, "short": 0, "long": 0}
     i = int(np.argmax(runs))
-    return {"stalls": int(runs.size), "longest": int(runs[i]),
-            "at_s": (edges[::2][i] + 1) * dt_ns * 1e-9, "short": int(runs[runs <= 5].sum()),
-            "long": int(runs[runs > 5].sum())}
+    return {"stalls": int(runs.size), "longest": int(runs[i]), "at_s": found[i].at_s,
+            "short": int(runs[runs <= 5].sum()), "long": int(runs[runs > 5].sum())}
+
+
+# A stall of the run upsets the balanced leg late: after 50 ms stalls injected at rest
+# (`emulate --fault stall@T:0.05`, 10 of them 3 s apart) it left the ±0.1° band in 4 of 10,
+# 0.63-0.74 s after the stall, for about 1 s. A stall from this long before a late excursion
+# to its end counts as one that overlapped it, if it was at least STALL_MS long: the 2-3 ms
+# ones at rest in a 60 s run here (at 40.6, 41.4 and 47.1 s) left the leg within 0.015° of
+# its equilibrium for the 3 s after each. (10 ms, between the two, is a judgement.)
+LOOKBACK_S = 1.5
+STALL_MS = 10.0
+
+
+class _LogRecording:
+    """A read log as the recording testbench.criteria reads (``.t``, ``[signal]``)."""
+
+    def __init__(self, data):
+        self.data, self.t = data, data.channels["plant"].t
+
+    def __getitem__(self, signal: str) -> np.ndarray:
+        return self.data[signal]
+
+
+def failed_criteria(data, scenario: str, sets: list[str], found: list) -> list[str]:
+    """Lines on each criterion the run failed, as the run judged it (its message from the
+    log's /events); for a failed recovery, what failed it after the deadline (outside
+    then already, or back inside in time and out again later) and the stalls from
+    LOOKBACK_S before that to its end."""
+    from testbench.criteria import Recovery, late_excursion
+    from testbench.scenario import load_scenario
+
+    failed = {e.data.get("name"): e.message for e in data.events
+              if e.kind == "criterion" and not e.data.get("passed", True)}
+    if not failed:
+        return []
+    sc = load_scenario(ROOT / scenario, sets)
+    run = data.metadata.get("run", {})
+    eq = {"plant.theta1": float(run["equilibrium.theta1o"]),
+          "plant.theta2": float(run["equilibrium.theta2o"])}
+    rec = _LogRecording(data)
+    lines = []
+    for name, message in failed.items():
+        lines.append(f"  FAILED {name}: {message}")
+        cr = next((c for c in sc.criteria if c.name == name), None)
+        if not isinstance(cr, Recovery):
+            continue
+        x = late_excursion(cr, rec, eq, sc.disturbances)
+        if x is None:
+            continue
+        what = ("already outside at the deadline" if x.at_deadline else
+                "back inside in time, then out again")
+        lines.append(f"    outside the ±{cr.band_deg:g}° band after its deadline from "
+                     f"{x.from_s:.3f} s to {x.to_s:.3f} s, by up to {x.worst_deg:.3f}° "
+                     f"({x.signal}): {what}")
+        near = [s for s in found if x.from_s - LOOKBACK_S <= s.at_s <= x.to_s]
+        span = f"from {LOOKBACK_S:g} s before it to its end"
+        if not near:
+            lines.append(f"    no stall {span}: not the machine's stalls")
+            continue
+        worst = max(near, key=lambda s: s.late_ms)
+        longest = (f"the longest {worst.late_ms:.1f} ms ({worst.steps} lost steps) at "
+                   f"{worst.at_s:.3f} s")
+        if worst.late_ms >= STALL_MS:
+            lines.append(f"    a stall overlapped it: {len(near)} stalls {span}, {longest}")
+        else:
+            lines.append(f"    only short stalls {span} ({len(near)}, {longest}; under "
+                         f"{STALL_MS:g} ms): not explained by a stall")
+    return lines
 
 
 def main() -> int:
@@ -185,13 +253,14 @@ def main() -> int:
                         .replace("[realtime]\n", "[realtime]\n" if args.no_pin else
                                  "[realtime]\ncpu = -1\n"))
         log = Path(args.keep).resolve() if args.keep else Path(tmp) / "bench.mcap"
+        sets = [f"run.stop_time={args.seconds:g}"]
         pin = [] if args.no_pin else ["--cpu", "0"]
         emu = subprocess.Popen([*CLI, "emulate", "--pty", "--scenario", args.scenario, *pin],
                                cwd=ROOT, stdout=subprocess.PIPE, text=True)
         port = emu.stdout.readline().split()[1]
         try:
             r = subprocess.run([*CLI, "run", args.scenario, "--plant", f"serial:{port}",
-                                "--hil", str(toml), "--set", f"run.stop_time={args.seconds:g}",
+                                "--hil", str(toml), *(a for x in sets for a in ("--set", x)),
                                 "--json", "--quiet", "--out", str(log)],
                                cwd=ROOT, capture_output=True, text=True)
             cpu_run = _cpu_s()
@@ -199,7 +268,13 @@ def main() -> int:
             emu.send_signal(signal.SIGTERM)
             out, _ = emu.communicate(timeout=10)
         cpu_emu = _cpu_s() - cpu_run
-        stalls = stall_counts(log, rep_dt_ns(r.stdout))
+        try:
+            data = read_log(log)
+            found = review_hil.stalls(data.channels["clock"], rep_dt_ns(r.stdout))
+        except (OSError, KeyError, ValueError):
+            data, found = None, None
+        stalls = stall_counts(found) if found is not None else None
+        failures = failed_criteria(data, args.scenario, sets, found or []) if data else []
     load1 = os.getloadavg()
     steal1 = _steal_s()
     rep = json.loads(r.stdout)
@@ -213,6 +288,8 @@ def main() -> int:
     if rep.get("fault"):
         f = rep["fault"]
         print(f"  fault at step {f['step']}: {f['kind']} in {f['component']}: {f['message']}")
+    for line in failures:
+        print(line)
     print(f"  lateness    {_pct(rt.get('lateness_us'))}   (target p99 < 200 µs)")
     print(f"  overruns {rt.get('overruns')}, lost steps {rt.get('lost_steps')} (target 0); "
           f"SCHED_FIFO {rt.get('sched_fifo')}, mlockall {rt.get('mlockall')}, "

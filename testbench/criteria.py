@@ -338,8 +338,11 @@ def _max_dev(cr: MaxDeviation, t_ns: np.ndarray, dev: np.ndarray) -> CriterionRe
                            f"limit {cr.limit_deg:g}°")
 
 
-def _recover(cr: Recovery, t_ns: np.ndarray, dev: np.ndarray, d: Disturbance,
-             disturbances: Sequence[Disturbance]) -> CriterionResult:
+def recovery_window(cr: Recovery, d: Disturbance, disturbances: Sequence[Disturbance]
+                    ) -> tuple[int, int, int | None]:
+    """(end, deadline, next start or None) in ns: a recovery from ``d`` is judged on the
+    samples from its end to the next disturbance's start (that sample included) or the end
+    of the recording, and must be back inside the band by the deadline."""
     end_ns = d.end_ns
     assert end_ns is not None  # parse_criteria only names disturbances that end
     later = [o.start_ns for o in disturbances if o is not d and o.start_ns >= end_ns]
@@ -347,6 +350,45 @@ def _recover(cr: Recovery, t_ns: np.ndarray, dev: np.ndarray, d: Disturbance,
     deadline = end_ns + round(cr.limit_s * 1e9)
     if cr.or_next_disturbance and next_ns is not None:
         deadline = min(deadline, next_ns)
+    return end_ns, deadline, next_ns
+
+
+@dataclass(frozen=True)
+class Excursion:
+    """Where a recovery went wrong: its samples outside the band from the deadline on."""
+
+    from_s: float  # the first sample outside the band at or after the deadline
+    to_s: float  # the last sample outside the band in the window
+    worst_deg: float
+    signal: str
+    at_deadline: bool  # already outside at the deadline (slow, or upset just before it)
+
+
+def late_excursion(cr: Recovery, rec: RecorderLike, equilibrium: Mapping[str, float],
+                   disturbances: Sequence[Disturbance]) -> Excursion | None:
+    """The samples that failed ``cr`` after its deadline (None when there are none: it
+    passed, or failed for want of samples). A leg back inside the band in time but pushed
+    out again later (a stall of the run, a bump) fails as surely as a slow one; this says
+    which it was, and when."""
+    d = next(o for o in disturbances if o.label == cr.after)
+    _, deadline, next_ns = recovery_window(cr, d, disturbances)
+    t_ns = np.rint(np.asarray(rec.t) * 1e9).astype(np.int64)
+    i0 = int(np.searchsorted(t_ns, deadline, "left"))
+    i1 = len(t_ns) if next_ns is None else int(np.searchsorted(t_ns, next_ns, "right"))
+    if i1 <= i0:
+        return None
+    dev = _deviation_deg(rec, cr.signals, equilibrium, cr.name)[i0:i1]
+    outside = np.flatnonzero(~np.all(dev <= cr.band_deg, axis=1))  # NaN is outside
+    if outside.size == 0:
+        return None
+    a, b = int(outside[0]), int(outside[-1])
+    worst, sig, _ = _worst(dev[a:b + 1], t_ns[i0 + a:i0 + b + 1], cr.signals)
+    return Excursion(float(t_ns[i0 + a]) * 1e-9, float(t_ns[i0 + b]) * 1e-9, worst, sig, a == 0)
+
+
+def _recover(cr: Recovery, t_ns: np.ndarray, dev: np.ndarray, d: Disturbance,
+             disturbances: Sequence[Disturbance]) -> CriterionResult:
+    end_ns, deadline, next_ns = recovery_window(cr, d, disturbances)
     limit = (deadline - end_ns) * 1e-9
     i0 = int(np.searchsorted(t_ns, end_ns, "left"))
     i1 = len(t_ns) if next_ns is None else int(np.searchsorted(t_ns, next_ns, "right"))

@@ -5,12 +5,13 @@ real-time statistics of a HIL run.
 interpolation when the grids are the same) and reports the RMS and largest difference of
 θ1, θ2 (degrees) and the torque (N·m). Alignment is on scenario time, as logged: a HIL log's
 row k+1 is the pose measured about t_k (one step of latency), which shows up as a difference
-here, as it does in the paper's Fig. 5.
+here, as it does in the paper's Fig. 5. ``stalls`` lists the runs of lost steps.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -91,6 +92,29 @@ def clock_stats(clock: ChannelData, dt_ns: int | None) -> dict[str, Any]:
         out["lost_steps"] = int(np.count_nonzero(late >= dt_ns / 1e3))
         out["period_us"] = dt_ns / 1e3
     return out
+
+
+@dataclass(frozen=True)
+class Stall:
+    """A run of consecutive lost steps in a HIL log: the run loop (or its board) was held up
+    for about ``late_ms`` from about ``at_s``. Deadlines are absolute, so the steps after
+    the hold-up start late until the loop has caught up: ``steps`` is a little more than
+    ``late_ms`` periods."""
+
+    at_s: float  # scenario time of the first lost step (its deadline)
+    steps: int
+    late_ms: float  # how late that first step started
+
+
+def stalls(clock: ChannelData, dt_ns: int) -> list[Stall]:
+    """The runs of lost steps (a whole period late or more) in the /clock channel, in time
+    order; same rows as :func:`clock_stats` (rows 2.. are steps 1..), so their steps add up
+    to its ``lost_steps``."""
+    late = clock.outputs["lateness_us"][2:]
+    lost = late >= dt_ns / 1e3
+    edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(np.int8), 0]))
+    return [Stall((int(a) + 1) * dt_ns * 1e-9, int(b - a), float(late[a]) / 1e3)
+            for a, b in zip(edges[::2], edges[1::2])]
 
 
 def realtime_stats(log: ReadLog, run: dict[str, str], result: Any) -> dict[str, Any] | None:

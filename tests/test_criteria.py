@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from testbench.criteria import (CriterionResult, MaxDeviation, NoFault, PeakTorque, Recovery,
-                                Settle, check_signals, evaluate)
+from testbench.criteria import (CriterionResult, Excursion, MaxDeviation, NoFault, PeakTorque,
+                                Recovery, Settle, check_signals, evaluate, late_excursion)
 from testbench.errors import InputError
 from testbench.schedule import Disturbance
 
@@ -116,6 +116,28 @@ def test_never_recovers_says_when_and_how_far():
     assert r.message == ("never back inside the ±0.1° band after c ended at 35.3 s: outside "
                          "from t=36.000 s to t=50.000 s, by up to 0.25° (plant.theta1 at "
                          "t=36.000 s)")
+
+
+def test_late_excursion_tells_a_new_upset_from_a_slow_recovery():
+    # pulse c ends at 35.3 s (deadline 43.3 s): back inside by ~38 s, then pushed out again
+    # 47.2-47.9 s (0.3° in theta2, as after a stall of the run): that is what failed it
+    kicked = lambda t: decay(35.3, 2.0, 1.0)(t) + np.where((t >= 47.2) & (t < 47.9), 0.3, 0.0)
+    rec = FakeRecorder(50.0, theta2=kicked)
+    (r,) = evaluate([recovery("c")], rec, EQ, FIG6, fault=False)
+    assert not r.passed and r.value == pytest.approx(12.6, abs=1e-9)
+    x = late_excursion(recovery("c"), rec, EQ, FIG6)
+    # worst: 0.3° plus what is left of the decay, 2° * exp(-11.9) = 1.4e-5°
+    assert x == Excursion(pytest.approx(47.2, abs=1e-9), pytest.approx(47.899, abs=1e-9),
+                          pytest.approx(0.3, abs=2e-5), "plant.theta2", False)
+    # still outside at the deadline: a slow recovery (1° until 44 s)
+    slow = FakeRecorder(50.0, theta1=lambda t: np.where((t >= 35.3) & (t < 44.0), 1.0, 0.0))
+    x = late_excursion(recovery("c"), slow, EQ, FIG6)
+    assert x.at_deadline and x.signal == "plant.theta1"
+    assert (x.from_s, x.to_s) == (pytest.approx(43.3, abs=1e-9), pytest.approx(43.999, abs=1e-9))
+    # a passed recovery, and one judged only up to the next pulse (b: 29.5 s to 35 s, the
+    # deviation after 35 s belongs to c), have no late excursion
+    assert late_excursion(recovery("a"), rec, EQ, FIG6) is None
+    assert late_excursion(recovery("b"), rec, EQ, FIG6) is None
 
 
 def test_nan_is_outside():

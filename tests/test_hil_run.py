@@ -35,6 +35,7 @@ from hil.component import HilPlant
 from hil.config import load_hil
 from testbench.errors import ComponentError, InputError, LinkError
 from testbench.logread import read_log
+from testbench.review_hil import clock_stats, stalls
 
 from tests.hil_compare import CLI, ROOT, SCEN, Emulator, hil_error_and_bound, run_cli
 
@@ -164,6 +165,26 @@ def test_stall_longer_than_host_watchdog_is_link_lost(built, hil_toml, tmp_path)
     assert code == 4 and "host watchdog" in rep["fault"]["message"], rep
     # the host's disable frame waited in the stalled board's buffer, or its watchdog fired
     assert {"disable", "watchdog"} & set(emu.kinds()), emu.events
+
+
+def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path):
+    """The board answers nothing for 50 ms from 0.5 s (world time starts at step 0's
+    command): the step whose exchange it holds up waits it out (the host watchdog is 0.2 s),
+    and the steps after it start late until the loop has caught up. ``stalls`` finds that
+    run in the log's /clock channel where it began, at least 40 ms late (lower bounds only:
+    the command held up was sent at most one period into the stall, and a busy machine only
+    adds), and all runs together are the lost steps the clock channel counts."""
+    emu = Emulator("--fault", "stall@0.5:0.05")
+    code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=2")
+    assert code in (0, 1) and rep["fault"] is None, rep  # 2 s is too short to settle: may be 1
+    assert "fault_injected" in emu.kinds(), emu.events
+    data = read_log(tmp_path / "x.mcap")
+    found = stalls(data.channels["clock"], 1_000_000)
+    [held] = [s for s in found if 0.5 <= s.at_s <= 0.51]
+    assert held.late_ms >= 40.0 and held.steps >= 40, found
+    lost = clock_stats(data.channels["clock"], 1_000_000)["lost_steps"]
+    assert sum(s.steps for s in found) == lost
+    assert 0 <= rep["realtime"]["lost_steps"] - lost <= 1  # the last step is not logged
 
 
 def test_encoder_glitch_is_a_fault(built, hil_toml, tmp_path):
