@@ -155,8 +155,9 @@ def test_synth_regenerates_the_committed_design(tmp_path):
 
 def test_mu_controller_on_the_fmu_link2_disturbances(tmp_path):
     """The committed μ design on the Leg FMU (quantised encoders, 13.3 N·m): passes the link-2
-    pulses. (leg_mu_settle and leg_mu_disturbance do not pass yet: under the 13.3 N·m
-    saturation the μ < 1 design falls, controllers/README.md "Status".)"""
+    pulses. (leg_mu_settle and leg_mu_disturbance do not pass yet: the design survives every
+    pulse but returns into the 0.1° band too slowly, controllers/README.md "Why none of these
+    designs recovers into 0.1° within 8 s".)"""
     from testbench.cli import main
 
     code = main(["run", "scenarios/leg_mu_disturbance_link2.toml", "--quiet",
