@@ -39,7 +39,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from testbench.montecarlo import FALL_DEG, Job, run_all, run_one  # noqa: E402
+from testbench.montecarlo import FALL_DEG, Job, run_one  # noqa: E402
+from testbench.sweep import run_all  # noqa: E402
 from testbench.scenario import load_scenario  # noqa: E402
 
 SCENARIOS = {"lqr": "scenarios/leg_disturbance.toml", "mu": "scenarios/leg_mu_disturbance.toml"}

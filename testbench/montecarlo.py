@@ -21,13 +21,13 @@ same run; for the LQR add ``--set controller.model='"nominal"'`` (the paper's va
 the nominal ones when the scenario has no [plant] table).
 
 Exit codes: 0 every run passed, 1 any run failed or faulted, 2 bad input, 130 interrupted.
-Runs go over processes (:func:`run_all`, the one place that knows the executor); with
+Runs go over processes (:func:`testbench.sweep.run_all`, the one place that knows the executor); with
 ``--scheduler`` over a dask.distributed cluster (``pip install -e '.[sweep]'``), whose workers
 must import this checkout's packages (install it on each worker). Every job carries absolute
 paths, resolved here on the client (the scenario file, the FMU, the logs), so a worker started
 in another directory runs the same files; a remote worker needs them at the same paths (a
 shared file system). An unreachable or malformed ``--scheduler`` is bad input (exit 2, within
-CONNECT_TIMEOUT_S): nothing ran, and the address is the user's to fix; exit 4 is a plant link
+sweep.CONNECT_TIMEOUT_S): nothing ran, and the address is the user's to fix; exit 4 is a plant link
 lost during a run.
 """
 
@@ -39,7 +39,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from .errors import EXIT_BAD_INPUT, EXIT_CRITERIA, EXIT_INTERRUPTED, EXIT_PASSED, InputError, Problem
+from .sweep import progress_bar, run_all
 
 #: the leg's masses, inertias and lengths (plant_models/leg/derive.py PARAMS less n and g)
 PHYSICAL = ("L1", "Lc1x", "Lc1y", "Lc2", "M1", "M2", "I1", "I2", "Im")
@@ -54,10 +55,6 @@ ANGLES = ("plant.theta1", "plant.theta2")
 FALL_DEG = 90.0  # deviation past which the leg has fallen
 #: FMU Real parameters that are not the leg's physics: the initial state and the solver step
 NOT_PERTURBED = ("theta1_0", "theta2_0", "omega1_0", "omega2_0", "internal_step")
-#: how long to try to reach a dask scheduler (dask retries a refused connection until then)
-CONNECT_TIMEOUT_S = 5.0
-#: how long to wait for a scheduler that has no workers yet to get one
-WORKER_WAIT_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -143,87 +140,6 @@ def run_one(job: Job) -> dict[str, Any]:
 def _num(x: float) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
-
-
-# ------------------------------------------------------------------ executor
-def run_all(fn: Callable[[Any], dict], jobs: Sequence[Any], workers: int = 1,
-            scheduler: str | None = None,
-            on_done: Callable[[dict], None] | None = None) -> list[dict]:
-    """``fn`` over ``jobs``, results in job order; ``on_done`` sees each as it completes.
-
-    ``workers == 1`` runs in this process; more, a ProcessPoolExecutor; ``scheduler``, a
-    dask.distributed Client at that address (its workers need this checkout importable).
-    The only code that knows the executor: another backend drops in here.
-    """
-    results: list[dict | None] = [None] * len(jobs)
-
-    def done(i: int, r: dict) -> None:
-        results[i] = r
-        if on_done is not None:
-            on_done(r)
-
-    if scheduler is not None:
-        try:
-            from dask.distributed import Client, as_completed
-        except ImportError:
-            raise InputError(Problem("--scheduler", "", "dask.distributed installed "
-                                     "(pip install -e '.[sweep]')",
-                                     "no module dask.distributed")) from None
-        try:
-            client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
-        except (OSError, ValueError, TimeoutError) as e:
-            raise InputError(Problem("--scheduler", "", "a reachable dask scheduler address "
-                                     "such as tcp://host:8786", f"{scheduler!r}: {e}")) from None
-        try:
-            _check_workers(client, scheduler, fn.__module__)
-            futures = client.map(fn, list(jobs), pure=False)
-            index = {f.key: i for i, f in enumerate(futures)}
-            for f in as_completed(futures):
-                done(index[f.key], f.result())
-        finally:
-            client.close()
-    elif workers <= 1 or len(jobs) <= 1:
-        for i, job in enumerate(jobs):
-            done(i, fn(job))
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed as cf_completed
-
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
-            try:
-                for f in cf_completed(futs):
-                    done(futs[f], f.result())
-            except BaseException:
-                for f in futs:
-                    f.cancel()
-                raise
-    return results  # type: ignore[return-value]
-
-
-def _check_workers(client: Any, scheduler: str, module: str) -> None:
-    """Raise InputError unless the cluster has a worker and every worker imports ``module``
-    (else each task would fail on unpickling ``fn``, with a traceback per run)."""
-    import importlib
-
-    try:
-        client.wait_for_workers(1, timeout=WORKER_WAIT_S)
-    except (OSError, TimeoutError) as e:
-        raise InputError(Problem("--scheduler", "", "a scheduler with at least one worker",
-                                 f"{scheduler!r}: none after {WORKER_WAIT_S:g} s ({e})")) from None
-
-    def probe(name: str) -> str | None:  # pickled by value: runs before the module imports
-        try:
-            importlib.import_module(name)
-        except Exception as e:  # noqa: BLE001 - reported, not handled
-            return f"{type(e).__name__}: {e}"
-        return None
-
-    failed = {w: r for w, r in client.run(probe, module).items() if r is not None}
-    if failed:
-        worker, reason = next(iter(failed.items()))
-        raise InputError(Problem("--scheduler", "", f"workers that import {module} (install "
-                                 "this checkout on each: pip install -e '.[sweep]')",
-                                 f"{len(failed)} that cannot, e.g. {worker}: {reason}"))
 
 
 # ------------------------------------------------------------------ planning
@@ -373,27 +289,6 @@ def _print_summary(rep: dict) -> None:
                 w(f"    [FAIL] {c['name']}: value {c['value']}, limit {c['limit']}\n")
 
 
-class _Bar:
-    def __init__(self, n: int, label: str):
-        from rich.console import Console
-        from rich.progress import Progress
-
-        self._p = Progress(console=Console(stderr=True), transient=True)
-        self._task = self._p.add_task(label, total=n)
-        self._p.start()
-
-    def __call__(self, _result: dict) -> None:
-        self._p.advance(self._task)
-
-    def close(self) -> None:
-        self._p.stop()
-
-
-def progress_bar(n: int, label: str, quiet: bool) -> _Bar | None:
-    """A rich progress bar on stderr when it is a terminal and not ``quiet``."""
-    return _Bar(n, label) if not quiet and sys.stderr.isatty() else None
-
-
 # ------------------------------------------------------------------ CLI
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("montecarlo", help="robustness: many runs of a scenario with the "
@@ -458,5 +353,4 @@ def cmd_montecarlo(args) -> int:
     return EXIT_PASSED if rep["passed"] == rep["runs"] else EXIT_CRITERIA
 
 
-__all__ = ["Job", "Plan", "plan", "run_all", "run_one", "summarise",
-           "progress_bar", "add_parser", "PHYSICAL"]
+__all__ = ["Job", "Plan", "plan", "run_one", "summarise", "add_parser", "PHYSICAL"]

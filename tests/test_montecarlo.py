@@ -22,7 +22,8 @@ from plant_models.leg import derive
 from testbench import cli
 from testbench.assemble import assemble
 from testbench.errors import InputError
-from testbench.montecarlo import _check_workers, plan, run_all, run_one
+from testbench.montecarlo import plan, run_one
+from testbench.sweep import check_workers, run_all
 from testbench.scenario import load_scenario
 
 LQR = "scenarios/leg_disturbance.toml"
@@ -150,7 +151,7 @@ def test_a_dask_cluster_runs_the_same_samples_as_the_process_pool(leg, capsys, t
         with Client(cluster.scheduler_address) as client, pytest.raises(
                 InputError, match=r"--scheduler: expected workers that import no_such_mod.*"
                 r"2 that cannot, e\.g\. tcp://.*ModuleNotFoundError"):
-            _check_workers(client, cluster.scheduler_address, "no_such_mod")
+            check_workers(client, cluster.scheduler_address, "no_such_mod")
     finally:
         cluster.close()
     code_pool = cli.main([*argv, "--workers", "2"])
@@ -173,7 +174,7 @@ def test_a_dask_cluster_runs_the_same_samples_as_the_process_pool(leg, capsys, t
 def test_an_unreachable_scheduler_is_bad_input(leg, capsys, monkeypatch, address):
     """Nothing ran and the address is the user's to fix: exit 2 (CLI.md), not 4 (a plant
     link lost during a run); after the connect timeout, shortened here."""
-    monkeypatch.setattr("testbench.montecarlo.CONNECT_TIMEOUT_S", 0.5)
+    monkeypatch.setattr("testbench.sweep.CONNECT_TIMEOUT_S", 0.5)
     code = cli.main(["montecarlo", LQR, "--runs", "2", "--params", "M1", "--set", SHORT[0],
                      "--scheduler", address, "--json"])
     captured = capsys.readouterr()
