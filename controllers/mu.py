@@ -9,20 +9,30 @@ Discretisation: Tustin (bilinear) at the controller period of the scenario, with
 prewarping: it maps the stable continuous controller poles inside the unit circle whatever Ts,
 and the loop crossover (a few rad/s) is far below π/Ts (3142 rad/s at 1 kHz).
 
-Saturation and windup: τ is clipped to ±torque_limit (13.3 N·m, W1). The discrete state is
-then updated in observer form, xk⁺ = Ad xk + Bd y + L (u_sat − u), with L chosen so that
-Ad − L Cd is Schur-stable (steady-state Kalman gain of (Ad, Cd)); when the torque is not
-saturated u_sat = u and the controller is exactly the designed one, when it is, the state
-tracks the torque actually applied instead of integrating the unreachable command.
+Saturation and windup: τ is clipped to ±torque_limit (13.3 N·m, W1). What guards the state
+(``antiwindup``):
+
+- ``"none"`` (default): the state runs on unchanged. The guard is the design itself: every
+  controller mode is stable, and ``synth`` drops the modes slower than 0.02 rad/s
+  (``mu_synthesis.drop_slow_modes``), so the slowest one left (committed design: −0.049
+  rad/s) has τ ≈ 20 s: the longest saturation in the Fig. 6 scenarios (~0.2 s) moves its state
+  by ~1 % of what an integrator would gather, and there is no integrator to wind up.
+- ``"observer"``: observer form, xk⁺ = Ad xk + Bd y + L (u_sat − u), L the steady-state Kalman
+  gain of (Ad, Cd) (so Ad − L Cd is Schur-stable): the state tracks the torque actually applied.
+  Measured worse on the committed design (`leg_mu_disturbance`: the 0.5 N·m recovery 12.8 s
+  against 5.6 s with ``"none"``): the correction, u_sat − u of several N·m, is fed into the slow modes, which
+  then hold the leg 0.2° off along the equilibrium family for seconds after the pulse.
+
+Unsaturated, both are exactly the designed controller.
 
 Bumpless start: at the first step the state is set to the least-squares solution of
 Cd x + Dd y0 = 0 (commanding Teq) and, weighted by 0.01, x = Ad x + Bd y0 (at rest for the first
 measurement y0), the way the LQR's Kalman filter starts at the first measurement. The rest
-condition is the weaker one because the design has near-integrating modes (a pole at
-−0.0086 rad/s, 1 − λ(Ad) ≈ 8.6e-6): at full weight a quantisation-sized y0 (half a count) already
+condition is the weaker one because the design has slow modes (committed: a pole at
+−0.049 rad/s, 1 − λ(Ad) ≈ 4.9e-5): at full weight a quantisation-sized y0 (half a count) already
 sets them to the DC-gain response, a real disturbance of the start. With a zero state the
-feed-through alone answers a 1° θ1 start offset with D y0 ≈ 114 N·m (the committed design:
-D = [6540, −8624] N·m/rad, so one θ1 count is 0.82 N·m of torque), which
+feed-through alone answers a 1° θ1 start offset with D y0 ≈ 115 N·m (the committed design:
+D = [6604, −8656] N·m/rad, so one θ1 count is 0.83 N·m of torque), which
 saturates the 13.3 N·m drive for the whole first swing and throws the leg over.
 """
 
@@ -42,6 +52,7 @@ from .registry import ControllerContext
 
 FORMAT = "leg-mu-controller"
 VERSION = 1
+ANTIWINDUP = ("none", "observer")  # module docstring: what each does under saturation
 REST_WEIGHT = 0.01  # bumpless start: weight of "at rest" against "commands Teq" (docstring)
 DEFAULT_FILE = Path(__file__).resolve().parent / "designs" / "leg_mu.json"
 REPO = Path(__file__).resolve().parent.parent
@@ -146,12 +157,15 @@ class MuController:
     inputs = ("theta1", "theta2")
     outputs = ("tau",)
 
-    def __init__(self, name: str, f: MuFile, Ts: float, torque_limit: float = 13.3):
+    def __init__(self, name: str, f: MuFile, Ts: float, torque_limit: float = 13.3,
+                 antiwindup: str = "none"):
         self.name = name
         self.file = f
         self.limit = float(torque_limit)
         self.Ad, self.Bd, self.Cd, self.Dd = tustin(f.A, f.B, f.C, f.D, Ts)
-        self.L = self.Ad @ antiwindup_gain(self.Ad, self.Cd)[:, :1] if f.A.size else np.zeros((0, 1))
+        n = f.A.shape[0]
+        self.L = (self.Ad @ antiwindup_gain(self.Ad, self.Cd)[:, :1]
+                  if antiwindup == "observer" and n else np.zeros((n, 1)))
         self._c = self.Cd[0].copy()
         self._d = self.Dd[0].copy()
         self._l = self.L[:, 0].copy()
@@ -201,13 +215,16 @@ class MuController:
 
 def make_mu(ctx: ControllerContext, params: dict) -> MuController:
     problems = []
-    known = {"file", "torque_limit"}
+    known = {"file", "torque_limit", "antiwindup"}
     for k in params:
         if k not in known:
             problems.append(ctx.bad(k, f"one of {sorted(known)}", k))
     limit = params.get("torque_limit", 13.3)
     if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not limit > 0:
         problems.append(ctx.bad("torque_limit", "a number > 0", limit))
+    antiwindup = params.get("antiwindup", "none")
+    if antiwindup not in ANTIWINDUP:
+        problems.append(ctx.bad("antiwindup", " or ".join(map(repr, ANTIWINDUP)), antiwindup))
     fname = params.get("file", str(DEFAULT_FILE.relative_to(REPO)))
     if not isinstance(fname, str):
         problems.append(ctx.bad("file", "a path string", fname))
@@ -221,7 +238,7 @@ def make_mu(ctx: ControllerContext, params: dict) -> MuController:
         raise InputError(Problem(str(path), "equilibrium.theta1o",
                                  f"the scenario's theta1o = {ctx.theta1o:.6f} rad",
                                  f"{f.theta1o:.6f} rad (redesign with synth --theta1-deg)"))
-    return MuController(ctx.name, f, ctx.dt_s, float(limit))
+    return MuController(ctx.name, f, ctx.dt_s, float(limit), antiwindup)
 
 
 def write(path: str | Path, K: control.StateSpace, equilibrium: dict, meta: dict) -> Path:

@@ -423,29 +423,39 @@ def residualize_fast(K: control.StateSpace, wmax: float = 1e4) -> control.StateS
     return control.modred(Ks, list(range(n_slow, A.shape[0])), method="matchdc")
 
 
-def reduce(res: DkResult, mu_limit: float | None = None, progress=None) -> DkResult:
-    """Balanced truncation (unstable part kept, python-control/AB09MD): the smallest order whose
-    closed loop is stable with μ upper bound ≤ mu_limit (default: 1, or 1.05 × the full
-    controller's μ when that is already ≥ 1). Bisection on the order, assuming μ(order) falls
-    with the order, then the neighbours of the answer are checked."""
+def reduce(res: DkResult, mu_limit: float | None = None, progress=None,
+           slow_tries: int = 4) -> DkResult:
+    """Balanced truncation (unstable part kept, python-control/AB09MD), then the modes beyond
+    10⁴ rad/s residualised: the smallest order whose closed loop is stable with μ upper bound
+    ≤ mu_limit (default: 1, or 1.05 × the full controller's μ when that is already ≥ 1).
+    Bisection on the order, assuming μ(order) falls with the order. Then the modes slower than
+    SLOW_MODE_RAD_S are dropped (:func:`drop_slow_modes`) from that controller, or from one of
+    the next ``slow_tries`` orders up, the first whose μ stays within the limit; if none does,
+    the controller keeps them."""
     tick = progress or (lambda *_: None)
     K = res.K
     peak = res.analysis.peak
     limit = mu_limit if mu_limit is not None else (1.0 if peak < 1.0 else 1.05 * peak)
     n_unstable = int(np.sum(np.linalg.eigvals(K.A).real >= 0))
-    cache: dict[int, tuple] = {}
+    cache: dict[tuple[int, bool], tuple] = {}
 
-    def ok(order: int) -> bool:
-        if order not in cache:
+    def ok(order: int, drop: bool = False) -> bool:
+        if (order, drop) not in cache:
             try:
-                Kr = residualize_fast(control.balred(K, order, method="truncate"))
-                an = analyze_mu(res.P, Kr, res.omega, lower=False)
+                Kr = (K if order == K.nstates and not drop else
+                      residualize_fast(control.balred(K, order, method="truncate")))
+                if drop:
+                    Kr = drop_slow_modes(Kr)
+                an = (res.analysis if Kr is K
+                      else analyze_mu(res.P, Kr, res.omega, lower=False))
             except Exception:  # noqa: BLE001  (AB09MD can fail on a near-unstable split)
                 Kr, an = None, None
-            cache[order] = (Kr, an)
-            res.reductions.append({"order": order, "mu_upper": an.peak if an else math.inf})
+            cache[order, drop] = (Kr, an)
+            res.reductions.append({"order": order, "slow_modes_dropped": drop,
+                                   "states": Kr.nstates if Kr is not None else None,
+                                   "mu_upper": an.peak if an else math.inf})
             tick(f"reduce {order}")
-        an = cache[order][1]
+        an = cache[order, drop][1]
         return an is not None and an.peak <= limit
 
     lo, hi = max(n_unstable, 1), K.nstates  # ok(hi) holds by definition
@@ -455,10 +465,37 @@ def reduce(res: DkResult, mu_limit: float | None = None, progress=None) -> DkRes
             hi = mid
         else:
             lo = mid + 1
-    if hi == K.nstates:
+    Kr = cache[hi, False][0] if (hi, False) in cache else K
+    for order in range(hi, min(hi + slow_tries, K.nstates - 1) + 1):
+        if ok(order, drop=True):
+            Kr = cache[order, True][0]
+            break
+    if Kr is K:
         return replace(res, K_reduced=K, analysis_reduced=res.analysis)
-    Kr = cache[hi][0]
     return replace(res, K_reduced=Kr, analysis_reduced=analyze_mu(res.P, Kr, res.omega))
+
+
+#: controller modes slower than this are dropped after the reduction when μ allows it
+SLOW_MODE_RAD_S = 0.02
+
+
+def drop_slow_modes(K: control.StateSpace, wmin: float = SLOW_MODE_RAD_S) -> control.StateSpace:
+    """Modal truncation of the controller's modes slower than ``wmin`` rad/s (real Schur form,
+    the slow block dropped, not residualised). W3's 0.01 rad/s link-2 corner leaves a mode near
+    −0.008 rad/s in every design: in the loop it lies along the equilibrium family, and after an
+    initial offset it holds the leg 0.2–0.4° off for minutes (τ ≈ 120 s). Dropping it lowers the
+    controller's gain below ~0.01 rad/s only; :func:`reduce` keeps the result if μ stays within
+    its limit."""
+    from scipy.linalg import schur
+
+    A = np.asarray(K.A, float)
+    if A.size == 0:
+        return K
+    T, Z, n_keep = schur(A, output="real", sort=lambda re, im: math.hypot(re, im) >= wmin)
+    if n_keep == A.shape[0]:
+        return K
+    Ks = control.ss(T, Z.T @ np.asarray(K.B), np.asarray(K.C) @ Z, K.D)
+    return control.modred(Ks, list(range(n_keep, A.shape[0])), method="truncate")
 
 
 # ------------------------------------------------------------------ limits of performance
@@ -495,15 +532,33 @@ def fl_integral_lhs(omega: np.ndarray, S: np.ndarray, z1: float) -> float:
 # ------------------------------------------------------------------ CLI glue
 def pulse_band_w3(level: float = 0.5, corner: float = 0.01, area: float = 0.15,
                   band: tuple[float, float] = (0.3, 10.0)) -> Tf:
-    """W3 for link 1 with the Fig. 6 pulses in the disturbance set: the text's 0.5 N·m below
-    0.01 rad/s plus ``area`` (N·m·s) · s/((s + lo)(s/hi + 1)), flat at ``area`` between lo and
-    hi. The text's W3 alone puts a 0.3 s pulse 100× outside the set (|W3(j1)| = 0.005 N·m), so
-    the design never shapes its response; area = 0.5 N·m × 0.3 s, the pulse of
-    scenarios/leg_mu_disturbance.toml; band: 1/(3 s) … 1/(0.1 s), its spectrum's main lobe."""
+    """The previous session's link-1 W3 (kept for the README's screens): the text's 0.5 N·m
+    below ``corner`` plus ``area`` (N·m·s) · s/((s + lo)(s/hi + 1)), flat at ``area`` between
+    lo and hi. Its poles at corner and lo (0.1 and 0.3 rad/s) reappear in the loop as a
+    lightly damped pair along the equilibrium family (−0.198 ± 0.196j): see
+    :func:`pulse_shelf_w3`."""
     lo, hi = band
     d_lp, d_bp = np.array([1 / corner, 1.0]), np.polymul([1.0, lo], [1 / hi, 1.0])
     num = np.polyadd(level * d_bp, area * np.polymul([1.0, 0.0], d_lp))
     return tuple(float(x) for x in num), tuple(float(x) for x in np.polymul(d_lp, d_bp))
+
+
+def pulse_shelf_w3(level: float = 0.5, corner: float = 0.1, shelf: float = 0.15,
+                   hi: float = 10.0) -> Tf:
+    """W3 for link 1 with the Fig. 6 pulses in the disturbance set, as one lag-lead:
+    level · (s/z + 1)/((s/corner + 1)(s/hi + 1)), z = corner · level/shelf. The text's 0.5 N·m
+    below ``corner``, then a shelf at ``shelf`` N·m from z (0.33 rad/s) to ``hi``.
+
+    Why a shelf: the text's W3 alone puts the 0.5 N·m, 0.3 s pulse of Fig. 6 ("the maximum
+    disturbance torque included in the design") 100× outside the set (|W3(j1)| = 0.005 N·m),
+    and such designs are lost before they saturate. 0.15 = 0.5 N·m × 0.3 s, the pulse's area
+    per second of its main lobe (1/(3 s) … 1/(0.1 s)). The same band built as a sum
+    (:func:`pulse_band_w3`) carried a second pole at 0.3 rad/s, and the loop kept the pair
+    (0.1, 0.3) as a slow oscillation along the equilibrium family; this shape has the corner
+    and ``hi`` as its only poles."""
+    z = corner * level / shelf
+    return ((level / z, level), tuple(float(x) for x in np.polymul([1 / corner, 1.0],
+                                                                   [1 / hi, 1.0])))
 
 
 #: the encoder's quantisation noise at its rms, q/√12 (uniform over one count), not one count
@@ -511,14 +566,14 @@ RMS_W7 = tuple(q / math.sqrt(12) for q in PRINTED.W7)
 #: what `synth leg-mu` designs by default (controllers/README.md: why each change)
 #: link 1's low-frequency corner: the text's 0.01 rad/s models disturbances lasting ~100 s, and
 #: the controller then "rejects" a pulse for that long after it ended (a θ2 tail of 0.38° 8 s
-#: after the 0.2 N·m pulse); 0.1 rad/s, the printed W3's own link-2 corner, cuts it to 0.03°
+#: after the 0.2 N·m pulse); 0.1 rad/s, the printed W3's own link-2 corner, cuts it
 W3_LINK1_CORNER = 0.1
-DESIGN_WEIGHTS = replace(PRINTED, W3=(pulse_band_w3(corner=W3_LINK1_CORNER), TEXT_W3[1]),
+DESIGN_WEIGHTS = replace(PRINTED, W3=(pulse_shelf_w3(corner=W3_LINK1_CORNER), TEXT_W3[1]),
                          W2=((0.025, 0.0), (1.0, 5.0)), W7=RMS_W7)
 CHANGES = ("W3: both links 0.5 N.m at DC (the text; printed link 1 is 5 N.m), corners 0.1 rad/s "
-           "(link 1; the printed link-2 corner) and 0.01 rad/s (link 2, the text); link 1 also "
-           "0.15 N.m.s flat over 0.3-10 rad/s: the 0.5 N.m, 0.3 s pulse of Fig. 6 inside the "
-           "disturbance set",
+           "(link 1; the printed link-2 corner) and 0.01 rad/s (link 2, the text); link 1 then "
+           "a shelf at 0.15 N.m from 0.33 to 10 rad/s: the 0.5 N.m, 0.3 s pulse of Fig. 6 "
+           "inside the disturbance set",
            "W2: scaled by 0.005 (5s/(s+5) -> 0.025s/(s+5)); encoder noise through W2 alone "
            "forces gamma ~ 3.3 with the printed level",
            "W7: one count / sqrt(12), the rms of the quantisation error (printed: one count)")
@@ -617,7 +672,7 @@ def run_synth(args) -> int:
     omega = np.logspace(-3, 4, args.points)
     t0 = time.monotonic()
     show = not args.quiet and sys.stderr.isatty()
-    total = 2 + 2 * args.iterations + 6
+    total = 2 + 2 * args.iterations + 7
     done = [0]
 
     def progress(label: str) -> None:

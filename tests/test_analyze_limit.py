@@ -84,9 +84,10 @@ def test_design_without_the_pulse_band_is_lost_before_it_saturates(plant):
 
 
 def test_committed_design_stays_recoverable(plant):
-    """The committed design (W3 with the pulse band, μ 0.979): its unsaturated response passes
-    the band briefly (peak 14.3 N·m) but never leaves the recoverable set, so saturation
-    decides — and on the FMU it stays up for pulses up to 0.32 s (bench/leg_survival.py)."""
+    """The committed design (W3 with the pulse shelf, μ 0.990): its unsaturated response passes
+    the band briefly (peak 14.96 N·m, 0.49 s after the pulse starts) but never leaves the
+    recoverable set, so saturation decides — and on the FMU it stays up for pulses up to 0.29 s
+    (bench/leg_survival.py)."""
     m = _mu_check(plant, mu.DEFAULT_FILE)
     assert m.leaves_recoverable_s is None
     assert m.verdict == "exceeds_limit"

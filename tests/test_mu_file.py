@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
 import pytest
 
 from controllers import mu
@@ -115,3 +116,32 @@ def test_bad_controller_file_through_the_cli(tmp_path, capsys):
     assert "k.json: controller.A: expected finite numbers" in err
     j = json.loads(out)
     assert j["outcome"] == "bad_input" and j["exit_code"] == 2
+
+
+def test_bad_antiwindup_is_bad_input_naming_the_field(tmp_path, capsys):
+    """controller.antiwindup outside ("none", "observer"): exit 2, the scenario and the field
+    named, before any step."""
+    code = main(["run", "scenarios/leg_mu_settle.toml", "--set", 'controller.antiwindup="kalman"',
+                 "--json", "--out", str(tmp_path / "r.mcap")])
+    out, err = capsys.readouterr()
+    assert code == EXIT_BAD_INPUT
+    assert "controller.antiwindup" in err and "'none' or 'observer'" in err
+    assert json.loads(out)["outcome"] == "bad_input"
+
+
+def test_antiwindup_observer_only_acts_when_saturated():
+    """Unsaturated, "observer" and "none" are the same controller; saturated, only "observer"
+    moves the state by L (u_sat − u)."""
+    f = mu.load(mu.DEFAULT_FILE)
+    a = mu.MuController("c", f, 1e-3, antiwindup="none")
+    b = mu.MuController("c", f, 1e-3, antiwindup="observer")
+    assert not a.L.any() and b.L.any()
+    y = np.array([f.theta1o, f.theta2o]) + 1e-5
+    for c in (a, b):
+        c.start(0)
+        c.step(0, 1_000_000, y)
+    assert np.allclose(a._x, b._x)  # |u| ≪ 13.3 N·m: no correction
+    big = np.array([f.theta1o, f.theta2o]) + np.radians([0.5, 0.0])  # ~57 N·m through D
+    ta, tb = (float(c.step(1_000_000, 1_000_000, big)[0]) for c in (a, b))
+    assert ta == tb == pytest.approx(13.3) or ta == tb == pytest.approx(-13.3)
+    assert not np.allclose(a._x, b._x)

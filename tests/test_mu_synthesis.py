@@ -153,14 +153,16 @@ def test_synth_regenerates_the_committed_design(tmp_path):
     assert g.meta["weights"] == f.meta["weights"] and g.meta["mu_upper_peak"] < 1
 
 
-def test_mu_controller_on_the_fmu_link2_disturbances(tmp_path):
-    """The committed μ design on the Leg FMU (quantised encoders, 13.3 N·m): passes the link-2
-    pulses. (leg_mu_settle and leg_mu_disturbance do not pass yet: the design survives every
-    pulse but returns into the 0.1° band too slowly, controllers/README.md "Why none of these
-    designs recovers into 0.1° within 8 s".)"""
+@pytest.mark.parametrize("scenario", ["leg_mu_disturbance", "leg_mu_disturbance_link2"])
+def test_mu_controller_passes_the_fig6_pulses_on_the_fmu(tmp_path, scenario):
+    """The committed μ design on the Leg FMU (quantised encoders, 13.3 N·m): the Fig. 6 pulses
+    on link 1 (0.2, 0.1, 0.5 N·m: back inside 0.1° within 8 s / before the next pulse; here
+    6.4 / 5.2 / 5.6 s, ±0.3 s under 1e-5° changes of the start) and on link 2 pass.
+    leg_mu_settle does not pass: from (1°, −4.7°) it converges with τ ≈ 14 s and is 0.56° off
+    at 15 s (controllers/README.md)."""
     from testbench.cli import main
 
-    code = main(["run", "scenarios/leg_mu_disturbance_link2.toml", "--quiet",
+    code = main(["run", f"scenarios/{scenario}.toml", "--quiet",
                  "--out", str(tmp_path / "r.mcap")])
     assert code == 0
 
@@ -199,3 +201,34 @@ def test_synth_bad_input_exits_2_before_any_work(tmp_path, capsys):
     assert main(["synth", "leg-mu", "--json", "--weights", str(bad)]) == 2
     msg = json.loads(capsys.readouterr().out)["message"]
     assert "w.toml" in msg and "W7.theta1" in msg
+
+
+def test_pulse_shelf_w3_shape():
+    """The link-1 W3 of DESIGN_WEIGHTS: the text's 0.5 N·m at DC, a 0.15 N·m shelf over the
+    Fig. 6 pulses' band (0.5 N·m × 0.3 s per second of main lobe), and only two poles, at the
+    0.1 rad/s corner and at 10 rad/s (no pole in the shelf: controllers/README.md)."""
+    num, den = ms.DESIGN_WEIGHTS.W3[0]
+    W = control.tf(num, den)
+    mag = lambda w: abs(complex(W(1j * w)))  # noqa: E731
+    assert mag(0.0) == pytest.approx(0.5)
+    for w in (1.0, 2.0, 3.0):
+        assert mag(w) == pytest.approx(0.15, rel=0.06)
+    assert sorted(np.roots(den).real) == pytest.approx([-10.0, -0.1])
+
+
+def test_drop_slow_modes_keeps_the_fast_ones():
+    """Modal truncation: the modes slower than wmin go, the others keep their eigenvalues and
+    their part of the frequency response."""
+    K = control.ss(np.diag([-0.008, -0.5, -3.0]), [[1.0], [1.0], [1.0]], [[2.0, 1.0, 1.0]], [[0.5]])
+    Ks = ms.drop_slow_modes(K, 0.02)
+    assert Ks.nstates == 2
+    assert sorted(np.linalg.eigvals(Ks.A).real) == pytest.approx([-3.0, -0.5])
+    fast = control.ss(np.diag([-0.5, -3.0]), [[1.0], [1.0]], [[1.0, 1.0]], [[0.5]])
+    for w in (0.1, 1.0, 10.0):
+        assert complex(Ks(1j * w)) == pytest.approx(complex(fast(1j * w)))
+    assert ms.drop_slow_modes(fast, 0.02) is fast
+
+
+def test_committed_design_has_no_mode_slower_than_the_cut():
+    f = mu.load(mu.DEFAULT_FILE)
+    assert np.abs(np.linalg.eigvals(f.A)).min() >= ms.SLOW_MODE_RAD_S
