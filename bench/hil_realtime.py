@@ -161,7 +161,8 @@ def stall_counts(found: list) -> dict:
 
 # A stall of the run upsets the balanced leg late: after 50 ms stalls injected at rest
 # (`emulate --fault stall@T:0.05`, 10 of them 3 s apart) it left the ±0.1° band in 4 of 10,
-# 0.63-0.74 s after the stall, for about 1 s. A stall from this long before a late excursion
+# 0.63-0.74 s after the stall, for about 1 s (the ``burst`` overrun policy, the only one then;
+# bench/hil_stall_policy.py compares it with ``skip``, now the default). A stall from this long before a late excursion
 # to its end counts as one that overlapped it, if it was at least STALL_MS long: the 2-3 ms
 # ones at rest in a 60 s run here (at 40.6, 41.4 and 47.1 s) left the leg within 0.015° of
 # its equilibrium for the 3 s after each. (10 ms, between the two, is a judgement.)

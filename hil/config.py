@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Literal
 
 from testbench.errors import InputError, Problem
+from testbench.realtime import OVERRUN_POLICIES, OverrunPolicy
 
 DEFAULT_PATH = Path(__file__).resolve().parent / "leg.toml"
 
@@ -37,6 +38,9 @@ class HilConfig:
     torque_limit_nm: float = 13.3
     slew_nm_per_s: float = 5000.0
     overrun_limit: int = 10
+    # what the run loop does with the slots a late step ran over (testbench/realtime.py):
+    # "skip" them (counted as lost steps) or "burst" (run them back to back to catch up)
+    overrun_policy: OverrunPolicy = "skip"
     spin_us: float = 100.0
     cpu: int | None = None  # pin the run loop to this CPU (negative: from the last); None: no
     # [odrive]: the knee motor's axis, the encoder input the pivot encoder is wired to,
@@ -86,6 +90,7 @@ _KEYS = {
     ("limits", "torque_nm"): ("torque_limit_nm", 1.0),
     ("limits", "slew_nm_per_s"): ("slew_nm_per_s", 1.0),
     ("realtime", "overrun_limit"): ("overrun_limit", int),
+    ("realtime", "overrun_policy"): ("overrun_policy", "policy"),
     ("realtime", "spin_us"): ("spin_us", 1.0),
     ("realtime", "cpu"): ("cpu", "cpu"),
     ("odrive", "axis"): ("odrive_axis", "axis"),
@@ -133,6 +138,11 @@ def load_hil(path: str | Path | None = None) -> HilConfig:
             elif kind is bool:
                 if not isinstance(v, bool):
                     problems.append(Problem(src, field, "true or false", repr(v)))
+                    continue
+            elif kind == "policy":
+                if v not in OVERRUN_POLICIES:
+                    problems.append(Problem(src, field, "'skip' (missed periods are not run) "
+                                            "or 'burst' (they are run back to back)", repr(v)))
                     continue
             elif kind == "axis":
                 if v not in (0, 1) or isinstance(v, bool):

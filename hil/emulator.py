@@ -21,6 +21,9 @@ emulator then waits for its own watchdog and exits); ``stall@T:D`` stops serving
 seconds; ``corrupt:R`` / ``corrupt@T:R`` flips one byte in a fraction R of its frames;
 ``glitch@T[:COUNTS]`` adds COUNTS (default 5000) to the pivot encoder for one reading;
 ``amp@T`` sets the amplifier fault bit at T (zero torque from then on).
+After a stall, a ``stall_over`` line lists when the commands of the ``AFTER_STALL_MS`` after
+it arrived (ms from its end): a host that makes up the missed periods in a burst shows up
+there (testbench/realtime.py, overrun policy).
 
 Output: ``PORT <path>`` first, then one JSON object per line for each thing the hardware
 would want a witness for: configure, enabled, disable (a zero-torque disabled command after
@@ -50,6 +53,7 @@ from . import protocol as p
 
 FaultKind = Literal["drop", "stall", "corrupt", "glitch", "amp"]
 TICK_NS = 100_000  # the world's default physics tick (``emulate --tick-us`` 100)
+AFTER_STALL_MS = 20.0  # how long after a stall the commands' arrival times are reported
 _SPEC = re.compile(r"^(drop|stall|corrupt|glitch|amp)(?:@([0-9.eE+-]+))?(?::([0-9.eE+-]+))?$")
 
 
@@ -163,6 +167,7 @@ class Board:
         self.bad_since = False
         self.last_cmd_ns = None
         self.stall_until = 0
+        self.after_stall: tuple[int, list[float]] | None = None  # (its end, arrivals ms)
         self.corrupt_rate = 0.0
         self.glitch = 0
         self.pending = list(getattr(self, "faults", []))
@@ -191,18 +196,27 @@ class Board:
                 os.close(self.fd)
             elif f.kind == "stall":
                 self.stall_until = now + int(f.arg * 1e9)
+                self.after_stall = (self.stall_until, [])
             elif f.kind == "corrupt":
                 self.corrupt_rate = f.arg
             elif f.kind == "glitch":
                 self.glitch = int(f.arg if f.arg is not None else 5000)
             elif f.kind == "amp":
                 self.fault_bits |= p.Fault.AMPLIFIER
+        if self.after_stall and now > self.after_stall[0] + AFTER_STALL_MS * 1e6:
+            self._stall_over()
         if self.enabled and not self.status_wd and self.last_cmd_ns is not None \
                 and now - self.last_cmd_ns > self.watchdog_ns:
             self.status_wd = True
             self.enabled = False
             self.emit("watchdog", t=round(t, 6), since_last_command_ms=round(
                 (now - self.last_cmd_ns) / 1e6, 3))
+
+    def _stall_over(self) -> None:
+        end, arrivals = self.after_stall
+        self.after_stall = None
+        self.emit("stall_over", t=round(self.world_ns(end) * 1e-9, 6), window_ms=AFTER_STALL_MS,
+                  commands_ms=[round(x, 3) for x in arrivals])
 
     def _send(self, msg) -> None:
         frame = bytearray(p.encode(msg))
@@ -242,6 +256,8 @@ class Board:
             self._send(p.ConfigAck(msg.seq, self.watchdog_ns // 1000, *self.cpr, ok))
         elif isinstance(msg, p.Command):
             self.commands += 1
+            if self.after_stall and now >= self.after_stall[0]:
+                self.after_stall[1].append((now - self.after_stall[0]) / 1e6)
             self.last_cmd_ns = now
             was_running = self.running
             if msg.enable:
@@ -311,6 +327,8 @@ class Board:
                 self.n_service += 1
 
     def summary(self) -> None:
+        if self.after_stall:  # stopped within the window: what it saw so far
+            self._stall_over()
         sv = self.service[:min(self.n_service, len(self.service))] / 1e3
         service = ({"p50": round(float(np.percentile(sv, 50)), 1),
                     "p99": round(float(np.percentile(sv, 99)), 1),

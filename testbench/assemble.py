@@ -133,7 +133,7 @@ def assemble(sc: Scenario, hil: str | None = None,
         from .realtime import ClockStats, RealtimeClock
 
         clock = RealtimeClock(run.dt_ns, run.n_steps, plant.cfg.overrun_limit, plant.cfg.spin_us,
-                              cpu=plant.cfg.cpu)
+                              cpu=plant.cfg.cpu, policy=plant.cfg.overrun_policy)
         components.append(ClockStats(clock))
     if run.plant_kind == "fmu":
         s = sc.sensors

@@ -3,7 +3,8 @@
 Call sequence, driven only by :mod:`testbench.algorithm` and :mod:`testbench.runner`::
 
     y0 = c.start(t0_ns)                 # once; returns outputs at t0
-    y  = c.step(t_ns, dt_ns, u)         # k = 0, 1, ...: advance over [t, t+dt)
+    y  = c.step(t_ns, dt_ns, u)         # k = 0, 1, ...: advance over [t, t+dt) (in real
+                                        # time a late run may skip slots: t jumps ahead)
     c.safe_stop()                       # on every exit path, may be called more than once
     c.close()                           # once, last
 

@@ -4,6 +4,8 @@ Call sequence, driven by :mod:`testbench.runner`::
 
     obs.on_start(system, info, bus)     # once, before step 0; bus holds the outputs at t0
     obs.on_step(k, t_ns, bus)           # after each step k; t_ns = (k+1)*dt_ns, the bus at t_ns
+                                        # (real time, ``skip`` policy: k may jump past slots
+                                        # the clock skipped; testbench/realtime.py)
     obs.on_event(event)                 # any time: disturbance edges, criteria, faults
     obs.on_stop(summary)                # once, from a ``finally``: on every exit path
 

@@ -13,7 +13,28 @@ Per step it records, in preallocated arrays:
 - an *overrun* when step k finished after step k+1's deadline. After ``overrun_limit``
   consecutive overruns the clock raises a ComponentError (kind ``overrun``, exit 3), which
   takes the run loop's one fault path: safe stop, logged fault, finished log;
-- a *lost step* when a step started a whole period or more late (its slot had passed).
+- a *lost step* when a slot's step did not run on time: it started a whole period or more
+  late (``burst``), or it was skipped (``skip``).
+
+What happens to the slots a long step (a stall of the host or the board) ran over is the
+*overrun policy*:
+
+- ``skip`` (the default): the slots whose whole period has passed are not executed; the
+  next step is that of the slot the clock is in, at once (late by less than a period, like
+  any overrun: it is not a lost step). They count as lost steps (and as ``skipped_steps``).
+  ``wait_until`` returns that slot's index, and the run loop goes on from there, so the
+  step counter stays the wall-clock slot: step k covers [k·dt, (k+1)·dt) of
+  world time whatever ran before it. Sim time jumps over the skipped slots (the log has no
+  row for them and its ``/clock`` channel's ``skipped`` says how many came before a step),
+  so the disturbance schedule (the emulator applies it on world time), the criteria's
+  recovery times and the MCAP timestamps all stay on the wall clock. The alternative,
+  sim time advancing one step per executed step, would slide the run's time against the
+  world by every stall, and the log would put a pulse, and the leg's answer to it, at the
+  wrong times. The controller steps once after the gap, as over any one period (its
+  discrete design knows one dt), on the newest reading: no burst of commands.
+- ``burst`` (the old behaviour): every slot is executed, the late ones back to back until
+  the loop has caught up; after a 50 ms stall the controller integrates 50 periods of its
+  own dynamics in ~10 ms on nearly unchanged readings, and the board gets ~50 commands.
 
 :func:`enter_realtime` asks for SCHED_FIFO and mlockall; when the OS refuses (no
 CAP_SYS_NICE / RLIMIT_RTPRIO, no CAP_IPC_LOCK) it warns and the run goes on in SCHED_OTHER.
@@ -43,12 +64,15 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
 from .errors import ComponentError
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+OverrunPolicy = Literal["skip", "burst"]
+OVERRUN_POLICIES: tuple[str, ...] = get_args(OverrunPolicy)
 
 
 @dataclass
@@ -183,13 +207,17 @@ QUIET = QuietWindow()  # one real-time run loop per process
 
 
 class RealtimeClock:
-    """Absolute monotonic deadlines every ``dt_ns``, for up to ``n_steps`` steps."""
+    """Absolute monotonic deadlines every ``dt_ns``, for up to ``n_steps`` steps; ``policy``
+    says what happens to the slots a late step ran over (module docstring)."""
 
     realtime = True
 
     def __init__(self, dt_ns: int, n_steps: int, overrun_limit: int = 10, spin_us: float = 300,
                  priority: int = 50, lock_memory: bool = True, quiet: bool = False,
-                 cpu: int | None = None, stop_gc: bool = True):
+                 cpu: int | None = None, stop_gc: bool = True,
+                 policy: OverrunPolicy = "skip"):
+        if policy not in OVERRUN_POLICIES:
+            raise ValueError(f"overrun policy {policy!r}: expected one of {OVERRUN_POLICIES}")
         self.dt_ns = int(dt_ns)
         self.n = int(n_steps)
         self.overrun_limit = int(overrun_limit)
@@ -199,21 +227,31 @@ class RealtimeClock:
         self.quiet = quiet
         self.cpu = cpu
         self.stop_gc = stop_gc
+        self.policy = policy
+        # per slot k (index n: the end of the run's last period): lateness[k] of the step
+        # that ran in slot k, compute[k] of that step, skipped[k] the slots skipped right
+        # before it, ran[k] whether it ran (a skipped slot has none of these figures)
         self.lateness = np.zeros(self.n + 1, dtype=np.int64)
         self.compute = np.zeros(self.n + 1, dtype=np.int64)
+        self.skipped = np.zeros(self.n + 1, dtype=np.int64)
+        self.ran = np.zeros(self.n + 1, dtype=bool)
         self.overruns = 0
         self.consecutive = 0
-        self.steps = 0
+        self.skipped_steps = 0
+        self.steps = 0  # the slot of the step running now (after the run: the last waited for)
         self.rt: RealtimeState | None = None
         self._t0 = 0
         self._step_start = 0
+        self._last_compute = 0
 
-    # the last step's figures, for the `clock` component that logs them
+    # the running step's figures, for the `clock` component that logs them
     @property
-    def last(self) -> tuple[float, float, int]:
+    def last(self) -> tuple[float, float, int, int]:
+        """(lateness µs, the previous executed step's compute time µs, overruns so far,
+        slots skipped right before this step)."""
         k = self.steps
-        return (self.lateness[k] * 1e-3, self.compute[k - 1] * 1e-3 if k else 0.0,
-                self.overruns)
+        return (self.lateness[k] * 1e-3, self._last_compute * 1e-3, self.overruns,
+                int(self.skipped[k]))
 
     def start(self) -> None:
         warn = (lambda m: None) if self.quiet else None
@@ -221,21 +259,33 @@ class RealtimeClock:
         QUIET.enter(self.dt_ns * 1e-9)
         self._t0 = time.monotonic_ns()
         self._step_start = self._t0
+        self._last_compute = 0
+        self.ran[0] = True
 
-    def wait_until(self, k: int) -> None:
+    def wait_until(self, k: int) -> int:
+        """Wait for slot ``k``'s deadline, the step in slot ``steps`` having just finished.
+        Returns the slot whose step runs next: ``k``, or with ``skip`` a later one when
+        slot ``k``'s whole period (and maybe more) has passed already."""
         now = time.monotonic_ns()
-        self.compute[k - 1] = now - self._step_start
+        self._last_compute = self.compute[self.steps] = now - self._step_start
         deadline = self._t0 + k * self.dt_ns
         if now > deadline:
             self.overruns += 1
             self.consecutive += 1
+            behind = (now - deadline) // self.dt_ns  # slots whose whole period has passed
+            if self.policy == "skip" and behind and k < self.n:
+                j = min(k + behind, self.n)
+                self.skipped[j] = j - k
+                self.skipped_steps += j - k
+                k, deadline = j, self._t0 + j * self.dt_ns
             if self.consecutive == 1 and not self.quiet and self.overruns in (1, 10, 100, 1000):
-                print(f"warning: step {k - 1} overran its period by "
-                      f"{(now - deadline) / 1e3:.0f} µs ({self.overruns} overruns so far)",
-                      file=sys.stderr)
+                print(f"warning: step {self.steps} overran its period by "
+                      f"{(now - self._t0 - (self.steps + 1) * self.dt_ns) / 1e3:.0f} µs "
+                      f"({self.overruns} overruns so far)", file=sys.stderr)
             if self.consecutive >= self.overrun_limit:
                 self.steps = k
                 self.lateness[k] = now - deadline
+                self.ran[k] = True
                 raise ComponentError("clock", f"{self.consecutive} consecutive overruns of "
                                      f"the {self.dt_ns / 1e6:g} ms period", kind="overrun")
         else:
@@ -250,18 +300,25 @@ class RealtimeClock:
         start = time.monotonic_ns()
         if k <= self.n:
             self.lateness[k] = start - deadline
+            self.ran[k] = True
         self._step_start = start
         self.steps = k
+        return k
 
     def stats(self) -> dict:
-        """The CLI.md ``realtime`` object (plus compute time and what the OS granted).
-        Also leaves real-time scheduling: the run loop calls this once, at the end."""
+        """The CLI.md ``realtime`` object (plus compute time, the overrun policy, what the
+        OS granted). ``lost_steps``: slots whose step did not run on time, started a whole
+        period late or skipped (``skipped_steps``, those of them that never ran). Also
+        leaves real-time scheduling: the run loop calls this once, at the end."""
         QUIET.leave()
         if self.rt is not None:
             leave_realtime(self.rt)
         n = self.steps
-        late = self.lateness[1:n + 1] / 1e3 if n else np.zeros(1)
-        comp = self.compute[:n] / 1e3 if n else np.zeros(1)
+        ran = self.ran[:n + 1]
+        late_ns = self.lateness[1:n + 1][ran[1:]]
+        late = late_ns / 1e3 if late_ns.size else np.zeros(1)
+        comp_ns = self.compute[:n][ran[:n]]
+        comp = comp_ns / 1e3 if comp_ns.size else np.zeros(1)
 
         def pct(x):
             return {"p50": round(float(np.percentile(x, 50)), 1),
@@ -269,7 +326,8 @@ class RealtimeClock:
                     "max": round(float(x.max()), 1)}
 
         return {"lateness_us": pct(late), "overruns": int(self.overruns),
-                "lost_steps": int(np.count_nonzero(self.lateness[1:n + 1] >= self.dt_ns)),
+                "lost_steps": int(np.count_nonzero(late_ns >= self.dt_ns)) + self.skipped_steps,
+                "overrun_policy": self.policy, "skipped_steps": int(self.skipped_steps),
                 "compute_us": pct(comp), "period_us": self.dt_ns / 1e3,
                 "overrun_limit": self.overrun_limit,
                 "sched_fifo": bool(self.rt and self.rt.sched_fifo),
@@ -278,19 +336,20 @@ class RealtimeClock:
 
 
 class ClockStats:
-    """Component ``clock``: logs each step's lateness and the previous step's compute time
-    (µs) and the overrun count, so the MCAP log carries them per step. No inputs."""
+    """Component ``clock``: logs each step's lateness, the previous executed step's compute
+    time (µs), the overrun count and the slots skipped right before the step (``skip``
+    policy), so the MCAP log carries them per step and accounts for every slot. No inputs."""
 
     inputs: tuple[str, ...] = ()
-    outputs = ("lateness_us", "compute_us", "overruns")
+    outputs = ("lateness_us", "compute_us", "overruns", "skipped")
 
     def __init__(self, clock: RealtimeClock, name: str = "clock"):
         self.name = name
         self.clock = clock
-        self._y = np.zeros(3)
+        self._y = np.zeros(len(self.outputs))
 
     def start(self, t0_ns: int) -> np.ndarray:
-        return np.zeros(3)
+        return np.zeros(len(self.outputs))
 
     def step(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
         self._y[:] = self.clock.last

@@ -22,6 +22,7 @@ from .review_read import ReadLog
 ANGLES = ("theta1", "theta2")
 TORQUES = ("tau_knee", "tau", "u1", "u2")  # plant inputs taken as the applied torque
 CLOCK = ("lateness_us", "compute_us", "overruns")  # testbench.realtime.ClockStats, per step
+# (and ``skipped``, the slots skipped before the step, in logs of the ``skip`` policy)
 
 
 def num(x: float | None, digits: int | None = None) -> float | None:
@@ -78,28 +79,41 @@ def clock_stats(clock: ChannelData, dt_ns: int | None) -> dict[str, Any]:
     testbench.realtime.RealtimeClock.stats does (lateness: how late each step started; lost
     steps: those a whole period late; compute time; overruns).
 
-    The clock component is stepped inside step j, so log row j+1 holds the lateness of step j
-    and the compute time of step j-1: rows 2.. are steps 1.. (row 0 is the start, row 1 the
-    first step's zeros). The last step's figures never reach the log, so these can differ
-    from the run's own by that one step."""
+    The clock component is stepped inside step j, so the log row after step j holds the
+    lateness of step j and the compute time of the step before it: rows 2.. are the steps
+    run after step 0 (row 0 is the start, row 1 the first step's zeros; ``steps`` counts
+    them). The last step's figures never reach the log, so these can differ from the run's
+    own by that one step. Slots the ``skip`` policy skipped have no row: the next row's
+    ``skipped`` counts them, and they are lost steps."""
     late = clock.outputs["lateness_us"][2:]
     over = clock.outputs["overruns"]
+    skipped = _skipped(clock)[2:]
     out: dict[str, Any] = {"lateness_us": _pct(late),
                            "overruns": int(np.nanmax(over)) if np.isfinite(over).any() else None,
                            "lost_steps": None, "compute_us": _pct(clock.outputs["compute_us"][2:]),
-                           "steps": int(late.size), "source": "the /clock channel"}
+                           "steps": int(late.size), "skipped_steps": int(skipped.sum()),
+                           "source": "the /clock channel"}
     if dt_ns:
-        out["lost_steps"] = int(np.count_nonzero(late >= dt_ns / 1e3))
+        out["lost_steps"] = int(np.count_nonzero(late >= dt_ns / 1e3)) + int(skipped.sum())
         out["period_us"] = dt_ns / 1e3
     return out
+
+
+def _skipped(clock: ChannelData) -> np.ndarray:
+    """Per row, the slots skipped right before its step (zeros for a log without them)."""
+    x = clock.outputs.get("skipped")
+    if x is None:
+        return np.zeros(len(clock.t_ns), dtype=np.int64)
+    return np.nan_to_num(np.asarray(x, float)).astype(np.int64)
 
 
 @dataclass(frozen=True)
 class Stall:
     """A run of consecutive lost steps in a HIL log: the run loop (or its board) was held up
-    for about ``late_ms`` from about ``at_s``. Deadlines are absolute, so the steps after
-    the hold-up start late until the loop has caught up: ``steps`` is a little more than
-    ``late_ms`` periods."""
+    for about ``late_ms`` from about ``at_s``. Deadlines are absolute, so with the ``burst``
+    policy the steps after the hold-up start late until the loop has caught up (``steps`` is
+    a little more than ``late_ms`` periods); with ``skip`` they are the slots skipped
+    (``steps`` is about ``late_ms`` periods)."""
 
     at_s: float  # scenario time of the first lost step (its deadline)
     steps: int
@@ -107,14 +121,23 @@ class Stall:
 
 
 def stalls(clock: ChannelData, dt_ns: int) -> list[Stall]:
-    """The runs of lost steps (a whole period late or more) in the /clock channel, in time
-    order; same rows as :func:`clock_stats` (rows 2.. are steps 1..), so their steps add up
-    to its ``lost_steps``."""
+    """The runs of lost steps (a whole period late or more, or skipped) in the /clock
+    channel, in time order; same rows as :func:`clock_stats`, so their steps add up to its
+    ``lost_steps``. A row's step began at its time less one period; the slots skipped
+    before it, just before that."""
     late = clock.outputs["lateness_us"][2:]
-    lost = late >= dt_ns / 1e3
-    edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(np.int8), 0]))
-    return [Stall((int(a) + 1) * dt_ns * 1e-9, int(b - a), float(late[a]) / 1e3)
-            for a, b in zip(edges[::2], edges[1::2])]
+    skipped = _skipped(clock)[2:]
+    start_ns = clock.t_ns[2:] - dt_ns  # each row's step's slot
+    n_lost = (late >= dt_ns / 1e3).astype(np.int64) + skipped
+    edges = np.flatnonzero(np.diff(np.r_[0, (n_lost > 0).astype(np.int8), 0]))
+    out = []
+    for a, b in zip(edges[::2], edges[1::2]):
+        first_ns = int(start_ns[a]) - int(skipped[a]) * dt_ns  # the first lost slot
+        # how late that slot's step would have started: the rows' step started at
+        # its slot + its lateness
+        late_ms = (start_ns[a] + late[a] * 1e3 - first_ns) / 1e6
+        out.append(Stall(first_ns * 1e-9, int(n_lost[a:b].sum()), float(late_ms)))
+    return out
 
 
 def realtime_stats(log: ReadLog, run: dict[str, str], result: Any) -> dict[str, Any] | None:

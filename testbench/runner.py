@@ -2,6 +2,8 @@
 
     start every component -> observers.on_start -> for k: externals, edge events,
     algorithm.step(k), clock, observers.on_step
+    (k is the slot: a real-time clock with the ``skip`` overrun policy may return a later
+    slot than k+1 after a late step; the slots between are not run and not logged)
     except anything -> the fault (kind, component, step, t, message)
     finally -> safe_stop() on every component -> fault event -> criteria events ->
                observers.on_stop (the MCAP log is finished) -> components closed
@@ -29,15 +31,18 @@ Evaluate = Callable[[Recorder, bool], list]  # (recorder, faulted) -> CriterionR
 
 
 class Clock:
-    """Simulation clock: never waits. A real-time clock (HIL) implements the same method."""
+    """Simulation clock: never waits. A real-time clock (HIL) implements the same methods.
+
+    ``wait_until(k)`` waits for step k's deadline and returns the step to run next: k, or a
+    later one when the clock skips slots it has missed (testbench/realtime.py)."""
 
     realtime = False
 
     def start(self) -> None:
         pass
 
-    def wait_until(self, k: int) -> None:
-        pass
+    def wait_until(self, k: int) -> int:
+        return k
 
     def stats(self) -> dict | None:
         return None
@@ -64,7 +69,9 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
         externals: np.ndarray | None = None, edges: Sequence[tuple[int, Event]] = (),
         evaluate: Evaluate | None = None, clock: Clock | None = None) -> RunResult:
     """Run ``n_steps`` steps. ``externals[k]`` is written to the external inputs before
-    step k; ``edges`` are (k, event) pairs emitted before step k."""
+    step k; ``edges`` are (k, event) pairs emitted before step k (or, when the clock skipped
+    step k, before the first step after it). The result's ``steps`` counts slots, run or
+    skipped: ``steps * dt`` is the time the run covered."""
     system = algorithm.system
     dt_ns = algorithm.dt_ns
     clock = clock or Clock()
@@ -94,22 +101,23 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
         ei, n_edges = 0, len(edges)
         next_edge = edges[0][0] if edges else -1
         clock.start()
-        for k in range(n_steps):
+        k = 0
+        while k < n_steps:
             if stop_requested:  # a signal came in: stop before step k, the log is whole
                 raise KeyboardInterrupt
             if has_ext:
                 bus[ext_idx] = externals[k]
-            while k == next_edge:
+            while 0 <= next_edge <= k:
                 for f in emit:
                     f(edges[ei][1])
                 ei += 1
                 next_edge = edges[ei][0] if ei < n_edges else -1
             step(k, bus)
-            clock.wait_until(k + 1)
+            k_next = clock.wait_until(k + 1)
             t_ns = (k + 1) * dt_ns
             for f in on_step:
                 f(k, t_ns, bus)
-            done = k + 1
+            done = k = min(k_next, n_steps)
     except KeyboardInterrupt:
         fault = Interrupted("interrupted (Ctrl-C or SIGTERM)")
     except BaseException as e:  # noqa: BLE001 - the single fault path takes everything

@@ -1,9 +1,11 @@
 """What the binary-board and the ODrive pty tests share: the emulator process, the CLI run,
 and the sim-versus-HIL check.
 
-HIL row k+1 is the pose at ~t_k; sim row k is the state at t_k (row 0 = t0). The bound is
-``hil.bound.hil_bound_series`` (quantisation of both encoder paths + one step of latency, with
-the per-step lateness and compute time the run logged, and the emulator's one tick of reading
+The HIL row at t_{k+1} is the pose at ~t_k; the sim row at t_k is the state at t_k (row 0 =
+t0). Rows are paired by time: a HIL run with the ``skip`` overrun policy has no rows for the
+slots it skipped. The bound is ``hil.bound.hil_bound_series`` (quantisation of both encoder
+paths + one step of latency, with the per-step lateness and compute time the run logged, the
+periods skipped before a step as more of its age, and the emulator's one tick of reading
 age); the LQR design is the scenario's (1 kHz at θ1o = 90°).
 """
 
@@ -74,13 +76,19 @@ def hil_error_and_bound(sim, hil_log, hil_toml) -> tuple[np.ndarray, np.ndarray]
     from hil.config import load_hil
 
     a, b = sim, hil_log
-    th_sim = np.stack([a["plant.theta1"][:-1], a["plant.theta2"][:-1]])
+    dt_ns = 1_000_000
+    t_hil = b.channels["plant"].t_ns[1:]
+    assert np.array_equal(a.channels["plant"].t_ns, np.arange(len(a["plant.theta1"])) * dt_ns)
+    at = t_hil // dt_ns - 1  # the sim row at t_k for the HIL row at t_{k+1}
+    th_sim = np.stack([a["plant.theta1"][at], a["plant.theta2"][at]])
     th_hil = np.stack([b["plant.theta1"][1:], b["plant.theta2"][1:]])
     dtheta = np.maximum(np.abs(np.diff(th_sim, prepend=th_sim[:, :1])),
                         np.abs(np.diff(th_hil, prepend=th_hil[:, :1])))
     u = b["controller.tau"][1:]
     du = np.abs(np.diff(u, prepend=u[0]))
-    delay = (b["clock.lateness_us"][1:] + b["clock.compute_us"][1:]) * 1e-6
+    clock = b.channels["clock"].outputs
+    skipped = clock["skipped"][1:] if "skipped" in clock else 0.0
+    delay = (b["clock.lateness_us"][1:] + b["clock.compute_us"][1:]) * 1e-6 + skipped * 1e-3
     cfg = load_hil(hil_toml)
     d = design(math.radians(90.0), 1e-3, LqrConfig())
     bound = hil_bound_series(d, 1e-3, (0.000125, 0.000025), cfg.resolution_rad, dtheta, du,

@@ -215,15 +215,16 @@ def test_odrive_run_over_a_pty_matches_simulation_within_derived_bound(built, hi
     code, hil = emu.run(hil_toml, tmp_path / "hil.mcap", *sets)
     assert code in (0, 1) and hil["fault"] is None, hil
     link = hil["realtime"]["links"]["plant"]  # the round trips, read on the stepping thread
-    assert link["exchanges"] == 2000 and link["resends"] == 0 and link["bad_frames"] == 0, link
+    ran = 2000 - hil["realtime"]["skipped_steps"]  # a stall of this machine may skip slots
+    assert link["exchanges"] == ran and link["resends"] == 0 and link["bad_frames"] == 0, link
     assert 0 < link["round_trip_us"]["p50"] <= link["round_trip_us"]["max"], link
     assert emu.kinds()[:3] == ["configure", "closed_loop", "enabled"], emu.events
     disable = [e for e in emu.events if e["event"] == "disable"]
     assert len(disable) == 1 and disable[0]["torque"] == 0.0, emu.events
     summary = emu.events[-1]
-    assert summary["bad_frames"] == 0 and summary["commands"] >= 2001, summary
+    assert summary["bad_frames"] == 0 and summary["commands"] >= ran + 1, summary
     a, b = read_log(tmp_path / "sim.mcap"), read_log(tmp_path / "hil.mcap")
-    assert b.complete and len(b["plant.theta1"]) == 2001
+    assert b.complete and len(b["plant.theta1"]) == ran + 1
     err, bound = hil_error_and_bound(a, b, hil_toml)
     print(f"max |hil - sim| = {err.max(axis=1)} rad, worst err/bound {(err / bound).max():.3f}"
           f", realtime {hil['realtime']}")

@@ -14,12 +14,13 @@ from testbench.realtime import (ClockStats, QueuedObserver, RealtimeClock, enter
 
 
 def test_deadlines_are_absolute_and_stats_have_the_cli_fields():
-    clock = RealtimeClock(2_000_000, 50, overrun_limit=1000, quiet=True)
+    """The ``burst`` policy: every slot runs, the late ones as soon as they can."""
+    clock = RealtimeClock(2_000_000, 50, overrun_limit=1000, quiet=True, policy="burst")
     clock.start()
     for k in range(50):
         if k == 10:
             time.sleep(0.005)  # one long step: the steps after it are not shifted
-        clock.wait_until(k + 1)
+        assert clock.wait_until(k + 1) == k + 1
     wall = time.monotonic_ns() - clock._t0  # from the clock's own t0: step 50's deadline
     st = clock.stats()
     assert set(st) >= {"lateness_us", "overruns", "lost_steps"}
@@ -30,27 +31,69 @@ def test_deadlines_are_absolute_and_stats_have_the_cli_fields():
     # takes away)
     assert clock.lateness[11] >= 3_000_000
     assert wall >= 0.1e9
+    assert st["overrun_policy"] == "burst" and st["skipped_steps"] == 0
 
 
-def test_consecutive_overruns_stop_the_run_as_a_fault():
-    clock = RealtimeClock(1_000_000, 100, overrun_limit=3, quiet=True)
+def test_skip_runs_the_current_slot_next_and_counts_the_skipped_ones_lost():
+    """The ``skip`` policy (the default): after a 5 ms step of a 2 ms period, slot 11's whole
+    period (22-24 ms) has passed before step 10 (started at 20 ms or later) ends, so it is
+    not run; the next step runs in a later slot, the deadlines after it still absolute."""
+    clock = RealtimeClock(2_000_000, 50, overrun_limit=1000, quiet=True)
+    stats = ClockStats(clock)
     clock.start()
+    ran, logged = [], []
+    k = 0
+    while k < 50:
+        ran.append(k)
+        logged.append(stats.step(k * 2_000_000, 2_000_000, np.zeros(0)).copy())
+        if k == 10:
+            time.sleep(0.005)
+        k = clock.wait_until(k + 1)
+    wall = time.monotonic_ns() - clock._t0
+    st = clock.stats()
+    after = ran[ran.index(10) + 1]
+    assert 11 not in ran and after >= 12 and ran == sorted(set(ran)) and k == 50
+    assert clock.skipped[after] == after - 11 == logged[ran.index(after)][3]
+    assert st["overrun_policy"] == "skip" and st["skipped_steps"] >= after - 11
+    assert len(ran) + st["skipped_steps"] == 50  # every slot ran or was skipped
+    late = clock.lateness[ran[1:]]
+    assert st["lost_steps"] == st["skipped_steps"] + np.count_nonzero(late >= 2_000_000)
+    assert wall >= 0.1e9  # the run still ends at the last slot's deadline
+    # the clock component's ``skipped`` accounts for every skipped slot (the wait after the
+    # last step has no slot left to skip)
+    assert sum(int(x[3]) for x in logged) == st["skipped_steps"]
+
+
+@pytest.mark.parametrize("policy", ["burst", "skip"])
+def test_consecutive_overruns_stop_the_run_as_a_fault(policy):
+    """Steps of 1.5 ms in a 1 ms period: each overruns, under either policy (skipping
+    slots does not hide a loop that cannot keep up)."""
+    clock = RealtimeClock(1_000_000, 100, overrun_limit=3, quiet=True, policy=policy)
+    clock.start()
+    k = 0
     with pytest.raises(ComponentError, match="3 consecutive overruns") as e:
-        for k in range(100):
+        while k < 100:
             time.sleep(0.0015)
-            clock.wait_until(k + 1)
-    assert e.value.kind == "overrun" and clock.steps == 3
+            k = clock.wait_until(k + 1)
+    assert e.value.kind == "overrun" and clock.overruns == 3
+    if policy == "burst":
+        assert clock.steps == 3
     clock.stats()
+
+
+def test_an_unknown_overrun_policy_is_refused():
+    with pytest.raises(ValueError, match="catch-up"):
+        RealtimeClock(1_000_000, 10, policy="catch-up")
 
 
 def test_clock_component_reports_the_last_step():
     clock = RealtimeClock(1_000_000, 10, quiet=True)
     c = ClockStats(clock)
-    assert c.inputs == () and len(c.start(0)) == 3
+    assert c.inputs == () and len(c.start(0)) == len(c.outputs) == 4
     clock.start()
     clock.wait_until(1)
     y = c.step(0, 1_000_000, np.zeros(0))
-    assert y[0] >= 0 and y[1] >= 0 and y[2] == clock.overruns
+    assert y[0] >= 0 and y[1] >= 0 and y[2] == clock.overruns and y[3] == clock.skipped[1]
     clock.stats()
 
 

@@ -96,11 +96,14 @@ def test_hil_run_matches_simulation_within_derived_bound(built, hil_toml, tmp_pa
     assert set(rt) >= {"lateness_us", "overruns", "lost_steps"}
     assert set(rt["lateness_us"]) == {"p50", "p99", "max"}
     a, b = read_log(tmp_path / "sim.mcap"), read_log(tmp_path / "hil.mcap")
-    assert b.complete and len(b["plant.theta1"]) == 2001  # t0 + every step logged
-    assert len(b["clock.lateness_us"]) == 2001
+    # t0 + every step run logged; a stall of this machine may have skipped some slots
+    ran = 2000 - rt["skipped_steps"]
+    assert rt["overrun_policy"] == "skip" and hil["steps"] == 2000
+    assert b.complete and len(b["plant.theta1"]) == ran + 1
+    assert len(b["clock.lateness_us"]) == ran + 1
     logged = json.loads(b.metadata["result"]["realtime"])  # the JSON's figures, in the log
     assert logged["lateness_us"] == rt["lateness_us"] and logged["lost_steps"] == rt["lost_steps"]
-    assert logged["links"]["plant"]["exchanges"] == 2000 == rt["links"]["plant"]["exchanges"]
+    assert logged["links"]["plant"]["exchanges"] == ran == rt["links"]["plant"]["exchanges"]
     err, bound = hil_error_and_bound(a, b, hil_toml)
     print(f"max |hil - sim| = {err.max(axis=1)} rad, bound max {bound.max(axis=1)} "
           f"median {np.median(bound, axis=1)} rad, worst err/bound {(err / bound).max():.3f}, "
@@ -167,24 +170,54 @@ def test_stall_longer_than_host_watchdog_is_link_lost(built, hil_toml, tmp_path)
     assert {"disable", "watchdog"} & set(emu.kinds()), emu.events
 
 
-def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path):
+@pytest.mark.parametrize("policy", ["skip", "burst"])
+def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path, policy):
     """The board answers nothing for 50 ms from 0.5 s (world time starts at step 0's
-    command): the step whose exchange it holds up waits it out (the host watchdog is 0.2 s),
-    and the steps after it start late until the loop has caught up. ``stalls`` finds that
-    run in the log's /clock channel where it began, at least 40 ms late (lower bounds only:
-    the command held up was sent at most one period into the stall, and a busy machine only
-    adds), and all runs together are the lost steps the clock channel counts."""
+    command): the step whose exchange it holds up waits it out (the host watchdog is 0.2 s).
+    With ``burst`` the steps after it start late, back to back, until the loop has caught
+    up; with ``skip`` the slots whose period passed are not run and the loop goes on in the
+    slot it is in. ``stalls`` finds that run of lost steps in the log's /clock channel where
+    it began, at least 40 ms late (lower bounds only: the command held up was sent at most
+    one period into the stall, and a busy machine only adds), and all runs together are the
+    lost steps the clock channel counts.
+
+    What the board saw (its ``stall_over`` line: the commands' arrival times in the W = 20 ms
+    after the stall): with ``skip`` at most the held command (and its resend, should the
+    machine stall too), the step run at once after it, and one per slot deadline inside the
+    window (the host sends a command only after the answer to the last, and after that first
+    step only at a deadline): W/dt + 3, a bound no load can break (22 seen here); with
+    ``burst``, the made-up steps, about 50 at ~0.2 ms each (70 seen here): at least 35 asks
+    for 0.5 ms a step or less on average."""
+    toml = hil_toml.read_text()
+    hil_toml.write_text(toml.replace('overrun_policy = "skip"', f'overrun_policy = "{policy}"'))
+    assert load_hil(hil_toml).overrun_policy == policy
     emu = Emulator("--fault", "stall@0.5:0.05")
     code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=2")
     assert code in (0, 1) and rep["fault"] is None, rep  # 2 s is too short to settle: may be 1
     assert "fault_injected" in emu.kinds(), emu.events
+    rt = rep["realtime"]
+    assert rt["overrun_policy"] == policy and rep["steps"] == 2000, rt
     data = read_log(tmp_path / "x.mcap")
+    assert data.complete
     found = stalls(data.channels["clock"], 1_000_000)
     [held] = [s for s in found if 0.5 <= s.at_s <= 0.51]
     assert held.late_ms >= 40.0 and held.steps >= 40, found
     lost = clock_stats(data.channels["clock"], 1_000_000)["lost_steps"]
     assert sum(s.steps for s in found) == lost
-    assert 0 <= rep["realtime"]["lost_steps"] - lost <= 1  # the last step is not logged
+    assert 0 <= rt["lost_steps"] - lost <= 1  # the last step is not logged
+    # every slot ran (one log row, one exchange) or was skipped
+    ran = 2000 - rt["skipped_steps"]
+    assert len(data.channels["plant"].t_ns) == ran + 1
+    assert rt["links"]["plant"]["exchanges"] == ran
+    [after] = [e for e in emu.events if e["event"] == "stall_over"]
+    n = len(after["commands_ms"])
+    print(f"{policy}: {n} commands in the {after['window_ms']:g} ms after the stall "
+          f"{after['commands_ms']}; {found}; realtime {rt}")
+    if policy == "skip":
+        assert rt["skipped_steps"] >= 40 and held.steps <= rt["skipped_steps"], (rt, found)
+        assert n <= after["window_ms"] + 3, after
+    else:
+        assert rt["skipped_steps"] == 0 and n >= 35, (rt, after)
 
 
 def test_encoder_glitch_is_a_fault(built, hil_toml, tmp_path):
@@ -205,6 +238,18 @@ def test_link_budget_refuses_115200_baud_at_1khz(tmp_path, protocol, ms, hz):
     code, rep = run_cli("--plant", "serial:/dev/null-never-opened", "--hil", str(toml))
     assert code == 2
     assert f"at most {hz} Hz" in rep["message"] and f"{ms} ms" in rep["message"], rep
+
+
+def test_the_overrun_policy_is_skip_by_default_and_a_bad_one_is_bad_input(tmp_path):
+    assert load_hil(ROOT / "hil/leg.toml").overrun_policy == "skip"
+    toml = tmp_path / "bad.toml"
+    toml.write_text((ROOT / "hil/leg.toml").read_text()
+                    .replace('overrun_policy = "skip"', 'overrun_policy = "catch-up"'))
+    with pytest.raises(InputError, match=r"realtime\.overrun_policy: expected 'skip'"):
+        load_hil(toml)
+    code, rep = run_cli("--plant", "serial:/dev/null-never-opened", "--hil", str(toml))
+    assert code == 2 and rep["outcome"] == "bad_input", rep
+    assert f"{toml}: realtime.overrun_policy" in rep["message"] and "'catch-up'" in rep["message"]
 
 
 @pytest.mark.hardware

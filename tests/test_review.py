@@ -545,13 +545,15 @@ def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
     assert rt["overrun_events"] >= 0
     for key, value in run_rt.items():  # the run's figures, exactly, links included
         assert rt[key] == value, key
-    assert rt["links"]["plant"]["exchanges"] == 2000
+    ran = 2000 - run_rt["skipped_steps"]  # a stall of this machine may skip slots
+    assert rt["links"]["plant"]["exchanges"] == ran
     from testbench.review_hil import CLOCK, clock_stats
 
     data = review_read.read(hil).data
     clock = next(c for c in data.channels.values() if all(k in c.outputs for k in CLOCK))
     rt = clock_stats(clock, int(float(data.metadata["run"]["dt_ns"])))
-    assert rt["steps"] == 1999 and rt["source"] == "the /clock channel"
+    assert rt["steps"] == ran - 1 and rt["source"] == "the /clock channel"
+    assert rt["skipped_steps"] == run_rt["skipped_steps"]
     assert rt["period_us"] == run_rt["period_us"] == 1000.0
     for key in ("lateness_us", "compute_us"):
         ours, theirs = rt[key], run_rt[key]

@@ -365,3 +365,43 @@ def test_externals_and_edges_reach_the_bus_and_the_log(tmp_path):
     assert log.channels["plant"].inputs["d"][1:].tolist() == table[:, 0].tolist()
     assert [(e.t_ns, e.kind) for e in log.events if e.kind.startswith("disturbance")] == [
         (20 * DT_NS, "disturbance_start"), (30 * DT_NS, "disturbance_end")]
+
+
+class SkippingClock:
+    """A clock that skips slots 40-44 (as testbench.realtime.RealtimeClock with the
+    ``skip`` policy does after a step that ran over them): wait_until(40) returns 45."""
+
+    realtime = False
+
+    def start(self):
+        pass
+
+    def wait_until(self, k):
+        return 45 if k == 40 else k
+
+    def stats(self):
+        return None
+
+
+def test_skipped_slots_are_not_run_and_the_rest_keep_their_slot_times(tmp_path):
+    """Steps keep the slot's time after a skip (slot time = world time): the log has no row
+    for slots 40-44, the disturbance table is read by slot, an edge at a skipped slot still
+    reaches the log (before the next step run), and the run covers all N slots."""
+    table = np.arange(N, dtype=float)[:, None] * 1e-3
+    edges = [(42, Event(42 * DT_NS, "disturbance_start", "d", "pulse"))]
+    seen = []
+    system, _, _ = leg(lambda t, u: (seen.append(round(t * 1e9)), [0.0])[1])  # t in s
+    path = tmp_path / "x.mcap"
+    res = run(Algorithm(system, DT_NS), N, info(), [McapLogger(path)], externals=table,
+              edges=edges, clock=SkippingClock())
+    ran = [k for k in range(N) if not 40 <= k <= 44]
+    assert res.exit_code == EXIT_PASSED and res.steps == N and res.sim_time_s == N * 1e-3
+    assert seen == [k * DT_NS for k in ran]
+    log = read_log(path)
+    assert log.complete
+    t = log.channels["plant"].t_ns.tolist()
+    assert t == [0] + [(k + 1) * DT_NS for k in ran]
+    assert log.channels["plant"].inputs["d"][1:].tolist() == table[ran, 0].tolist()
+    assert [(e.t_ns, e.kind) for e in log.events if e.kind.startswith("disturbance")] == [
+        (42 * DT_NS, "disturbance_start")]
+    assert res.recorder.t.size == len(ran) + 1
