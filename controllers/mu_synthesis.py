@@ -409,18 +409,27 @@ def dk_iteration(leg: LegPlant, weights: Weights = PRINTED, omega: np.ndarray | 
     return DkResult(best[1], float(gamma0), its, best[2], omega, P, leg, weights)
 
 
-def residualize_fast(K: control.StateSpace, wmax: float = 1e4) -> control.StateSpace:
-    """Singular perturbation of the modes faster than wmax rad/s (H∞ controllers often carry a
-    pole near −10⁶ rad/s that no sampled controller can realise: Tustin maps it next to z = −1).
-    Real Schur form with the slow modes first, then ẋ_fast = 0 (DC gain kept)."""
+def _modal_cut(K: control.StateSpace, keep, method: str) -> control.StateSpace:
+    """K without the modes for which ``keep(|λ|)`` is false: real Schur form with the kept
+    modes first, then the others removed by ``control.modred`` (``"matchdc"``: residualised,
+    DC gain kept; ``"truncate"``: dropped)."""
     from scipy.linalg import schur
 
     A = np.asarray(K.A, float)
-    T, Z, n_slow = schur(A, output="real", sort=lambda re, im: math.hypot(re, im) < wmax)
-    if n_slow == A.shape[0]:
+    if A.size == 0:
+        return K
+    T, Z, n_keep = schur(A, output="real", sort=lambda re, im: keep(math.hypot(re, im)))
+    if n_keep == A.shape[0]:
         return K
     Ks = control.ss(T, Z.T @ np.asarray(K.B), np.asarray(K.C) @ Z, K.D)
-    return control.modred(Ks, list(range(n_slow, A.shape[0])), method="matchdc")
+    return control.modred(Ks, list(range(n_keep, A.shape[0])), method=method)
+
+
+def residualize_fast(K: control.StateSpace, wmax: float = 1e4) -> control.StateSpace:
+    """Singular perturbation of the modes faster than wmax rad/s (H∞ controllers often carry a
+    pole near −10⁶ rad/s that no sampled controller can realise: Tustin maps it next to z = −1):
+    ẋ_fast = 0, DC gain kept."""
+    return _modal_cut(K, lambda w: w < wmax, "matchdc")
 
 
 def reduce(res: DkResult, mu_limit: float | None = None, progress=None,
@@ -486,16 +495,7 @@ def drop_slow_modes(K: control.StateSpace, wmin: float = SLOW_MODE_RAD_S) -> con
     initial offset it holds the leg 0.2–0.4° off for minutes (τ ≈ 120 s). Dropping it lowers the
     controller's gain below ~0.01 rad/s only; :func:`reduce` keeps the result if μ stays within
     its limit."""
-    from scipy.linalg import schur
-
-    A = np.asarray(K.A, float)
-    if A.size == 0:
-        return K
-    T, Z, n_keep = schur(A, output="real", sort=lambda re, im: math.hypot(re, im) >= wmin)
-    if n_keep == A.shape[0]:
-        return K
-    Ks = control.ss(T, Z.T @ np.asarray(K.B), np.asarray(K.C) @ Z, K.D)
-    return control.modred(Ks, list(range(n_keep, A.shape[0])), method="truncate")
+    return _modal_cut(K, lambda w: w >= wmin, "truncate")
 
 
 # ------------------------------------------------------------------ limits of performance
