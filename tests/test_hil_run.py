@@ -214,7 +214,11 @@ def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path
     print(f"{policy}: {n} commands in the {after['window_ms']:g} ms after the stall "
           f"{after['commands_ms']}; {found}; realtime {rt}")
     if policy == "skip":
-        assert rt["skipped_steps"] >= 40 and held.steps <= rt["skipped_steps"], (rt, found)
+        # the run of lost steps is the skipped slots, plus the step run "at once" after them
+        # if the machine held it up past one more period before it began (seen once on a
+        # loaded CI machine: 48 skipped, 49 lost): that step is lost too, by definition
+        assert rt["skipped_steps"] >= 40, (rt, found)
+        assert rt["skipped_steps"] <= held.steps <= rt["skipped_steps"] + 1, (rt, found)
         assert n <= after["window_ms"] + 3, after
     else:
         assert rt["skipped_steps"] == 0 and n >= 35, (rt, after)
