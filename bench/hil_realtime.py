@@ -59,8 +59,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-CLI = [sys.executable, "-m", "testbench.cli"]
+from hil_setup import CLI, ROOT, bench_hil_toml, emulator
+
 sys.path.insert(0, str(ROOT))  # this checkout's testbench, not an installed one
 
 from testbench import review_hil  # noqa: E402
@@ -246,28 +246,15 @@ def main() -> int:
     load0 = os.getloadavg()
     steal0 = _steal_s()
     with tempfile.TemporaryDirectory() as tmp:
-        toml = Path(tmp) / "leg.toml"
-        toml.write_text((ROOT / "hil/leg.toml").read_text()
-                        .replace("overrun_limit = 10", "overrun_limit = 1000000000")
-                        .replace("host_watchdog_ms = 10", "host_watchdog_ms = 300")
-                        .replace("board_watchdog_ms = 20", "board_watchdog_ms = 400")
-                        .replace("[realtime]\n", "[realtime]\n" if args.no_pin else
-                                 "[realtime]\ncpu = -1\n"))
+        toml = bench_hil_toml(Path(tmp) / "leg.toml", pin=not args.no_pin)
         log = Path(args.keep).resolve() if args.keep else Path(tmp) / "bench.mcap"
         sets = [f"run.stop_time={args.seconds:g}"]
-        pin = [] if args.no_pin else ["--cpu", "0"]
-        emu = subprocess.Popen([*CLI, "emulate", "--pty", "--scenario", args.scenario, *pin],
-                               cwd=ROOT, stdout=subprocess.PIPE, text=True)
-        port = emu.stdout.readline().split()[1]
-        try:
-            r = subprocess.run([*CLI, "run", args.scenario, "--plant", f"serial:{port}",
+        with emulator(args.scenario, pin=not args.no_pin) as emu:
+            r = subprocess.run([*CLI, "run", args.scenario, "--plant", f"serial:{emu.port}",
                                 "--hil", str(toml), *(a for x in sets for a in ("--set", x)),
                                 "--json", "--quiet", "--out", str(log)],
                                cwd=ROOT, capture_output=True, text=True)
             cpu_run = _cpu_s()
-        finally:
-            emu.send_signal(signal.SIGTERM)
-            out, _ = emu.communicate(timeout=10)
         cpu_emu = _cpu_s() - cpu_run
         try:
             data = read_log(log)
@@ -281,7 +268,7 @@ def main() -> int:
     rep = json.loads(r.stdout)
     rt = rep["realtime"] or {}
     link = (rt.get("links") or {}).get("plant") or {}
-    summary = [json.loads(x) for x in out.splitlines() if x.startswith("{")][-1]
+    summary = emu.events[-1]
     print(f"HIL run, {rep['steps']} steps at 1 kHz ({rep['outcome']}, exit {rep['exit_code']}) "
           f"on {os.cpu_count()} CPUs; load average (1/5/15 min) before "
           f"{load0[0]:.1f}/{load0[1]:.1f}/{load0[2]:.1f}, after "

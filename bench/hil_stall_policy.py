@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import subprocess
 import sys
 import tempfile
@@ -32,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-CLI = [sys.executable, "-m", "testbench.cli"]
+from hil_setup import CLI, ROOT, bench_hil_toml, emulator
+
 sys.path.insert(0, str(ROOT))  # this checkout's testbench, not an installed one
 
 from testbench.logread import read_log  # noqa: E402
@@ -50,39 +49,18 @@ def at_rest(tmp: Path) -> Path:
     return path
 
 
-def hil_file(tmp: Path, policy: str, pin: bool) -> Path:
-    text = (ROOT / "hil/leg.toml").read_text()
-    for a, b in (("overrun_limit = 10", "overrun_limit = 1000000000"),
-                 ("host_watchdog_ms = 10", "host_watchdog_ms = 300"),
-                 ("board_watchdog_ms = 20", "board_watchdog_ms = 400"),
-                 ('overrun_policy = "skip"', f'overrun_policy = "{policy}"')):
-        assert a in text, a
-        text = text.replace(a, b)
-    if pin:
-        text = text.replace("[realtime]\n", "[realtime]\ncpu = -1\n")
-    path = tmp / f"leg_{policy}.toml"
-    path.write_text(text)
-    return path
-
-
 def run_policy(policy: str, scenario: Path, times: list[float], stall_s: float, stop_s: float,
                tmp: Path, pin: bool) -> dict:
-    faults = [a for t in times for a in ("--fault", f"stall@{t:g}:{stall_s:g}")]
-    emu = subprocess.Popen([*CLI, "emulate", "--pty", "--scenario", str(scenario), *faults,
-                            *(["--cpu", "0"] if pin else [])], cwd=ROOT, stdout=subprocess.PIPE,
-                           text=True)
-    port = emu.stdout.readline().split()[1]
+    faults = [f"stall@{t:g}:{stall_s:g}" for t in times]
     log = tmp / f"{policy}.mcap"
-    try:
-        r = subprocess.run([*CLI, "run", str(scenario), "--plant", f"serial:{port}", "--hil",
-                            str(hil_file(tmp, policy, pin)), "--set", f"run.stop_time={stop_s:g}",
+    toml = bench_hil_toml(tmp / f"leg_{policy}.toml", pin, policy)
+    with emulator(scenario, faults, pin) as emu:
+        r = subprocess.run([*CLI, "run", str(scenario), "--plant", f"serial:{emu.port}",
+                            "--hil", str(toml), "--set", f"run.stop_time={stop_s:g}",
                             "--json", "--quiet", "--out", str(log)],
                            cwd=ROOT, capture_output=True, text=True)
-    finally:
-        emu.send_signal(signal.SIGTERM)
-        out, _ = emu.communicate(timeout=10)
     rep = json.loads(r.stdout)
-    events = [json.loads(x) for x in out.splitlines() if x.startswith("{")]
+    events = emu.events
     data = read_log(log)
     run = data.metadata["run"]
     t = data.channels["plant"].t_ns * 1e-9
