@@ -530,19 +530,6 @@ def fl_integral_lhs(omega: np.ndarray, S: np.ndarray, z1: float) -> float:
 
 
 # ------------------------------------------------------------------ CLI glue
-def pulse_band_w3(level: float = 0.5, corner: float = 0.01, area: float = 0.15,
-                  band: tuple[float, float] = (0.3, 10.0)) -> Tf:
-    """The previous session's link-1 W3 (kept for the README's screens): the text's 0.5 N·m
-    below ``corner`` plus ``area`` (N·m·s) · s/((s + lo)(s/hi + 1)), flat at ``area`` between
-    lo and hi. Its poles at corner and lo (0.1 and 0.3 rad/s) reappear in the loop as a
-    lightly damped pair along the equilibrium family (−0.198 ± 0.196j): see
-    :func:`pulse_shelf_w3`."""
-    lo, hi = band
-    d_lp, d_bp = np.array([1 / corner, 1.0]), np.polymul([1.0, lo], [1 / hi, 1.0])
-    num = np.polyadd(level * d_bp, area * np.polymul([1.0, 0.0], d_lp))
-    return tuple(float(x) for x in num), tuple(float(x) for x in np.polymul(d_lp, d_bp))
-
-
 def pulse_shelf_w3(level: float = 0.5, corner: float = 0.1, shelf: float = 0.15,
                    hi: float = 10.0) -> Tf:
     """W3 for link 1 with the Fig. 6 pulses in the disturbance set, as one lag-lead:
@@ -552,8 +539,9 @@ def pulse_shelf_w3(level: float = 0.5, corner: float = 0.1, shelf: float = 0.15,
     Why a shelf: the text's W3 alone puts the 0.5 N·m, 0.3 s pulse of Fig. 6 ("the maximum
     disturbance torque included in the design") 100× outside the set (|W3(j1)| = 0.005 N·m),
     and such designs are lost before they saturate. 0.15 = 0.5 N·m × 0.3 s, the pulse's area
-    per second of its main lobe (1/(3 s) … 1/(0.1 s)). The same band built as a sum
-    (:func:`pulse_band_w3`) carried a second pole at 0.3 rad/s, and the loop kept the pair
+    per second of its main lobe (1/(3 s) … 1/(0.1 s)). The same band built as a sum,
+    0.5/(s/corner + 1) + 0.15 s/((s + 0.3)(s/10 + 1)) (the design kept as
+    designs/leg_mu_band_sum.json), carried a second pole at 0.3 rad/s, and the loop kept the pair
     (0.1, 0.3) as a slow oscillation along the equilibrium family; this shape has the corner
     and ``hi`` as its only poles."""
     z = corner * level / shelf
