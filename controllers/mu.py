@@ -25,15 +25,27 @@ Saturation and windup: τ is clipped to ±torque_limit (13.3 N·m, W1). What gua
 
 Unsaturated, both are exactly the designed controller.
 
-Bumpless start: at the first step the state is set to the least-squares solution of
-Cd x + Dd y0 = 0 (commanding Teq) and, weighted by 0.01, x = Ad x + Bd y0 (at rest for the first
-measurement y0), the way the LQR's Kalman filter starts at the first measurement. The rest
-condition is the weaker one because the design has slow modes (committed: a pole at
-−0.049 rad/s, 1 − λ(Ad) ≈ 4.9e-5): at full weight a quantisation-sized y0 (half a count) already
-sets them to the DC-gain response, a real disturbance of the start. With a zero state the
-feed-through alone answers a 1° θ1 start offset with D y0 ≈ 115 N·m (the committed design:
-D = [6604, −8656] N·m/rad, so one θ1 count is 0.83 N·m of torque), which
-saturates the 13.3 N·m drive for the whole first swing and throws the leg over.
+Release start (``release_gain``): the leg is released at rest, so at the first step the state
+is set to xk0 = M y0, M computed once from the linearised leg of the design's equilibrium
+(``mu_synthesis.leg_plant``, the nominal model the controller was designed on) discretised by
+ZOH at the controller period. xk0 minimises the predicted cost of the linear loop released from
+rest at the measured angles,
+
+    J = Σₖ (|yₖ|² + r uₖ²) Ts,   r = START_TORQUE_WEIGHT = 1e-3 rad²/(N·m)²,
+
+subject to u₀ = 0 (the first command is Teq: no bump). J is a quadratic form of the loop's
+initial state, [xp0; xk0]ᵀ P [xp0; xk0] with P from a discrete Lyapunov equation, so M is one
+KKT solve. Why: the controller state has no physical meaning and any xk0 with u₀ = 0 is
+"bumpless", but they differ in how much they excite the loop's slow modes. The design keeps a
+−0.071 rad/s loop pole (the text's 0.1 rad/s disturbance corner; controllers/README.md), and the
+start used before (u₀ = 0 and, weakly, xk at rest for y0) put 1.6° of θ2 into it from the
+(1°, −4.7°) release of ``leg_mu_settle``: 0.56° still there at 15 s. The least-cost start leaves
+it almost unexcited (linear loop: 0.004° at 15 s). r sets the torque the start may spend: 1 N·m
+costs as much as 1.8° of error; from (1°, −4.7°) the predicted peak is 3.0 N·m (the old start
+3.6 N·m), where r = 1e-5 (the design's own DC weights W1(0)²/W6(θ2, 0)²) asks 24 N·m and would
+saturate. With a zero state instead, the feed-through alone answers a 1° θ1 offset with
+D y0 ≈ 115 N·m (D = [6604, −8656] N·m/rad) and throws the leg over. The start assumes rest
+(unmeasured velocities zero), as the LQR's Kalman filter does at its first measurement.
 """
 
 from __future__ import annotations
@@ -45,15 +57,17 @@ from pathlib import Path
 
 import control
 import numpy as np
+import scipy.linalg
 
 from testbench.errors import ComponentError, InputError, Problem
 
+from .mu_synthesis import leg_plant
 from .registry import ControllerContext
 
 FORMAT = "leg-mu-controller"
 VERSION = 1
 ANTIWINDUP = ("none", "observer")  # module docstring: what each does under saturation
-REST_WEIGHT = 0.01  # bumpless start: weight of "at rest" against "commands Teq" (docstring)
+START_TORQUE_WEIGHT = 1e-3  # release start: weight r of u² against |y|² (docstring)
 DEFAULT_FILE = Path(__file__).resolve().parent / "designs" / "leg_mu.json"
 REPO = Path(__file__).resolve().parent.parent
 
@@ -151,6 +165,32 @@ def antiwindup_gain(Ad: np.ndarray, Cd: np.ndarray) -> np.ndarray:
     return np.asarray(L)  # current-estimator gain; use Ad·L for the one-step form
 
 
+def leg_zoh(theta1o: float, Ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """The nominal leg linearised at theta1o (the model synth designs on), ZOH at Ts."""
+    leg = leg_plant(theta1o)
+    d = control.c2d(control.ss(leg.A, leg.B, np.eye(4), 0), Ts)
+    return np.asarray(d.A), np.asarray(d.B)
+
+
+def release_gain(Ad, Bd, Cd, Dd, Ap, Bp, Ts: float,
+                 r: float = START_TORQUE_WEIGHT) -> np.ndarray | None:
+    """M (n×2) with xk0 = M y0: the controller state of least J for a release at rest from
+    y0 (module docstring). (Ap, Bp): the leg's 4-state model, ZOH at Ts, y = its angles.
+    None if this controller does not stabilise that model (J is then infinite)."""
+    n = Ad.shape[0]
+    Cp = np.eye(2, 4)
+    Acl = np.block([[Ap + Bp @ Dd @ Cp, Bp @ Cd], [Bd @ Cp, Ad]])
+    if not np.all(np.abs(np.linalg.eigvals(Acl)) < 1.0):
+        return None
+    Cy = np.hstack([Cp, np.zeros((2, n))])
+    Cu = np.hstack([Dd @ Cp, Cd])
+    P = scipy.linalg.solve_discrete_lyapunov(Acl.T, (Cy.T @ Cy + r * Cu.T @ Cu) * Ts)
+    # min [E y0; x]' P [E y0; x] s.t. Cd x + Dd y0 = 0, E = [I; 0]: KKT, linear in y0
+    kkt = np.block([[2 * P[4:, 4:], Cd.T], [Cd, np.zeros((1, 1))]])
+    rhs = np.vstack([-2 * P[4:, :2], -Dd])
+    return np.linalg.lstsq(kkt, rhs, rcond=None)[0][:n]
+
+
 class MuController:
     """Component: inputs theta1, theta2 (measured, rad); output tau (N·m, saturated)."""
 
@@ -170,6 +210,7 @@ class MuController:
         self._d = self.Dd[0].copy()
         self._l = self.L[:, 0].copy()
         self._theta_o = np.array([f.theta1o, f.theta2o])
+        self.M = release_gain(self.Ad, self.Bd, self.Cd, self.Dd, *leg_zoh(f.theta1o, Ts), Ts)
         self._x = np.zeros(f.A.shape[0])
         self._started = False
         self._y = np.zeros(2)
@@ -181,19 +222,12 @@ class MuController:
         self._out[0] = self.file.teq
         return self._out.copy()
 
-    def bumpless_state(self, y0: np.ndarray) -> np.ndarray:
-        """The state that commands u = 0 for measurement y0, as near rest as it can be."""
-        n, w = self.Ad.shape[0], REST_WEIGHT
-        M = np.vstack([w * (np.eye(n) - self.Ad), self.Cd])
-        r = np.concatenate([w * (self.Bd @ y0), -self.Dd @ y0])
-        return np.linalg.lstsq(M, r, rcond=None)[0]
-
     def step(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
         y = np.subtract(u, self._theta_o, out=self._y)
         if not self._started:
             self._started = True
-            if np.all(np.isfinite(y)):
-                self._x = self.bumpless_state(y)
+            if np.all(np.isfinite(y)) and self.M is not None:
+                self._x = self.M @ y
         v = float(self._c @ self._x + self._d @ y)
         tau = self.file.teq + v
         if not math.isfinite(tau):
@@ -238,7 +272,11 @@ def make_mu(ctx: ControllerContext, params: dict) -> MuController:
         raise InputError(Problem(str(path), "equilibrium.theta1o",
                                  f"the scenario's theta1o = {ctx.theta1o:.6f} rad",
                                  f"{f.theta1o:.6f} rad (redesign with synth --theta1-deg)"))
-    return MuController(ctx.name, f, ctx.dt_s, float(limit), antiwindup)
+    c = MuController(ctx.name, f, ctx.dt_s, float(limit), antiwindup)
+    if c.M is None:
+        raise InputError(Problem(str(path), "controller", "a controller that stabilises the "
+                                 "leg linearised at its equilibrium", "an unstable loop"))
+    return c
 
 
 def write(path: str | Path, K: control.StateSpace, equilibrium: dict, meta: dict) -> Path:

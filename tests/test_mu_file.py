@@ -118,6 +118,21 @@ def test_bad_controller_file_through_the_cli(tmp_path, capsys):
     assert j["outcome"] == "bad_input" and j["exit_code"] == 2
 
 
+def test_a_controller_that_does_not_stabilise_the_leg_is_bad_input(tmp_path, capsys):
+    """A well-formed file whose controller leaves the linearised leg unstable (here D = 0, a
+    controller that commands nothing): exit 2 naming the file, before any step."""
+    doc = _doc()
+    doc["controller"]["D"] = [[0.0, 0.0]]
+    doc["controller"]["C"] = [[0.0] * _n()]
+    p = _write(tmp_path, doc)
+    code = main(["run", "scenarios/leg_mu_settle.toml", "--set", f'controller.file="{p}"',
+                 "--json", "--out", str(tmp_path / "r.mcap")])
+    out, err = capsys.readouterr()
+    assert code == EXIT_BAD_INPUT
+    assert "k.json: controller: expected a controller that stabilises" in err
+    assert json.loads(out)["outcome"] == "bad_input"
+
+
 def test_bad_antiwindup_is_bad_input_naming_the_field(tmp_path, capsys):
     """controller.antiwindup outside ("none", "observer"): exit 2, the scenario and the field
     named, before any step."""

@@ -153,33 +153,68 @@ def test_synth_regenerates_the_committed_design(tmp_path):
     assert g.meta["weights"] == f.meta["weights"] and g.meta["mu_upper_peak"] < 1
 
 
-@pytest.mark.parametrize("scenario", ["leg_mu_disturbance", "leg_mu_disturbance_link2"])
-def test_mu_controller_passes_the_fig6_pulses_on_the_fmu(tmp_path, scenario):
-    """The committed μ design on the Leg FMU (quantised encoders, 13.3 N·m): the Fig. 6 pulses
-    on link 1 (0.2, 0.1, 0.5 N·m: back inside 0.1° within 8 s / before the next pulse; here
-    6.4 / 5.2 / 5.6 s, ±0.3 s under 1e-5° changes of the start) and on link 2 pass.
-    leg_mu_settle does not pass: from (1°, −4.7°) it converges with τ ≈ 14 s and is 0.56° off
-    at 15 s (controllers/README.md)."""
+@pytest.mark.parametrize("scenario, stop", [("leg_mu_disturbance", None),
+                                            ("leg_mu_disturbance_link2", None),
+                                            ("leg_mu_settle", None), ("leg_mu_settle", 25.0)])
+def test_mu_controller_passes_the_foundation_scenarios_on_the_fmu(tmp_path, scenario, stop):
+    """The committed μ design on the Leg FMU (quantised encoders, 13.3 N·m). Fig. 6 pulses on
+    link 1 (0.2, 0.1, 0.5 N·m: back inside 0.1° within 8 s / before the next pulse; here
+    6.6 / 5.1 / 5.6 s) and on link 2. Fig. 5 release from (1°, −4.7°): inside 0.1° at 15 s
+    (0.003° / 0.013°) and still at 25 s, so the pass is not a slow mode crossing zero at the
+    end of the window (controllers/README.md: two earlier designs "passed" that way)."""
     from testbench.cli import main
 
-    code = main(["run", f"scenarios/{scenario}.toml", "--quiet",
+    extra = ["--set", f"run.stop_time={stop}"] if stop else []
+    code = main(["run", f"scenarios/{scenario}.toml", "--quiet", *extra,
                  "--out", str(tmp_path / "r.mcap")])
     assert code == 0
 
 
-def test_mu_controller_starts_bumpless_from_an_offset():
-    """First step from a 1°/−4.7° offset: the state starts at rest for that measurement and the
-    command is Teq (a zero state would answer with the feed-through D y0, hundreds of N·m)."""
+def _release(c, f, y0, seconds=15.0, Ts=1e-3, xk0=None):
+    """The linearised loop (the leg c was designed on, ZOH) released at rest from y0 with
+    controller state xk0 (default: c's own first step): angles over time and J."""
+    Ap, Bp = mu.leg_zoh(f.theta1o, Ts)
+    xp, xk = np.concatenate([y0, [0.0, 0.0]]), (c.M @ y0 if xk0 is None else xk0)
+    ys, J = [], 0.0
+    for _ in range(int(round(seconds / Ts))):
+        y = xp[:2]
+        u = float(c.Cd[0] @ xk + c.Dd[0] @ y)
+        J += (y @ y + mu.START_TORQUE_WEIGHT * u * u) * Ts
+        xp, xk = Ap @ xp + Bp[:, 0] * u, c.Ad @ xk + c.Bd @ y
+        ys.append(y)
+    return np.array(ys), J
+
+
+def test_mu_controller_starts_at_the_least_cost_state_from_an_offset():
+    """Release from a 1°/−4.7° offset at rest: the first command is Teq (a zero state would
+    answer with the feed-through D y0, hundreds of N·m), and the state is the one of least
+    J = Σ (|y|² + r u²) Ts on the linear loop: every other state with u0 = 0 costs more, and
+    the start used before (u0 = 0, then "at rest" with weight 0.01, which left 0.56° on the
+    FMU at 15 s) leaves the slow −0.071 rad/s mode excited (mu.py docstring)."""
     f = mu.load(mu.DEFAULT_FILE)
     c = mu.MuController("controller", f, 1e-3)
-    y0 = np.array([f.theta1o, f.theta2o]) + np.radians([1.0, -4.7])
-    assert abs(float(f.D[0] @ (y0 - [f.theta1o, f.theta2o]))) > 50  # what the kick would be
+    dy = np.radians([1.0, -4.7])
+    assert abs(float(f.D[0] @ dy)) > 50  # what the kick would be
     c.start(0)
-    x_rest = c.bumpless_state(y0 - [f.theta1o, f.theta2o])
-    tau = float(c.step(0, 1_000_000, y0)[0])
-    assert abs(tau - f.teq) < 1.0
-    # the state is the one bumpless_state chose (then one step of the recursion on it)
-    assert np.allclose(c._x, c.Ad @ x_rest + c.Bd @ (y0 - [f.theta1o, f.theta2o]))
+    tau = float(c.step(0, 1_000_000, np.array([f.theta1o, f.theta2o]) + dy)[0])
+    assert abs(tau - f.teq) < 1e-6
+    assert np.allclose(c._x, c.Ad @ (c.M @ dy) + c.Bd @ dy)
+
+    ys, J = _release(c, f, dy)
+    assert np.degrees(np.abs(ys[-2000:])).max() < 0.02  # linear loop, last 2 s of 15
+    # other u0 = 0 states: the optimum plus steps in the null space of Cd
+    null = np.linalg.svd(c.Cd)[2][1:].T
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        dx = null @ rng.standard_normal(null.shape[1])
+        dx *= 1e-3 * np.linalg.norm(c.M @ dy) / np.linalg.norm(dx)
+        assert _release(c, f, dy, xk0=c.M @ dy + dx)[1] > J
+    # the old start: least squares of u0 = 0 and, weighted 0.01, at rest for y0
+    n, w = c.Ad.shape[0], 0.01
+    old = np.linalg.lstsq(np.vstack([w * (np.eye(n) - c.Ad), c.Cd]),
+                          np.concatenate([w * (c.Bd @ dy), -c.Dd @ dy]), rcond=None)[0]
+    ys_old, J_old = _release(c, f, dy, xk0=old)
+    assert J_old > J and np.degrees(np.abs(ys_old[-1])).max() > 0.3
 
 
 def test_synth_bad_input_exits_2_before_any_work(tmp_path, capsys):
