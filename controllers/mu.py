@@ -38,14 +38,16 @@ initial state, [xp0; xk0]ᵀ P [xp0; xk0] with P from a discrete Lyapunov equati
 KKT solve. Why: the controller state has no physical meaning and any xk0 with u₀ = 0 is
 "bumpless", but they differ in how much they excite the loop's slow modes. The design keeps a
 −0.071 rad/s loop pole (the text's 0.1 rad/s disturbance corner; controllers/README.md), and the
-start used before (u₀ = 0 and, weakly, xk at rest for y0) put 1.6° of θ2 into it from the
-(1°, −4.7°) release of ``leg_mu_settle``: 0.56° still there at 15 s. The least-cost start leaves
-it almost unexcited (linear loop: 0.004° at 15 s). r sets the torque the start may spend: 1 N·m
-costs as much as 1.8° of error; from (1°, −4.7°) the predicted peak is 3.0 N·m (the old start
-3.6 N·m), where r = 1e-5 (the design's own DC weights W1(0)²/W6(θ2, 0)²) asks 24 N·m and would
-saturate. With a zero state instead, the feed-through alone answers a 1° θ1 offset with
-D y0 ≈ 115 N·m (D = [6604, −8656] N·m/rad) and throws the leg over. The start assumes rest
-(unmeasured velocities zero), as the LQR's Kalman filter does at its first measurement.
+start used before (u₀ = 0 and, weakly, xk at rest for y0) put 1.21° of θ2 into it and
+2.63° into each of the −0.233 ± 0.161j pair (modal residues of the linear loop) from the
+(1°, −4.7°) release of ``leg_mu_settle``: 0.56° still there at 15 s on the FMU. The least-cost
+start puts 0.021° and 0.21° there (linear loop: 0.004° at 15 s). r sets the torque the start
+may spend: 1 N·m costs as much as 1.8° of error. From (1°, −4.7°) the linear loop's peak is
+3.0 N·m (the old start: 3.6 N·m); r ≈ 1.4e-5, the ratio of the design's own DC weights
+(W1(0)/W6(θ2, 0))², would ask 24 N·m and saturate. With a zero state instead, the
+feed-through alone answers a 1° θ1 offset with D y0 ≈ 115 N·m (D = [6604, −8656] N·m/rad) and
+throws the leg over. The start assumes rest (unmeasured velocities zero), as the LQR's Kalman
+filter does at its first measurement.
 """
 
 from __future__ import annotations
