@@ -100,6 +100,7 @@ class LqrDesign:
     Bd: np.ndarray
     closed_loop_poles: np.ndarray
     estimator_poles: np.ndarray
+    Ts: float  # s, the period it was discretised at
 
 
 def design(theta1o: float, Ts: float, cfg: LqrConfig, params: dict | None = None) -> LqrDesign:
@@ -117,7 +118,7 @@ def design(theta1o: float, Ts: float, cfg: LqrConfig, params: dict | None = None
     _, P, est = control.dlqe(Ad, Ed, C_MEAS, qn, rn)
     M = P @ C_MEAS.T @ np.linalg.inv(C_MEAS @ P @ C_MEAS.T + rn)
     return LqrDesign(np.array([theta1o, th2o]), teq, np.asarray(K), M, Ad, Bd,
-                     np.asarray(cl), np.asarray(est))
+                     np.asarray(cl), np.asarray(est), Ts)
 
 
 class LqrController:
@@ -138,6 +139,14 @@ class LqrController:
         self._bd = d.Bd[:, 0].copy()
         self._w = np.zeros(6)
         self._out = np.zeros(1)
+
+    def linear(self):
+        """The unsaturated controller, y → u at its period (``controllers/linear_loop.py``):
+        state x̄, u = −K x̂, x̂ = (I − M C) x̄ + M y, x̄⁺ = (Ad − Bd K) x̂."""
+        d = self.design
+        F = np.eye(4) - d.M @ C_MEAS
+        closed = d.Ad - d.Bd @ d.K
+        return closed @ F, closed @ d.M, -d.K @ F, -d.K @ d.M, d.Ts
 
     def start(self, t0_ns: int) -> np.ndarray:
         self._started = False

@@ -27,7 +27,7 @@ Unsaturated, both are exactly the designed controller.
 
 Release start (``release_gain``): the leg is released at rest, so at the first step the state
 is set to xk0 = M y0, M computed once from the linearised leg of the design's equilibrium
-(``mu_synthesis.leg_plant``, the nominal model the controller was designed on) discretised by
+(``linear_loop.leg_zoh``: the paper's leg, the model ``synth`` designs on) discretised by
 ZOH at the controller period. xk0 minimises the predicted cost of the linear loop released from
 rest at the measured angles,
 
@@ -63,7 +63,7 @@ import scipy.linalg
 
 from testbench.errors import ComponentError, InputError, Problem
 
-from .mu_synthesis import leg_plant
+from .linear_loop import CP, leg_zoh, loop_matrix
 from .registry import ControllerContext
 
 FORMAT = "leg-mu-controller"
@@ -167,25 +167,17 @@ def antiwindup_gain(Ad: np.ndarray, Cd: np.ndarray) -> np.ndarray:
     return np.asarray(L)  # current-estimator gain; use Ad·L for the one-step form
 
 
-def leg_zoh(theta1o: float, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """The nominal leg linearised at theta1o (the model synth designs on), ZOH at Ts."""
-    leg = leg_plant(theta1o)
-    d = control.c2d(control.ss(leg.A, leg.B, np.eye(4), 0), Ts)
-    return np.asarray(d.A), np.asarray(d.B)
-
-
 def release_gain(Ad, Bd, Cd, Dd, Ap, Bp, Ts: float,
                  r: float = START_TORQUE_WEIGHT) -> np.ndarray | None:
     """M (n×2) with xk0 = M y0: the controller state of least J for a release at rest from
     y0 (module docstring). (Ap, Bp): the leg's 4-state model, ZOH at Ts, y = its angles.
     None if this controller does not stabilise that model (J is then infinite)."""
     n = Ad.shape[0]
-    Cp = np.eye(2, 4)
-    Acl = np.block([[Ap + Bp @ Dd @ Cp, Bp @ Cd], [Bd @ Cp, Ad]])
+    Acl = loop_matrix(Ad, Bd, Cd, Dd, Ap, Bp)
     if not np.all(np.abs(np.linalg.eigvals(Acl)) < 1.0):
         return None
-    Cy = np.hstack([Cp, np.zeros((2, n))])
-    Cu = np.hstack([Dd @ Cp, Cd])
+    Cy = np.hstack([CP, np.zeros((2, n))])
+    Cu = np.hstack([Dd @ CP, Cd])
     P = scipy.linalg.solve_discrete_lyapunov(Acl.T, (Cy.T @ Cy + r * Cu.T @ Cu) * Ts)
     # min [E y0; x]' P [E y0; x] s.t. Cd x + Dd y0 = 0, E = [I; 0]: KKT, linear in y0
     kkt = np.block([[2 * P[4:, 4:], Cd.T], [Cd, np.zeros((1, 1))]])
@@ -204,6 +196,7 @@ class MuController:
         self.name = name
         self.file = f
         self.limit = float(torque_limit)
+        self.Ts = float(Ts)
         self.Ad, self.Bd, self.Cd, self.Dd = tustin(f.A, f.B, f.C, f.D, Ts)
         n = f.A.shape[0]
         self.L = (self.Ad @ antiwindup_gain(self.Ad, self.Cd)[:, :1]
@@ -217,6 +210,10 @@ class MuController:
         self._started = False
         self._y = np.zeros(2)
         self._out = np.zeros(1)
+
+    def linear(self):
+        """The unsaturated controller, y → u at its period (``controllers/linear_loop.py``)."""
+        return self.Ad, self.Bd, self.Cd, self.Dd, self.Ts
 
     def start(self, t0_ns: int) -> np.ndarray:
         self._x[:] = 0.0

@@ -20,6 +20,12 @@ equilibrium, as a real leg of those parameters would be judged. To rerun one sam
 same run; for the LQR add ``--set controller.model='"nominal"'`` (the paper's values, equal to
 the nominal ones when the scenario has no [plant] table).
 
+Each sample also carries ``linear_growth_rad_s``, the growth rate of the controller's linear
+loop with that sample's leg (``controllers/linear_loop.py``; for controllers with
+``linear()``), and the report counts the legs on which it is positive (``linear_unstable``, and
+how many of those fell, ``linear_unstable_fell``): a fall there is the linear loop's
+instability, not a pulse or the torque limit.
+
 Exit codes: 0 every run passed, 1 any run failed or faulted, 2 bad input, 130 interrupted.
 Runs go over processes (:func:`testbench.sweep.run_all`, the one place that knows the executor); with
 ``--scheduler`` over a dask.distributed cluster (``pip install -e '.[sweep]'``), whose workers
@@ -92,8 +98,10 @@ def run_one(job: Job) -> dict[str, Any]:
     angle is more than FALL_DEG from the equilibrium (None: never; the FMU has no ground, a
     fallen leg swings on); ``first``: the plant's outputs and the
     torque at t = 0 (as the components start), e.g. ``plant.com_x``, which is 0 at the
-    equilibrium only if the FMU runs the parameters it was given. Bad input in one sample is
-    that sample's outcome.
+    equilibrium only if the FMU runs the parameters it was given. ``linear_growth_rad_s``: the
+    largest growth rate of the controller's linear loop with this sample's leg linearised
+    (``controllers/linear_loop.py``; > 0: unstable before any disturbance; None: a controller
+    without ``linear()``). Bad input in one sample is that sample's outcome.
     """
     from .assemble import assemble
     from .runner import run
@@ -102,12 +110,14 @@ def run_one(job: Job) -> dict[str, Any]:
     t0 = time.perf_counter()
     base = {"index": job.index, "params": dict(job.params), "outcome": "bad_input",
             "exit_code": EXIT_BAD_INPUT, "fault": None, "criteria": [], "max_dev_deg": {},
-            "final_dev_deg": {}, "first": {}, "fell_at_s": None, "steps": 0, "wall_s": 0.0, "message": None}
+            "final_dev_deg": {}, "first": {}, "fell_at_s": None, "linear_growth_rad_s": None,
+            "steps": 0, "wall_s": 0.0, "message": None}
     try:
         sc = load_scenario(job.scenario, job.sets)
         asm = assemble(sc, design_params=job.design)
     except InputError as e:
         return {**base, "message": str(e), "wall_s": time.perf_counter() - t0}
+    growth = _linear_growth(asm)
     observers = []
     if job.out:
         from .mcap_log import McapLogger
@@ -133,8 +143,21 @@ def run_one(job: Job) -> dict[str, Any]:
                     fell = float(t[over[0]])
     return {**base, "outcome": res.outcome, "exit_code": res.exit_code, "fault": res.fault,
             "criteria": [r.to_json() for r in res.criteria], "max_dev_deg": max_dev,
-            "final_dev_deg": final_dev, "first": first, "fell_at_s": fell, "steps": res.steps,
+            "final_dev_deg": final_dev, "first": first, "fell_at_s": fell,
+            "linear_growth_rad_s": growth, "steps": res.steps,
             "wall_s": round(time.perf_counter() - t0, 3), "log": job.out}
+
+
+def _linear_growth(asm) -> float | None:
+    """The loop's growth rate on this run's leg (``controllers/linear_loop.py``), rad/s."""
+    from controllers.linear_loop import growth_rate
+    from plant_models.leg import derive
+
+    if asm.scenario.controller.type == "hzd" or "plant.theta1" not in asm.equilibrium:
+        return None
+    phys = {k: float(v) for k, v in asm.scenario.plant_params.items() if k in derive.PARAMS}
+    rate = growth_rate(asm.system.component("controller"), asm.equilibrium["plant.theta1"], phys)
+    return None if rate is None else round(rate, 6)
 
 
 def _num(x: float) -> float | None:
@@ -248,11 +271,16 @@ def summarise(p: Plan, samples: list[dict], wall_s: float) -> dict[str, Any]:
                 by_criterion[c["name"]] = by_criterion.get(c["name"], 0) + 1
     worst = max(samples, key=_badness) if samples else None
     fell = [s["fell_at_s"] for s in samples if s.get("fell_at_s") is not None]
+    rates = [s.get("linear_growth_rad_s") for s in samples]
+    unstable = [s for s, r in zip(samples, rates) if r is not None and r > 0]
     return {"scenario": p.scenario, "runs": p.runs, "passed": passed,
             "failed": len(samples) - passed, "faults": faults, "spread": p.spread,
             "params": list(p.params), "seed": p.seed, "sets": list(p.sets), "design": p.design,
             "nominal": {k: p.nominal[k] for k in p.params},
             "fell": len(fell), "fell_before_s": _quantiles(fell),
+            "linear_unstable": (None if all(r is None for r in rates) else len(unstable)),
+            "linear_unstable_fell": (None if all(r is None for r in rates) else
+                                     sum(s.get("fell_at_s") is not None for s in unstable)),
             "failures_by_criterion": by_criterion, "wall_s": round(wall_s, 2),
             "samples": samples, "worst": worst}
 
@@ -274,6 +302,9 @@ def _print_summary(rep: dict) -> None:
         q = rep["fell_before_s"]
         w(f"  fell (|θ − θo| > {FALL_DEG:g}°) in {rep['fell']} runs, at t = {q['min']:.2f} s "
           f"(earliest), {q['median']:.2f} s (median), {q['max']:.2f} s (latest)\n")
+    if rep.get("linear_unstable"):
+        w(f"  linear loop unstable on {rep['linear_unstable']} of these legs (growth > 0 before "
+          f"any disturbance; {rep['linear_unstable_fell']} of them fell)\n")
     for name, n in sorted(rep["failures_by_criterion"].items(), key=lambda kv: -kv[1]):
         w(f"  {name}: failed in {n} runs\n")
     s = rep["worst"]

@@ -104,6 +104,10 @@ def test_cli_json_report_and_exit_codes(leg, capsys, tmp_path):
     assert rep["params"] == ["M1"] and rep["spread"] == 0.05 and rep["seed"] == 0
     assert [set(s["params"]) for s in rep["samples"]] == [{"M1"}, {"M1"}]
     assert rep["worst"]["index"] in (0, 1)
+    # the linear loop's diagnosis (controllers/linear_loop.py): the LQR told the nominal leg
+    # stays stable for M1 within ±5 % (tests/test_linear_loop.py checks the rate itself)
+    assert rep["linear_unstable"] == 0 == rep["linear_unstable_fell"]
+    assert all(-2.5 < s["linear_growth_rad_s"] < 0 for s in rep["samples"])
     # a criterion that every run fails: exit 1, counted per criterion
     code = cli.main(["montecarlo", LQR, "--runs", "2", "--workers", "1", "--params", "M1",
                      "--set", SHORT[0], "--set", "criteria[1].limit_nm=0.001", "--json"])

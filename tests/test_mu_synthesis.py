@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from controllers import mu, mu_synthesis as ms
+from controllers.linear_loop import growth_rate, leg_zoh
 from testbench.errors import InputError
 
 LEG = ms.leg_plant()
@@ -173,7 +174,7 @@ def test_mu_controller_passes_the_foundation_scenarios_on_the_fmu(tmp_path, scen
 def _release(c, f, y0, seconds=15.0, Ts=1e-3, xk0=None):
     """The linearised loop (the leg c was designed on, ZOH) released at rest from y0 with
     controller state xk0 (default: c's own first step): angles over time and J."""
-    Ap, Bp = mu.leg_zoh(f.theta1o, Ts)
+    Ap, Bp = leg_zoh(f.theta1o, Ts)
     xp, xk = np.concatenate([y0, [0.0, 0.0]]), (c.M @ y0 if xk0 is None else xk0)
     ys, J = [], 0.0
     for _ in range(int(round(seconds / Ts))):
