@@ -3,7 +3,9 @@
 File (JSON, ``format = "leg-mu-controller"``, ``version = 1``): the continuous controller
 ẋk = A xk + B y, u = C xk + D y with y = θ − θo (rad, the two encoder angles minus the
 equilibrium) and u = τ − Teq (N·m), plus the equilibrium, the weights and the μ it was
-designed for (see ``controllers/mu_synthesis.py``). Positive feedback: τ = Teq + u.
+designed for (see ``controllers/mu_synthesis.py``), and ``plant``: the leg's physical
+parameters it was designed on (``synth --set plant.M1=…`` for a changed leg; a file without the
+table was designed on the paper's leg). Positive feedback: τ = Teq + u.
 
 Discretisation: Tustin (bilinear) at the controller period of the scenario, with no
 prewarping: it maps the stable continuous controller poles inside the unit circle whatever Ts,
@@ -27,7 +29,8 @@ Unsaturated, both are exactly the designed controller.
 
 Release start (``release_gain``): the leg is released at rest, so at the first step the state
 is set to xk0 = M y0, M computed once from the linearised leg of the design's equilibrium
-(``linear_loop.leg_zoh``: the paper's leg, the model ``synth`` designs on) discretised by
+(``linear_loop.leg_zoh`` of the file's ``plant`` table, the leg ``synth`` designed on; the
+paper's leg for files without one) discretised by
 ZOH at the controller period. xk0 minimises the predicted cost of the linear loop released from
 rest at the measured angles,
 
@@ -61,6 +64,7 @@ import control
 import numpy as np
 import scipy.linalg
 
+from plant_models.leg import derive
 from testbench.errors import ComponentError, InputError, Problem
 
 from .linear_loop import CP, leg_zoh, loop_matrix
@@ -84,6 +88,7 @@ class MuFile:
     theta2o: float
     teq: float
     meta: dict
+    plant: dict  # the leg it was designed on: physical parameters ({}: the paper's, derive.PARAMS)
 
 
 def _matrix(doc: dict, key: str, shape: tuple[int | None, int | None], src: str,
@@ -145,10 +150,22 @@ def load(path: str | Path) -> MuFile:
             problems.append(Problem(src, f"equilibrium.{k}", "a finite number", repr(v)))
         else:
             vals[k] = float(v)
+    plant = doc.get("plant", {})  # files written before synth recorded it: the paper's leg
+    if not isinstance(plant, dict):
+        problems.append(Problem(src, "plant", "a table of the leg's physical parameters",
+                                repr(plant)[:60]))
+        plant = {}
+    for k, v in plant.items():
+        if k not in derive.PARAMS:
+            problems.append(Problem(src, f"plant.{k}", "one of " + ", ".join(derive.PARAM_NAMES),
+                                    repr(k)))
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            problems.append(Problem(src, f"plant.{k}", "a finite number", repr(v)))
     if problems:
         raise InputError(problems)
     return MuFile(A, B, C, D, vals["theta1o"], vals["theta2o"], vals["teq"],
-                  {k: v for k, v in doc.items() if k not in ("controller",)})
+                  {k: v for k, v in doc.items() if k not in ("controller",)},
+                  {k: float(v) for k, v in plant.items()})
 
 
 def tustin(A, B, C, D, Ts: float):
@@ -205,7 +222,8 @@ class MuController:
         self._d = self.Dd[0].copy()
         self._l = self.L[:, 0].copy()
         self._theta_o = np.array([f.theta1o, f.theta2o])
-        self.M = release_gain(self.Ad, self.Bd, self.Cd, self.Dd, *leg_zoh(f.theta1o, Ts), Ts)
+        self.M = release_gain(self.Ad, self.Bd, self.Cd, self.Dd,
+                              *leg_zoh(f.theta1o, Ts, f.plant), Ts)
         self._x = np.zeros(f.A.shape[0])
         self._started = False
         self._y = np.zeros(2)

@@ -569,8 +569,10 @@ DEFAULT_ITER, DEFAULT_POINTS = 5, 80
 
 
 def synthesize(theta1o: float, weights: Weights, omega: np.ndarray, n_iter: int,
-               progress=None) -> DkResult:
-    res = dk_iteration(leg_plant(theta1o), weights, omega, n_iter, progress=progress)
+               progress=None, params: dict | None = None) -> DkResult:
+    """D-K iteration and reduction for the leg of ``params`` (physical overrides of
+    ``derive.PARAMS``; default the paper's leg) linearised at theta1o."""
+    res = dk_iteration(leg_plant(theta1o, params), weights, omega, n_iter, progress=progress)
     return reduce(res, progress=progress)
 
 
@@ -637,9 +639,42 @@ def add_parser(subparsers):
                         "listed in controllers/README.md (default); or a weights file "
                         "(format: controllers/weights_file.py, e.g. controllers/weights/*.toml)")
     p.add_argument("--theta1-deg", type=float, default=90.0, help="equilibrium θ1o (deg)")
+    p.add_argument("--set", action="append", default=[], metavar="plant.P=VALUE",
+                   help="design for a changed leg: physical parameter P of "
+                        "plant_models/leg/derive.py (" + ", ".join(derive.PARAM_NAMES) +
+                        "), e.g. plant.M1=18.2 or plant.n=50 (a new belt); repeatable; the "
+                        "controller file records the leg it was designed on")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run_synth)
     return p
+
+
+def plant_sets(sets: list[str]) -> dict[str, float]:
+    """``--set plant.P=VALUE`` items → {P: value}; one InputError listing every bad item."""
+    from testbench.errors import InputError, Problem
+
+    out, problems = {}, []
+    for item in sets:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        name = key[len("plant."):] if key.startswith("plant.") else None
+        if not eq or name not in derive.PARAMS:
+            problems.append(Problem("--set", key or item, "plant.P=VALUE with P one of "
+                                    + ", ".join(derive.PARAM_NAMES), repr(item)))
+            continue
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not math.isfinite(v) or (v <= 0 and name != "Lc1x"):
+            problems.append(Problem("--set", key, "a finite number" +
+                                    ("" if name == "Lc1x" else " > 0") +
+                                    f" ({derive.PARAM_UNITS[name]})", repr(text.strip())))
+            continue
+        out[name] = v
+    if problems:
+        raise InputError(problems)
+    return out
 
 
 def run_synth(args) -> int:
@@ -657,6 +692,13 @@ def run_synth(args) -> int:
     from .weights_file import weights_from_arg
 
     weights, changed = weights_from_arg(args.weights)  # a bad file: exit 2 before any work
+    params = plant_sets(args.set)
+    theta1o = math.radians(args.theta1_deg)
+    try:
+        derive.equilibrium(theta1o, params)
+    except ValueError as e:
+        raise InputError(Problem("--theta1-deg", "", "an angle with an equilibrium of this leg",
+                                 f"{args.theta1_deg} ({e})")) from None
     omega = np.logspace(-3, 4, args.points)
     t0 = time.monotonic()
     show = not args.quiet and sys.stderr.isatty()
@@ -671,18 +713,20 @@ def run_synth(args) -> int:
             sys.stderr.write(f"\rsynth [{bar:<30}] {label:<10} {time.monotonic() - t0:6.1f} s")
             sys.stderr.flush()
 
-    res = synthesize(math.radians(args.theta1_deg), weights, omega, args.iterations, progress)
+    res = synthesize(theta1o, weights, omega, args.iterations, progress, params)
     if show:
         sys.stderr.write("\n")
     out = result_json(res, changed)
     out["wall_s"] = round(time.monotonic() - t0, 1)
+    out["plant"] = params  # the --set overrides of the paper's leg ({}: the paper's leg)
     if args.out:
         from .mu import write
 
         leg = res.leg
         write(args.out, res.K_reduced,
               {"theta1o": leg.theta1o, "theta2o": leg.theta2o, "teq": leg.teq},
-              {"designed_by": "testbench synth leg-mu", "weights": weights.to_json(),
+              {"designed_by": "testbench synth leg-mu", "plant": {**derive.PARAMS, **params},
+               "weights": weights.to_json(),
                "weights_changed": changed, "mu_upper_peak": res.analysis_reduced.peak,
                "mu_lower_peak": res.analysis_reduced.peak_lower, "full_order": res.K.nstates,
                "omega_grid": [float(omega[0]), float(omega[-1]), len(omega)],

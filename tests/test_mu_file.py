@@ -74,6 +74,15 @@ def _case(name):
         c["B"] = [[0.0]] * n
         doc["equilibrium"]["theta1o"] = "90"
         return doc, [r"controller\.B", r"equilibrium\.theta1o"]
+    if name == "plant_unknown_parameter":
+        doc["plant"] = {"M1": 17.0, "M3": 1.0}
+        return doc, [r"plant\.M3: expected one of L1, Lc1x"]
+    if name == "plant_nan":
+        doc["plant"] = {"M1": float("nan")}
+        return doc, [r"plant\.M1: expected a finite number"]
+    if name == "plant_is_a_list":
+        doc["plant"] = [17.0]
+        return doc, [r"plant: expected a table of the leg's physical parameters"]
     if name == "wrong_format":
         doc["format"] = "other"
         return doc, [r"format: expected 'leg-mu-controller'"]
@@ -82,7 +91,8 @@ def _case(name):
 
 CASES = ["B_three_columns", "C_one_short", "A_not_square", "D_two_rows", "nan_in_A",
          "inf_in_D", "text_in_B", "missing_C", "missing_teq", "missing_controller",
-         "controller_is_a_list", "equilibrium_is_a_number", "two_at_once", "wrong_format"]
+         "controller_is_a_list", "equilibrium_is_a_number", "two_at_once", "wrong_format",
+         "plant_unknown_parameter", "plant_nan", "plant_is_a_list"]
 
 
 @pytest.mark.parametrize("case", CASES)

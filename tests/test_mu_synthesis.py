@@ -16,6 +16,7 @@ import pytest
 
 from controllers import mu, mu_synthesis as ms
 from controllers.linear_loop import growth_rate, leg_zoh
+from plant_models.leg import derive
 from testbench.errors import InputError
 
 LEG = ms.leg_plant()
@@ -152,6 +153,44 @@ def test_synth_regenerates_the_committed_design(tmp_path):
     assert g.meta["mu_upper_peak"] == pytest.approx(f.meta["mu_upper_peak"], rel=0.02)
     assert g.meta["full_order"] == f.meta["full_order"] and g.A.shape == f.A.shape
     assert g.meta["weights"] == f.meta["weights"] and g.meta["mu_upper_peak"] < 1
+    assert g.plant == f.plant == derive.PARAMS  # designed on the paper's leg, and says so
+
+
+def test_synth_designs_for_a_changed_leg(tmp_path, capsys):
+    """`synth --set plant.M2=… --set plant.n=…` (a heavier link 2, a new belt): the file records
+    that leg, its equilibrium is that leg's (oracle: derive.equilibrium), and the controller
+    stabilises it; the controller module starts it on that leg. A short design (1 iteration,
+    30 points): this checks the plumbing, not μ."""
+    from testbench.cli import main
+
+    changed = {"M2": 8.6, "n": 50.0}
+    out = tmp_path / "k.json"
+    code = main(["synth", "leg-mu", "--json", "--quiet", "--iterations", "1", "--points", "30",
+                 "--set", "plant.M2=8.6", "--set", "plant.n=50", "--out", str(out)])
+    rep = json.loads(capsys.readouterr().out)
+    assert code in (0, 1) and rep["plant"] == changed
+    f = mu.load(out)
+    assert f.plant == {**derive.PARAMS, **changed}
+    th2o, teq = derive.equilibrium(math.pi / 2, changed)
+    assert (f.theta2o, f.teq) == (pytest.approx(th2o, abs=1e-12), pytest.approx(teq, rel=1e-12))
+    assert abs(th2o - derive.equilibrium(math.pi / 2)[0]) > 1e-3  # the change is visible
+    c = mu.MuController("c", f, 1e-3)
+    assert growth_rate(c, f.theta1o, f.plant) < 0
+    Ap, Bp = leg_zoh(f.theta1o, 1e-3, f.plant)
+    assert np.allclose(c.M, mu.release_gain(c.Ad, c.Bd, c.Cd, c.Dd, Ap, Bp, 1e-3))
+
+
+@pytest.mark.parametrize("item, message", [
+    ("plant.M9=1", "--set: plant.M9: expected plant.P=VALUE with P one of L1, Lc1x"),
+    ("M1=17", "--set: M1: expected plant.P=VALUE"),
+    ("plant.M1=-3", "--set: plant.M1: expected a finite number > 0 (kg), got '-3'"),
+    ("plant.n=fast", "--set: plant.n: expected a finite number > 0 (1), got 'fast'"),
+])
+def test_synth_bad_plant_set_exits_2(capsys, item, message):
+    from testbench.cli import main
+
+    assert main(["synth", "leg-mu", "--json", "--set", item]) == 2
+    assert message in json.loads(capsys.readouterr().out)["message"]
 
 
 @pytest.mark.parametrize("scenario, stop", [("leg_mu_disturbance", None),
