@@ -6,13 +6,13 @@ t0). Rows are paired by time: a HIL run with the ``skip`` overrun policy has no 
 slots it skipped. The bound is ``hil.bound.hil_bound_series`` (quantisation of both encoder
 paths + one step of latency, with the per-step lateness and compute time the run logged, the
 periods skipped before a step as more of its age, and the emulator's one tick of reading
-age); the LQR design is the scenario's (1 kHz at θ1o = 90°).
+age); the loop is the one the run closed: the scenario's controller (LQR or μ, its
+``linear()``, 1 kHz at θ1o = 90°) with the linearised leg.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import signal
 import subprocess
 import sys
@@ -52,28 +52,32 @@ class Emulator:
     def kinds(self) -> list[str]:
         return [e["event"] for e in self.events]
 
-    def run(self, hil: Path, out: Path, *args: str) -> tuple[int, dict]:
-        """`testbench run SCEN --plant serial:<this pty> --hil HIL --out OUT ARGS`, then stop
-        (always, so the board's events are read): (exit code, the run's JSON object)."""
+    def run(self, hil: Path, out: Path, *args: str, scenario: str = SCEN) -> tuple[int, dict]:
+        """`testbench run SCENARIO --plant serial:<this pty> --hil HIL --out OUT ARGS`, then
+        stop (always, so the board's events are read): (exit code, the run's JSON object).
+        SCENARIO must start the leg where SCEN, which the emulator serves, does."""
         try:
             return run_cli(*args, "--plant", f"serial:{self.port}", "--hil", str(hil),
-                           "--out", str(out))
+                           "--out", str(out), scenario=scenario)
         finally:
             self.stop()
 
 
-def run_cli(*args: str, timeout: float = 60) -> tuple[int, dict]:
-    """`testbench run SCEN --json --quiet ARGS`: (exit code, the JSON object)."""
-    r = subprocess.run([*CLI, "run", SCEN, "--json", "--quiet", *args], cwd=ROOT,
+def run_cli(*args: str, timeout: float = 60, scenario: str = SCEN) -> tuple[int, dict]:
+    """`testbench run SCENARIO --json --quiet ARGS`: (exit code, the JSON object)."""
+    r = subprocess.run([*CLI, "run", scenario, "--json", "--quiet", *args], cwd=ROOT,
                        capture_output=True, text=True, timeout=timeout)
     return r.returncode, json.loads(r.stdout)
 
 
-def hil_error_and_bound(sim, hil_log, hil_toml) -> tuple[np.ndarray, np.ndarray]:
-    """(|θ_hil − θ_sim|, bound), each 2 × n, from two logs read with ``read_log``."""
-    from controllers.lqr import LqrConfig, design
+def hil_error_and_bound(sim, hil_log, hil_toml,
+                        scenario: str = SCEN) -> tuple[np.ndarray, np.ndarray]:
+    """(|θ_hil − θ_sim|, bound), each 2 × n, from two logs read with ``read_log``; the loop
+    is ``scenario``'s controller (as assembled for the run) with the linearised leg."""
     from hil.bound import hil_bound_series
     from hil.config import load_hil
+    from testbench.assemble import assemble
+    from testbench.scenario import load_scenario
 
     a, b = sim, hil_log
     dt_ns = 1_000_000
@@ -90,7 +94,7 @@ def hil_error_and_bound(sim, hil_log, hil_toml) -> tuple[np.ndarray, np.ndarray]
     skipped = clock["skipped"][1:] if "skipped" in clock else 0.0
     delay = (b["clock.lateness_us"][1:] + b["clock.compute_us"][1:]) * 1e-6 + skipped * 1e-3
     cfg = load_hil(hil_toml)
-    d = design(math.radians(90.0), 1e-3, LqrConfig())
-    bound = hil_bound_series(d, 1e-3, (0.000125, 0.000025), cfg.resolution_rad, dtheta, du,
+    controller = assemble(load_scenario(str(ROOT / scenario), [])).system.component("controller")
+    bound = hil_bound_series(controller, 1e-3, (0.000125, 0.000025), cfg.resolution_rad, dtheta, du,
                              delay, 2e-4)
     return np.abs(th_hil - th_sim), bound

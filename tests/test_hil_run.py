@@ -81,16 +81,19 @@ def built(fmu_path):
     return fmu_path("Leg")
 
 
-def test_hil_run_matches_simulation_within_derived_bound(built, hil_toml, tmp_path):
-    """2 s of leg_settle: the HIL log follows the simulated one within the
-    bound of hil/bound.py (quantisation, one step of latency plus the measured lateness,
-    amplifier lag), and the realtime stats are in the JSON."""
+@pytest.mark.parametrize("scenario", [SCEN, "scenarios/leg_mu_settle.toml"])
+def test_hil_run_matches_simulation_within_derived_bound(built, hil_toml, tmp_path, scenario):
+    """2 s of leg_settle with the LQR, and of leg_mu_settle (the same release) with the μ
+    controller: the HIL log follows the simulated one within the bound of hil/bound.py
+    (quantisation, one step of latency plus the measured lateness, amplifier lag; the loop of
+    each controller), and the realtime stats are in the JSON. The scenario is the same for
+    both plants: only --plant changes."""
 
     sets = ["--set", "run.stop_time=2"]  # settling takes longer: criteria may fail (exit 1)
-    code, sim = run_cli(*sets, "--out", str(tmp_path / "sim.mcap"))
+    code, sim = run_cli(*sets, "--out", str(tmp_path / "sim.mcap"), scenario=scenario)
     assert code in (0, 1) and sim["fault"] is None, sim
     emu = Emulator()
-    code, hil = emu.run(hil_toml, tmp_path / "hil.mcap", *sets)
+    code, hil = emu.run(hil_toml, tmp_path / "hil.mcap", *sets, scenario=scenario)
     assert code in (0, 1) and hil["fault"] is None, hil
     rt = hil["realtime"]
     assert set(rt) >= {"lateness_us", "overruns", "lost_steps"}
@@ -104,7 +107,7 @@ def test_hil_run_matches_simulation_within_derived_bound(built, hil_toml, tmp_pa
     logged = json.loads(b.metadata["result"]["realtime"])  # the JSON's figures, in the log
     assert logged["lateness_us"] == rt["lateness_us"] and logged["lost_steps"] == rt["lost_steps"]
     assert logged["links"]["plant"]["exchanges"] == ran == rt["links"]["plant"]["exchanges"]
-    err, bound = hil_error_and_bound(a, b, hil_toml)
+    err, bound = hil_error_and_bound(a, b, hil_toml, scenario)
     print(f"max |hil - sim| = {err.max(axis=1)} rad, bound max {bound.max(axis=1)} "
           f"median {np.median(bound, axis=1)} rad, worst err/bound {(err / bound).max():.3f}, "
           f"realtime {rt}")
