@@ -649,34 +649,6 @@ def add_parser(subparsers):
     return p
 
 
-def plant_sets(sets: list[str]) -> dict[str, float]:
-    """``--set plant.P=VALUE`` items → {P: value}; one InputError listing every bad item."""
-    from testbench.errors import InputError, Problem
-
-    out, problems = {}, []
-    for item in sets:
-        key, eq, text = item.partition("=")
-        key = key.strip()
-        name = key[len("plant."):] if key.startswith("plant.") else None
-        if not eq or name not in derive.PARAMS:
-            problems.append(Problem("--set", key or item, "plant.P=VALUE with P one of "
-                                    + ", ".join(derive.PARAM_NAMES), repr(item)))
-            continue
-        try:
-            v = float(text)
-        except ValueError:
-            v = math.nan
-        if not math.isfinite(v) or (v <= 0 and name != "Lc1x"):
-            problems.append(Problem("--set", key, "a finite number" +
-                                    ("" if name == "Lc1x" else " > 0") +
-                                    f" ({derive.PARAM_UNITS[name]})", repr(text.strip())))
-            continue
-        out[name] = v
-    if problems:
-        raise InputError(problems)
-    return out
-
-
 def run_synth(args) -> int:
     import json
     import sys
@@ -692,6 +664,8 @@ def run_synth(args) -> int:
     from .weights_file import weights_from_arg
 
     weights, changed = weights_from_arg(args.weights)  # a bad file: exit 2 before any work
+    from testbench.analyze import plant_sets
+
     params = plant_sets(args.set)
     theta1o = math.radians(args.theta1_deg)
     try:

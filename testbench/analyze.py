@@ -146,6 +146,33 @@ def bad_theta(value: Any, params: dict | None = None) -> InputError:
         f"a number of degrees in {spans}", repr(value)))
 
 
+def plant_sets(sets: list[str]) -> dict[str, float]:
+    """``--set plant.P=VALUE`` items (``analyze leg``, ``synth leg-mu``: a changed leg) →
+    {P: value}; one InputError listing every bad item."""
+    out, problems = {}, []
+    for item in sets:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        name = key[len("plant."):] if key.startswith("plant.") else None
+        if not eq or name not in derive.PARAMS:
+            problems.append(Problem("--set", key or item, "plant.P=VALUE with P one of "
+                                    + ", ".join(derive.PARAM_NAMES), repr(item)))
+            continue
+        try:
+            v = float(text)
+        except ValueError:
+            v = math.nan
+        if not math.isfinite(v) or (v <= 0 and name != "Lc1x"):
+            problems.append(Problem("--set", key, "a finite number" +
+                                    ("" if name == "Lc1x" else " > 0") +
+                                    f" ({derive.PARAM_UNITS[name]})", repr(text.strip())))
+            continue
+        out[name] = v
+    if problems:
+        raise InputError(problems)
+    return out
+
+
 def _check_params(params: dict | None) -> dict[str, float]:
     p = dict(derive.PARAMS)
     problems = []
@@ -313,6 +340,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--controller", metavar="FILE", default=str(MU_FILE),
                         help="μ controller file (format leg-mu-controller) whose closed loop "
                              "eq. (10) is evaluated on (default controllers/designs/leg_mu.json)")
+    parser.add_argument("--set", action="append", default=[], metavar="plant.P=VALUE",
+                        help="analyse a changed leg: physical parameter P of "
+                             "plant_models/leg/derive.py, e.g. plant.M1=18.2; repeatable")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object with every quantity by name")
     parser.set_defaults(func=run_analyze)
@@ -321,11 +351,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run_analyze(args: argparse.Namespace) -> int:
     value = args.theta1_deg
+    params = plant_sets(getattr(args, "set", []))
     try:
         deg = float(value)
     except (TypeError, ValueError) as e:
-        raise bad_theta(value) from e
-    result = analyze_leg(deg, controller_file=getattr(args, "controller", MU_FILE))
+        raise bad_theta(value, params) from e
+    result = analyze_leg(deg, params, controller_file=getattr(args, "controller", MU_FILE))
     if args.json:
         print(json.dumps(result.to_json(), indent=2, allow_nan=False))
     else:

@@ -495,3 +495,30 @@ def test_controller_option_bad_file_and_other_equilibrium(tmp_path, capsys):
     mu_c, lqr_c = r.closed_loop_fl
     assert mu_c.status == "not_evaluated" and "designed for theta1o" in mu_c.reason
     assert lqr_c.status == "stable"
+
+
+def test_analyze_a_changed_leg_with_set(capsys):
+    """`analyze leg --set plant.M2=… --set plant.Lc2=…`: the leg analysed is the changed one
+    (oracle: derive.equilibrium), and the committed μ design's loop on it is reported unstable
+    with the margin that controllers/linear_loop.py's discrete growth rate gives (two code
+    paths: continuous poles here, the Tustin/ZOH loop there). A bad item exits 2."""
+    from controllers import mu
+    from controllers.linear_loop import growth_rate
+    from testbench.cli import main
+
+    heavy = {"M2": D.PARAMS["M2"] * 1.05, "Lc2": D.PARAMS["Lc2"] * 1.05}
+    argv = ["analyze", "leg", "--json"] + [a for k, v in heavy.items()
+                                           for a in ("--set", f"plant.{k}={v!r}")]
+    assert main(argv) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["parameters"]["M2"] == heavy["M2"] and rep["parameters"]["Lc2"] == heavy["Lc2"]
+    th2o, _ = D.equilibrium(math.pi / 2, heavy)
+    assert rep["equilibrium"]["theta2o_rad"] == pytest.approx(th2o, abs=1e-12)
+    loop = next(x for x in rep["closed_loop_fl"] if x["controller"] == "mu")
+    c = mu.MuController("c", mu.load(mu.DEFAULT_FILE), 1e-3)
+    rate = growth_rate(c, math.pi / 2, heavy)
+    assert loop["status"] == "unstable" and rate > 0.1
+    assert -loop["stability_margin"] == pytest.approx(rate, abs=1e-3)
+    assert main(["analyze", "leg", "--json", "--set", "plant.M1=heavy"]) == 2
+    assert "--set: plant.M1: expected a finite number > 0 (kg)" in json.loads(
+        capsys.readouterr().out)["message"]
