@@ -220,8 +220,13 @@ def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path
         # the run of lost steps is the skipped slots, plus the step run "at once" after them
         # if the machine held it up past one more period before it began (seen once on a
         # loaded CI machine: 48 skipped, 49 lost): that step is lost too, by definition
-        assert rt["skipped_steps"] >= 40, (rt, found)
-        assert rt["skipped_steps"] <= held.steps <= rt["skipped_steps"] + 1, (rt, found)
+        # (the slots skipped at this stall: the run's total also counts any skip of a
+        # machine stall elsewhere, seen: 49 here plus 1 at 1.098 s)
+        clock = data.channels["clock"]
+        t_s = np.asarray(clock.t_ns) * 1e-9
+        here = int(np.asarray(clock.outputs["skipped"])[(t_s >= 0.5) & (t_s <= 0.6)].sum())
+        assert here >= 40, (rt, found)
+        assert here <= held.steps <= here + 1, (rt, found, here)
         assert n <= after["window_ms"] + 3, after
     else:
         assert rt["skipped_steps"] == 0 and n >= 35, (rt, after)
