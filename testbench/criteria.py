@@ -8,6 +8,13 @@ Kinds (angles in degrees where the key says ``_deg``; deviations are ``|signal -
   is at most ``limit_s``; with ``or_next_disturbance = true`` the deadline is
   ``min(end + limit_s, start of the next disturbance)``. One entry yields one result per
   disturbance, named ``recovers_after_<label>`` (or ``<name>_<label>`` without ``after``).
+  ``band_around``: ``"equilibrium"`` (default: the band is around the equilibrium) or
+  ``"rest"``: around where each signal rested before the disturbance, its mean over the
+  REST_WINDOW_S before the disturbance starts. "Returns to where it was" is the paper's
+  measure on the real leg, which rested off the equilibrium (89.78°, −3.15°: friction) and
+  "returns to equilibrium in 7 seconds" after each pulse (§5); it separates disturbance
+  rejection from a steady-state offset (a leg whose parameters differ from the controller's
+  model, a controller without integral action).
 * ``max_deviation`` — the largest deviation of the signals over ``window = [t0, t1]`` s
   (default: the whole run) is at most ``limit_deg``.
 * ``settle`` — the mean over the last ``window_s`` seconds is within ``tol_deg`` of
@@ -31,9 +38,11 @@ from .fields import Checker, Table, show
 from .schedule import Disturbance
 
 
+REST_WINDOW_S = 1.0  # recovery with band_around = "rest": the mean over this span before the start
+BAND_AROUND = ("equilibrium", "rest")
 KINDS = ("recovery", "max_deviation", "settle", "peak_torque", "no_fault")
 KEYS: dict[str, tuple[str, ...]] = {
-    "recovery": ("signals", "band_deg", "limit_s", "after", "or_next_disturbance"),
+    "recovery": ("signals", "band_deg", "limit_s", "after", "or_next_disturbance", "band_around"),
     "max_deviation": ("signals", "window", "limit_deg"),
     "settle": ("signal", "target_deg", "tol_deg", "window_s"),
     "peak_torque": ("signal", "limit_nm"),
@@ -50,6 +59,7 @@ class Recovery:
     band_deg: float
     limit_s: float
     or_next_disturbance: bool = False
+    band_around: str = "equilibrium"  # or "rest" (module docstring)
 
 
 @dataclass(frozen=True)
@@ -202,6 +212,7 @@ def _recovery(t: Table, name: str | None, disturbances: tuple[Disturbance, ...] 
     signals = _signals(t, "signals")
     band, limit = t.number("band_deg", gt=0.0), t.number("limit_s", gt=0.0)
     or_next = t.boolean("or_next_disturbance", False)
+    around = t.string("band_around", "equilibrium", choices=BAND_AROUND)
     after = t.strings("after", None)
     if disturbances is None or stop is None:
         return []
@@ -227,11 +238,11 @@ def _recovery(t: Table, name: str | None, disturbances: tuple[Disturbance, ...] 
                       f"{label!r}, which does not end")
             elif label in ends:
                 labels.append(label)
-    if None in (signals, band, limit, or_next):
+    if None in (signals, band, limit, or_next, around):
         return []
     single = after is not None and len(after) == 1
     return [Recovery(name if name and single else f"{name}_{lb}" if name else
-                     f"recovers_after_{lb}", lb, signals, band, limit, or_next)
+                     f"recovers_after_{lb}", lb, signals, band, limit, or_next, around)
             for lb in labels]
 
 
@@ -274,9 +285,26 @@ def evaluate(criteria: Sequence[Criterion], rec: RecorderLike, equilibrium: Mapp
             results.append(_max_dev(cr, t_ns, _deviation_deg(rec, cr.signals, equilibrium,
                                                              cr.name)))
         else:
-            dev = _deviation_deg(rec, cr.signals, equilibrium, cr.name)
-            results.append(_recover(cr, t_ns, dev, by_label[cr.after], disturbances))
+            d = by_label[cr.after]
+            dev = _deviation_deg(rec, cr.signals, _reference(cr, rec, t_ns, equilibrium, d),
+                                 cr.name)
+            results.append(_recover(cr, t_ns, dev, d, disturbances))
     return results
+
+
+def _reference(cr: Recovery, rec: RecorderLike, t_ns: np.ndarray,
+               equilibrium: Mapping[str, float], d: Disturbance) -> Mapping[str, float]:
+    """What a recovery's band is around, per signal: the equilibrium, or (``"rest"``) the
+    mean over the REST_WINDOW_S before ``d`` starts (from the first sample if the run is
+    younger; the equilibrium if no sample precedes the start)."""
+    if cr.band_around != "rest":
+        return equilibrium
+    i0 = int(np.searchsorted(t_ns, d.start_ns - round(REST_WINDOW_S * 1e9), "left"))
+    i1 = int(np.searchsorted(t_ns, d.start_ns, "left"))
+    if i1 <= i0:
+        return equilibrium
+    return {**equilibrium, **{s: float(np.mean(np.asarray(rec[s], float)[i0:i1]))
+                              for s in cr.signals}}
 
 
 def _eq(equilibrium: Mapping[str, float], signal: str, name: str) -> float:
@@ -377,7 +405,8 @@ def late_excursion(cr: Recovery, rec: RecorderLike, equilibrium: Mapping[str, fl
     i1 = len(t_ns) if next_ns is None else int(np.searchsorted(t_ns, next_ns, "right"))
     if i1 <= i0:
         return None
-    dev = _deviation_deg(rec, cr.signals, equilibrium, cr.name)[i0:i1]
+    ref = _reference(cr, rec, t_ns, equilibrium, d)
+    dev = _deviation_deg(rec, cr.signals, ref, cr.name)[i0:i1]
     outside = np.flatnonzero(~np.all(dev <= cr.band_deg, axis=1))  # NaN is outside
     if outside.size == 0:
         return None

@@ -228,3 +228,35 @@ def test_fig6_run_evaluates_every_criterion():
     results = evaluate(crit, rec, EQ, FIG6, False)
     assert len(results) == len(crit)
     assert all(r.passed for r in results), [r.message for r in results if not r.passed]
+
+
+def test_band_around_rest_judges_the_return_to_where_the_leg_rested():
+    """A leg resting 0.3° off the equilibrium in θ2 (a steady-state offset, as the paper's
+    real leg had) returns there after pulse a: around the equilibrium it never recovers,
+    around its rest (the mean over the second before the pulse) it recovers when the decay
+    crosses 0.1° (2° at 18 s, τ = 1 s: 18 + ln 20 s, first sample 20.996 s), exactly as a leg
+    resting on the equilibrium does."""
+    offset = lambda t: 0.3 + decay(18.0, 2.0, 1.0)(t)  # noqa: E731
+    rec = FakeRecorder(50.0, theta2=offset)
+    rest = Recovery("recovers_after_a", "a", ("plant.theta1", "plant.theta2"), 0.1, 8.0, True,
+                    "rest")
+    (at_eq,) = evaluate([recovery("a")], rec, EQ, FIG6, fault=False)
+    (at_rest,) = evaluate([rest], rec, EQ, FIG6, fault=False)
+    assert not at_eq.passed and at_eq.value == math.inf
+    assert at_rest.passed and at_rest.value == pytest.approx(2.996, abs=1e-9)
+    assert late_excursion(rest, rec, EQ, FIG6) is None
+    assert late_excursion(recovery("a"), rec, EQ, FIG6).at_deadline
+    # the rest is taken before the pulse starts: a pulse at t = 0 has none, so the
+    # equilibrium is the reference
+    early = (pulse(0.0, 1.0, "a"),)
+    (r,) = evaluate([rest], FakeRecorder(10.0, theta2=lambda t: 0.3 + 0 * t), EQ, early, False)
+    assert not r.passed
+
+
+def test_band_around_is_checked(tmp_path):
+    from testbench.scenario import load_scenario
+
+    with pytest.raises(InputError) as e:
+        load_scenario("scenarios/leg_mu_disturbance.toml", ['criteria[0].band_around="pose"'])
+    assert "criteria[0].band_around: expected one of 'equilibrium', 'rest', got 'pose'" in str(
+        e.value)
