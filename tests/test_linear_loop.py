@@ -23,8 +23,9 @@ from testbench.assemble import assemble
 from testbench.montecarlo import Job, run_one
 from testbench.scenario import load_scenario
 
-#: Lc2 and M2 both +5 % (inside the Monte Carlo's ±5 % box): the μ loop's slow mode along the
-#: equilibrium family turns unstable (+0.22 rad/s; Lc2 alone +5 %: −0.024 rad/s)
+#: Lc2 and M2 both +5 % (inside the Monte Carlo's ±5 % box): the μ loop's −0.825 ± 0.466j
+#: pair, along the equilibrium family, turns unstable (+0.222 ± 0.689j; Lc2 alone +5 %:
+#: −0.024 ± 0.803j)
 HEAVY_LINK2 = {"Lc2": derive.PARAMS["Lc2"] * 1.05, "M2": derive.PARAMS["M2"] * 1.05}
 
 
