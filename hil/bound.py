@@ -22,10 +22,10 @@ period; ``--tick-us`` other than 100: that tick).
 
 With h the impulse responses of that closed loop from (w1, w2, du) to (theta1, theta2), the
 peak-to-peak (l1) gain bounds the trajectory difference for any such perturbation:
-|e_i| <= sum_j ||h_ij||_1 * W_j; ``hil_bound_series`` applies it step by step, convolving |h|
-with the perturbation each step's logged motion and delay allow (so over a finite run the
-slow modes of a μ controller need no decay). Comparing the logs adds the HIL quantisation q'/2 and the
-sampling time uncertainty max|dtheta/dt| * tau, because the HIL plant reports the measured
+|e_i| <= sum_j ||h_ij||_1 * W_j; ``hil_bound_series`` applies it step by step, convolving
+|h| with the perturbation each step's logged motion and delay allow (so over a finite run
+the slow modes of a μ controller need no decay). Comparing the logs adds the HIL
+quantisation q'/2 and the sampling time uncertainty max|dtheta/dt| * tau, because the HIL plant reports the measured
 pose at t_k where the simulated plant reports the true state at t_{k+1}.
 """
 

@@ -151,12 +151,13 @@ def run_one(job: Job) -> dict[str, Any]:
 def _linear_growth(asm) -> float | None:
     """The loop's growth rate on this run's leg (``controllers/linear_loop.py``), rad/s."""
     from controllers.linear_loop import growth_rate
-    from plant_models.leg import derive
 
-    if asm.scenario.controller.type == "hzd" or "plant.theta1" not in asm.equilibrium:
+    from .assemble import _physical
+
+    if "plant.theta1" not in asm.equilibrium:  # not the leg
         return None
-    phys = {k: float(v) for k, v in asm.scenario.plant_params.items() if k in derive.PARAMS}
-    rate = growth_rate(asm.system.component("controller"), asm.equilibrium["plant.theta1"], phys)
+    rate = growth_rate(asm.system.component("controller"), asm.equilibrium["plant.theta1"],
+                       _physical(asm.scenario.plant_params))
     return None if rate is None else round(rate, 6)
 
 

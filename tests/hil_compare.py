@@ -95,6 +95,6 @@ def hil_error_and_bound(sim, hil_log, hil_toml,
     delay = (b["clock.lateness_us"][1:] + b["clock.compute_us"][1:]) * 1e-6 + skipped * 1e-3
     cfg = load_hil(hil_toml)
     controller = assemble(load_scenario(str(ROOT / scenario), [])).system.component("controller")
-    bound = hil_bound_series(controller, 1e-3, (0.000125, 0.000025), cfg.resolution_rad, dtheta, du,
-                             delay, 2e-4)
+    bound = hil_bound_series(controller, 1e-3, (0.000125, 0.000025), cfg.resolution_rad,
+                             dtheta, du, delay, 2e-4)
     return np.abs(th_hil - th_sim), bound
