@@ -26,7 +26,7 @@ run: fmus
 	$(BIN)/testbench run scenarios/leg_disturbance.toml --out runs/leg_disturbance.mcap
 
 test: fmus
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --durations=15
 
 bench: fmus
 	$(BIN)/python bench/leg_master.py

@@ -15,9 +15,10 @@ import math
 import control
 import numpy as np
 import pytest
+import scipy.linalg
 
 from controllers import mu, mu_synthesis as ms
-from controllers.linear_loop import growth_rate
+from controllers.linear_loop import CP, growth_rate, leg_zoh, loop_matrix
 from plant_models.leg import derive
 from testbench.assemble import assemble
 from testbench.montecarlo import Job, run_one
@@ -49,13 +50,37 @@ def test_mu_growth_rate_is_the_slowest_pole_of_the_continuous_loop():
 
 
 def test_lqr_growth_rate_is_its_regulator_and_estimator_poles():
+    """Separation principle: the loop's eigenvalues are those of Ad − Bd K (regulator) and of
+    Ad (I − M C) (current estimator), for the gains the design holds.
+
+    Both sides use the same K and M, so the tolerance is the eigenvalue solver's, from the
+    conditioning of the problem: |δλ| ≤ n κ(λ) ε ‖·‖_F for each matrix (κ from the left and
+    right eigenvectors), divided by Ts for the rate. The Riccati solutions themselves are
+    ill-conditioned here (the encoder noise covariance is ~1e-8 rad², plus 1e-14): the gains,
+    and the poles control.dlqe reports from its own gain, move by ~1e-8 in z (1e-5 rad/s)
+    between OpenBLAS kernels, so those are only checked to that accuracy."""
     c = _lqr()
     d = c.design
-    poles = np.concatenate([d.closed_loop_poles, d.estimator_poles])
-    expected = max(np.log(np.abs(poles))) / d.Ts
-    # 1e-5 rad/s is 1e-8 in z: the loop's eigenvalues all sit within 0.02 of z = 1, where
-    # eigvals of the 8×8 loop and the Riccati solvers' poles agree to a few 1e-9
-    assert growth_rate(c, math.pi / 2) == pytest.approx(expected, abs=1e-5)
+    A, B, C, D, Ts = c.linear()
+    Ap, Bp = leg_zoh(math.pi / 2, Ts)
+    loop = loop_matrix(A, B, C, D, Ap, Bp)
+    reg = d.Ad - d.Bd @ d.K
+    est = d.Ad @ (np.eye(4) - d.M @ CP)
+
+    def bound(M):  # first-order eigenvalue perturbation bound of any mode, in z
+        w, vl, vr = scipy.linalg.eig(M, left=True, right=True)
+        kappa = 1 / np.abs(np.sum(vl.conj() * vr, axis=0))
+        return M.shape[0] * kappa.max() * np.finfo(float).eps * np.linalg.norm(M)
+
+    poles = np.concatenate([np.linalg.eigvals(reg), np.linalg.eigvals(est)])
+    expected = max(np.log(np.abs(poles))) / Ts
+    tol = (bound(loop) + bound(reg) + bound(est)) / Ts
+    assert tol < 1e-7  # well-conditioned enough for the identity to say something
+    assert growth_rate(c, math.pi / 2) == pytest.approx(expected, abs=tol)
+    # the poles the design reported, from dlqr/dlqe's own Riccati solves: a check that it
+    # reported what it holds, at 1e-6 in z (a hundred times the spread between kernels)
+    reported = np.concatenate([d.closed_loop_poles, d.estimator_poles])
+    assert max(np.log(np.abs(reported))) / Ts == pytest.approx(expected, abs=1e-3)
     assert expected == pytest.approx(-2.056, abs=1e-3)  # foundation note: slowest −2.06 rad/s
 
 

@@ -135,11 +135,17 @@ def test_committed_design_loads_and_is_stable_in_closed_loop():
 
 
 def test_synth_regenerates_the_committed_design(tmp_path):
-    """`testbench synth leg-mu` with the file's own settings gives the committed μ again.
+    """`testbench synth leg-mu` with the file's own settings gives a design that means what the
+    committed one means: robust performance (μ < 1, full and reduced), orders within their
+    stated limits, a stable loop, and the settle scenario passed on the FMU.
 
-    Tolerance 2 % on μ (upper bound, full and reduced): the D-K path is deterministic, but
-    LAPACK/SLICOT builds differ in rounding and Nelder–Mead-free BFGS stops at gtol; the orders
-    must match exactly. ~1 min here."""
+    What is not asserted, and why: the exact reduced order. The reduction keeps the smallest
+    order whose μ upper bound is ≤ 1, and the orders either side of the committed one sit at
+    μ 1.0037 and 0.9898 (controllers/README.md): a rounding difference (another BLAS kernel)
+    can move that choice by a state. Likewise the D-fit orders are the lowest whose rms log
+    error is below a threshold. The full μ is a smooth function of the optimum and is checked
+    against the committed value at 2 % (rounding in LAPACK/SLICOT and the BFGS D-fits' gtol).
+    ~1 min here."""
     from testbench.cli import main
 
     f = mu.load(mu.DEFAULT_FILE)
@@ -148,12 +154,25 @@ def test_synth_regenerates_the_committed_design(tmp_path):
     out = tmp_path / "k.json"
     code = main(["synth", "leg-mu", "--quiet", "--points", str(n), "--iterations",
                  str(len(f.meta["iterations"]) - 1), "--out", str(out)])
-    assert code == 0  # μ < 1
+    assert code == 0  # the reduced controller has μ < 1
     g = mu.load(out)
-    assert g.meta["mu_upper_peak"] == pytest.approx(f.meta["mu_upper_peak"], rel=0.02)
-    assert g.meta["full_order"] == f.meta["full_order"] and g.A.shape == f.A.shape
-    assert g.meta["weights"] == f.meta["weights"] and g.meta["mu_upper_peak"] < 1
+    assert g.meta["weights"] == f.meta["weights"]
     assert g.plant == f.plant == derive.PARAMS  # designed on the paper's leg, and says so
+    def best(meta):  # the best full-order μ of the D-K iterations (None: an iteration failed)
+        return min(it["mu_upper"] for it in meta["iterations"] if it["mu_upper"] is not None)
+
+    assert best(g.meta) == pytest.approx(best(f.meta), rel=0.02)
+    assert best(g.meta) < 1 and g.meta["mu_upper_peak"] < 1  # full and reduced
+    # orders: the full controller is the D-scaled plant's (hinfsyn: plant + 2 × D-fit orders,
+    # each fit of order ≤ 4 on the 5 scaled blocks); the reduced one is no larger
+    P = ms.generalized_plant(ms.leg_plant(), ms.DESIGN_WEIGHTS)  # the file's weights (above)
+    assert g.meta["full_order"] <= P.nstates + 2 * 4 * 5
+    assert g.A.shape[0] <= g.meta["full_order"]
+    # the loop on the linearised leg is stable, and the controller holds the FMU leg
+    c = mu.MuController("c", g, 1e-3)
+    assert growth_rate(c, g.theta1o) < 0
+    assert main(["run", "scenarios/leg_mu_settle.toml", "--quiet", "--out",
+                 str(tmp_path / "settle.mcap"), "--set", f"controller.file={out}"]) == 0
 
 
 def test_synth_designs_for_a_changed_leg(tmp_path, capsys):
