@@ -121,11 +121,14 @@ class Scenario:
 # ------------------------------------------------------------------ loading
 def load_scenario(path: str | Path, sets: Sequence[str] = (),
                   plant_inputs: Sequence[str] = ("d1", "d2"), *,
-                  require_plant: bool = True) -> Scenario:
+                  require_plant: bool = True, general: bool = False) -> Scenario:
     """Read, override and validate a scenario; raise one InputError listing every problem.
 
     ``require_plant=False`` accepts an ``fmu:`` plant whose file does not exist yet (its
     [plant] parameters are then not checked); an existing FMU is always checked.
+    ``general=True``: a file in the general form (a ``[components]`` table) is loaded by
+    :func:`testbench.general.load_general` and its GeneralScenario returned; otherwise it is
+    bad input (the command needs a leg or biped scenario).
     """
     file = str(path)
     try:
@@ -146,6 +149,14 @@ def load_scenario(path: str | Path, sets: Sequence[str] = (),
         where = f"line {m[1]}, column {m[2]}" if m else ""
         found = msg[: m.start()].strip() if m else msg
         raise InputError(Problem(file, where, "valid TOML", found)) from None
+    if "components" in raw:  # the general form (testbench/general.py)
+        if not general:
+            raise InputError(Problem(file, "components", "a leg or biped scenario for this "
+                                     "command (a general-form file runs with `testbench run`)",
+                                     "a general-form scenario"))
+        from .general import load_general
+
+        return load_general(raw, Path(path).parent, file, sets, source_bytes=source)
     set_problems, from_set = apply_sets(raw, sets)
     checker = Checker(file, from_set)
     checker.problems.extend(set_problems)

@@ -1,0 +1,34 @@
+"""Where a run came from, for its log's metadata: git revision and package versions."""
+
+from __future__ import annotations
+
+import platform
+import subprocess
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+
+from . import __version__
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = ("fmpy", "numpy", "scipy", "mcap")
+
+
+def git_revision() -> str:
+    try:
+        out = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"],
+                             capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def provenance() -> dict[str, str]:
+    """``git_revision``, ``version.testbench``, ``python`` and ``version.<package>``."""
+    md = {"git_revision": git_revision(), "version.testbench": __version__,
+          "python": platform.python_version()}
+    for pkg in PACKAGES:
+        try:
+            md[f"version.{pkg}"] = importlib_metadata.version(pkg)
+        except importlib_metadata.PackageNotFoundError:
+            md[f"version.{pkg}"] = "not installed"
+    return md
