@@ -42,17 +42,37 @@ def emit_json(obj: dict) -> None:
 
 # ------------------------------------------------------------------------- run
 def _load(path: str, sets: list[str]):
+    """A leg/biped Scenario, or a GeneralScenario (a general-form file, or an FMU alone)."""
     from .scenario import load_scenario
 
-    return load_scenario(path, sets)
+    if path.endswith(".fmu"):
+        from .fmu_info import single_fmu_doc
+        from .general import load_general
+
+        doc, sets = single_fmu_doc(path, None, None, sets)
+        return load_general(doc, Path.cwd(), path, sets)
+    return load_scenario(path, sets, general=True)
+
+
+def _assemble(sc, hil: str | None = None):
+    """The runnable assembly of a loaded scenario (a general one is built when loaded)."""
+    if getattr(sc, "general", False):
+        if hil:
+            raise InputError("--hil: a general-form scenario has no serial plant")
+        return sc.assembly
+    from .assemble import assemble
+
+    return assemble(sc, hil)
 
 
 def cmd_run(args) -> int:
-    from .assemble import assemble
     from .mcap_log import McapLogger
     from .runner import run
 
     sets = list(args.set or [])
+    for flag, value in (("run.stop_time", args.stop_time), ("run.step", args.step)):
+        if value is not None:
+            sets.append(f"{flag}={value!r}")
     if args.plant:
         sets.insert(0, f"run.plant={json.dumps(args.plant)}")
     base = {"scenario": args.scenario, "outcome": "bad_input", "exit_code": EXIT_BAD_INPUT,
@@ -61,7 +81,10 @@ def cmd_run(args) -> int:
             "realtime": None}
     try:
         sc = _load(args.scenario, sets)
-        asm = assemble(sc, args.hil)
+        if args.plant and getattr(sc, "general", False):
+            raise InputError("--plant: a general-form scenario names its FMUs in "
+                             "[components]; --plant applies to leg and biped scenarios")
+        asm = _assemble(sc, args.hil)
     except InputError as e:
         if args.plant and not any(s.partition("=")[0].strip() == "run.plant"
                                   for s in args.set or []):  # --plant went in as a --set
@@ -166,19 +189,27 @@ class _Progress:
 
 # -------------------------------------------------------------------- validate
 def cmd_validate(args) -> int:
-    from .assemble import assemble
-
     worst = 0
     results = []
     for path in args.scenarios:
         try:
-            asm = assemble(_load(path, list(args.set or [])))
+            sc = _load(path, list(args.set or []))
+            asm = _assemble(sc)
             results.append({"scenario": path, "valid": True, "problems": []})
+            if args.expand:
+                results[-1]["expanded"] = _expanded(sc, asm)
             if not args.json:
                 print(f"{path}: ok ({asm.scenario.run.n_steps} steps, "
                       f"{len(asm.scenario.criteria)} criteria)", file=sys.stderr)
                 if args.verbose:
                     print(asm.system.connection_table(), file=sys.stderr)
+                if args.expand:
+                    from .general_expand import to_toml
+
+                    sys.stdout.write(to_toml(results[-1]["expanded"]))
+            if getattr(sc, "general", False):  # built, never started: free the components
+                for c in asm.system.components:
+                    c.close()
         except InputError as e:
             worst = EXIT_BAD_INPUT
             results.append({"scenario": path, "valid": False,
@@ -191,6 +222,19 @@ def cmd_validate(args) -> int:
     return worst
 
 
+def _expanded(sc, asm) -> dict:
+    """The system in the general form (validate --expand): a general scenario's own
+    description; for a leg or biped one, the System assemble() built, with its controller."""
+    if getattr(sc, "general", False):
+        return sc.expanded()
+    from .general_expand import expand
+
+    described = {"controller": {"controller": sc.controller.type,
+                                "parameters": dict(sc.controller.params)}}
+    return expand(asm.system, asm.algorithm, described,
+                  {e: 0.0 for e in asm.system.externals}, sc.disturbances)
+
+
 # ------------------------------------------------------------------------ main
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="testbench", description="FMI co-simulation and HIL testbench for "
@@ -198,12 +242,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="run a scenario and log it to MCAP")
-    r.add_argument("scenario", help="scenario TOML file")
+    r.add_argument("scenario", help="scenario TOML file, or MODEL.fmu to run one FMU alone")
     r.add_argument("--out", help="MCAP log to write (default runs/<name>.mcap)")
     r.add_argument("--plant", help="plant URL: fmu:PATH or serial:PYSERIAL_URL")
     r.add_argument("--hil", help="HIL configuration for a serial: plant (default hil/leg.toml)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one scenario value, e.g. plant.M1=17.5 (repeatable)")
+    r.add_argument("--stop-time", type=float, metavar="T",
+                   help="stop time in s (same as --set run.stop_time=T; for MODEL.fmu: "
+                   "instead of its default experiment)")
+    r.add_argument("--step", type=float, metavar="H", help="communication step in s "
+                   "(same as --set run.step=H)")
     r.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     r.set_defaults(func=cmd_run)
@@ -213,7 +262,12 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--set", action="append", metavar="KEY=VALUE")
     v.add_argument("--json", action="store_true")
     v.add_argument("--verbose", "-v", action="store_true", help="print the connection table")
+    v.add_argument("--expand", action="store_true", help="print the system in the general "
+                   "form: components and connections (TOML on stdout, or `expanded` in --json)")
     v.set_defaults(func=cmd_validate)
+    from . import fmu_info  # testbench info MODEL.fmu
+
+    fmu_info.add_parser(sub)
 
     from hil import commands as hil_commands  # emulate, hil zero
 

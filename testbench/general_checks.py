@@ -61,21 +61,19 @@ def _resolve(text: object, want: str, field: str, ports: Mapping[str, Ports],
     if p is None:
         c.bad(field, f"a component: {_candidates(comp, list(ports))}", repr(comp))
         return None
-    bus = p.bus_outputs if want == "output" else p.bus_inputs
+    bus = list(dict.fromkeys([*(p.bus_outputs if want == "output" else p.bus_inputs),
+                              *(n for n, q in p.ports.items() if q.causality == want)]))
     port = p.lookup(var, want)
     if port is None:
-        c.bad(field, f"an {want} of {comp}: {_candidates(var, list(bus))}", repr(var))
+        c.bad(field, f"an {want} of {comp}: {_candidates(var, bus)}", repr(var))
         return None
-    if var not in bus:
-        if port.causality in ("input", "output") and port.causality != want:
+    if port.causality != want:
+        if port.causality in ("input", "output"):
             c.bad(field, f"an {want} of {comp} (the {'source' if want == 'output' else 'target'}"
-                  f" of a connection): {_candidates(var, list(bus))}",
+                  f" of a connection): {_candidates(var, bus)}",
                   f"{text!r}, which is an {port.causality}")
-        elif port.causality == want:  # in the model description, not carried on the bus
-            c.bad(field, f"an {want} the master carries on the bus (its {port.type} variables "
-                  f"are not; {comp}'s: {_candidates(var, list(bus))})", repr(text))
         else:
-            c.bad(field, f"an {want} of {comp}: {_candidates(var, list(bus))}",
+            c.bad(field, f"an {want} of {comp}: {_candidates(var, bus)}",
                   f"{text!r}, a {port.causality} variable")
         return None
     return comp, var
@@ -115,6 +113,13 @@ def check_connections(items: Sequence[object], ports: Mapping[str, Ports],
         if sp.unit and dp.unit and sp.unit != dp.unit and not allow:
             c.bad(prefix, f"the unit of {s_name} ({sp.unit!r}) at {d_name}, or "
                   "allow_unit_mismatch = true on this connection", f"{dp.unit!r}")
+            continue
+        off = [(f, n, p) for f, n, p in (("from", s_name, sp), ("to", d_name, dp))
+               if not p.on_bus]
+        for f, n, p in off:  # in the model description, not carried by the FMU adapter
+            c.bad(t.field(f), f"a variable the master carries on the bus (its {p.type} "
+                  "variables are not)", repr(n))
+        if off:
             continue
         driver[d_name] = len(wires)
         wires.append(Wire(i, s_name, d_name, bool(allow)))
