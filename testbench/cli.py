@@ -1,4 +1,4 @@
-"""The ``testbench`` command line (contract: ../shared/CLI.md).
+"""The ``testbench`` command line (contract: docs/CLI.md).
 
 Exit codes: 0 passed · 1 a criterion failed · 2 bad input · 3 component fault ·
 4 link lost / watchdog · 130 interrupted. With ``--json`` stdout carries exactly one JSON
