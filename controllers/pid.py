@@ -1,6 +1,7 @@
 """A generic discrete PID controller on one signal: u = -(kp e + ki ∫e + kd ė), e = y - ref.
 
-For systems of any FMUs (the general form, testbench/general.py): ``controller = "pid"``.
+For systems of any FMUs (the general form, testbench/general.py):
+``controller = "controllers.pid:make_pid"`` (by import path: not a registered name).
 Inputs ``y`` (the measurement) and ``ydot`` (its rate, when the plant gives one; leave it
 unconnected and it holds 0, then set ``kd`` to 0 or the derivative is not used); output
 ``u``, clipped to ``±limit``. It samples at t and holds u over its step (direct feedthrough,

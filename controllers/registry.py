@@ -34,7 +34,6 @@ _REGISTRY: dict[str, str] = {
     "lqr": "controllers.lqr:make_lqr",
     "mu": "controllers.mu:make_mu",
     "hzd": "controllers.hzd:make_hzd",
-    "pid": "controllers.pid:make_pid",  # generic, for the general form (testbench/general.py)
 }
 
 

@@ -179,7 +179,10 @@ def _build_fmu(b: Built, base_dir: Path, c: Checker, short: dict[str, Any]) -> N
         sub = "parameters" if v is not None and v.causality in SETTABLE else "start"
         (raw_p if sub == "parameters" else raw_s)[name] = value
         c.from_set = c.from_set | {f"components.{b.name}.{sub}.{name}"}
-    settable = tuple(getattr(comp, "settable_types", ("Real",)))
+    # the FMI types the adapter can set before initialisation: its own list when it has one
+    # (a hook for a typed adapter), else the real ones (today's FmuComponent sets Reals)
+    settable = tuple(getattr(comp, "settable_types", None)
+                     or (t for t, k in KINDS.items() if k == "real"))
     params = sorted(n for n, v in variables.items() if v.causality in SETTABLE)
     startable = sorted(n for n, v in variables.items() if _startable(v))
     for sub, raw, ok, names in (("parameters", raw_p, lambda v: v.causality in SETTABLE, params),
@@ -195,7 +198,7 @@ def _build_fmu(b: Built, base_dir: Path, c: Checker, short: dict[str, Any]) -> N
                 c.bad(f, f"{what} of {b.name}: {', '.join(names) or 'none'}", found)
                 continue
             if v.type not in settable:
-                c.bad(f, f"a variable of type {' or '.join(settable)} (the FMU adapter sets "
+                c.bad(f, f"a variable of type {', '.join(settable)} (the FMU adapter sets "
                       "only those before initialisation)", f"{key!r}, a {v.type}")
                 continue
             if _fits(v.type, value):

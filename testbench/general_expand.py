@@ -11,6 +11,7 @@ the start value it holds) and ``unused_outputs``. :func:`to_toml` prints it as a
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from collections.abc import Sequence
 from typing import Any
 
@@ -53,7 +54,8 @@ def expand(system: System, algorithm: Algorithm, described: dict[str, dict[str, 
 def _describe_python(c: Any) -> dict[str, Any]:
     path = getattr(c, "path", None)
     if path is not None and hasattr(c, "model_description"):  # an FmuComponent
-        return {"fmu": str(path), "parameters": dict(getattr(c, "parameters", {}))}
+        return {"fmu": str(Path(path).resolve()),
+                "parameters": dict(getattr(c, "parameters", {}))}
     t = type(c)
     return {"python": f"{t.__module__}:{t.__qualname__}"}
 

@@ -340,6 +340,27 @@ to = "a.Float64_continuous_output"
     assert "Traceback" not in r.stderr
 
 
+@needs_ref
+def test_set_overrides_and_bad_fmus_in_a_general_file(tmp_path):
+    doc = {"run": {"step": 0.01, "stop_time": 1.0},
+           "components": {"vdp": {"fmu": str(FMI2 / "VanDerPol.fmu")}}}
+    sc = load_general(doc, tmp_path, "s.toml", ["vdp.mu=3", "vdp.x0=0.5", "run.stop_time=2"])
+    assert sc.components["vdp"]["parameters"] == {"mu": 3}
+    assert sc.components["vdp"]["start"] == {"x0": 0.5}
+    assert sc.run.n_steps == 200
+    with pytest.raises(InputError) as e:
+        load_general(doc, tmp_path, "s.toml", ["vdp.mu=true", "other.k=1"])
+    got = [(p.file, p.field) for p in e.value.problems]
+    assert ("--set", "components.vdp.parameters.mu") in got and ("--set", "other.k") in got
+    not_fmu = tmp_path / "broken.fmu"
+    not_fmu.write_bytes(b"PK not really")
+    doc["components"]["bad"] = {"fmu": "broken.fmu"}
+    doc["components"]["gone"] = {"fmu": "gone.fmu"}
+    probs = _problems(doc, tmp_path)
+    assert any("components.bad.fmu" in p and "modelDescription" in p for p in probs)
+    assert any("components.gone.fmu" in p and "missing" in p for p in probs)
+
+
 # ------------------------------------------------------------------ one FMU, info, expand
 @needs_ref
 def test_run_an_fmu_alone_with_its_default_experiment(tmp_path):
