@@ -49,7 +49,6 @@ from .system import System
 
 SECTIONS = ("run", "components", "connections", "disturbance", "criteria")
 RUN_KEYS = ("name", "description", "step", "stop_time", "algorithm")
-_NAME = re.compile(r"^[A-Za-z_][\w-]*$")
 _SET_KEY = re.compile(r"^(?P<section>[A-Za-z_][\w-]*)(?:\[(?P<index>\d+)\])?\.(?P<key>.+)$")
 
 
@@ -260,10 +259,10 @@ def _run(t: Table, lone_md: Any, default_name: str
     de_step = _float(getattr(de, "stepSize", None)) if de is not None else None
     de_stop = _float(getattr(de, "stopTime", None)) if de is not None else None
     hint = " (or a default experiment in the system's one FMU)"
-    step = t.number("step", de_step if de_step else t.REQUIRED, gt=0.0) \
-        if "step" in t.raw or de_step else _required(t, "step", hint)
-    stop = t.number("stop_time", de_stop if de_stop else t.REQUIRED, gt=0.0) \
-        if "stop_time" in t.raw or de_stop else _required(t, "stop_time", hint)
+    step = t.number("step", de_step, gt=0.0) if "step" in t.raw or de_step \
+        else _required(t, "step", hint)
+    stop = t.number("stop_time", de_stop, gt=0.0) if "stop_time" in t.raw or de_stop \
+        else _required(t, "stop_time", hint)
     name = t.string("name", default_name)
     description = t.string("description", "")
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import zipfile
@@ -410,10 +409,12 @@ def test_info_lists_variables_and_what_the_master_does(tmp_path):
     assert "Traceback" not in r.stderr
 
 
-def test_validate_expand_prints_the_leg_in_the_general_form():
-    r = _cli("validate", "--expand", "scenarios/leg_disturbance.toml", "--json")
+def test_validate_expand_prints_the_leg_and_biped_in_the_general_form(fmu_path):
+    fmu_path("Leg")
+    r = _cli("validate", "--expand", "scenarios/leg_disturbance.toml",
+             "scenarios/biped_walk.toml", "--json")
     assert r.returncode == 0, r.stderr
-    ex = json.loads(r.stdout)["scenarios"][0]["expanded"]
+    ex, biped = (s["expanded"] for s in json.loads(r.stdout)["scenarios"])
     assert set(ex["components"]) == {"encoder", "controller", "plant"}
     assert ex["components"]["plant"]["fmu"].endswith("Leg.fmu")
     assert ex["components"]["controller"]["controller"] == "lqr"
@@ -421,6 +422,11 @@ def test_validate_expand_prints_the_leg_in_the_general_form():
     assert ("controller.tau", "plant.tau_knee") in pairs
     assert ("plant.theta2", "encoder.theta2") in pairs
     assert set(ex["external_inputs"]) == {"plant.d1", "plant.d2"}
+    assert ex["components"]["controller"]["divider"] == 1  # lqr at the step rate (1 kHz)
+    assert biped["components"]["plant"]["fmu"].endswith("Biped.fmu")
+    assert biped["components"]["controller"]["controller"] == "hzd"
+    assert {("controller.u1", "plant.u1"), ("plant.theta3", "controller.theta3")} <= {
+        (c["from"], c["to"]) for c in biped["connections"]}
 
 
 @needs_ref
