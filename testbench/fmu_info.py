@@ -151,9 +151,9 @@ def _print(d: dict[str, Any]) -> None:
     head = ("name", "causality", "variability", "type", "unit", "start", "role", "description")
     table = [head] + [tuple("" if v[k] is None else str(v[k]) for k in head)
                       for v in d["variables"]]
-    widths = [min(24, max(len(r[i]) for r in table)) for i in range(len(head) - 1)]
+    widths = [min(40, max(len(r[i]) for r in table)) for i in range(len(head) - 1)]
     for r in table:
-        cells = [f"{r[i][:24]:<{widths[i]}}" for i in range(len(head) - 1)]
+        cells = [f"{r[i][:40]:<{widths[i]}}" for i in range(len(head) - 1)]
         w("  " + "  ".join(cells) + f"  {r[-1]}\n")
 
 

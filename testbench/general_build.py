@@ -162,6 +162,7 @@ def _build_fmu(b: Built, base_dir: Path, c: Checker, short: dict[str, Any]) -> N
         c.bad(b.field("fmu"), "an FMU (a zip with a modelDescription.xml)",
               f"{target!r}: {type(e).__name__}: {e}")
         return
+    b.md = md  # its default experiment counts even when the adapter refuses the FMU
     try:
         comp = FmuComponent(b.name, path)
     except InputError as e:
@@ -169,7 +170,7 @@ def _build_fmu(b: Built, base_dir: Path, c: Checker, short: dict[str, Any]) -> N
             what = f" ({p.field})" if p.field else ""
             c.bad(b.field("fmu"), p.expected + what, f"{target!r}: {p.found}")
         return
-    b.md, b.component = md, comp
+    b.component = comp
     b.ports = fmu_ports(b.name, md, comp.inputs, comp.outputs)
     variables = {v.name: v for v in md.modelVariables}
     raw_p = b.t.raw.get("parameters", {}) if isinstance(b.t.raw.get("parameters"), dict) else {}

@@ -38,6 +38,10 @@ class Wire:
     allow_unit_mismatch: bool = False
 
 
+def _a(word: str) -> str:
+    return ("an " if word[:1].lower() in "aeiou" else "a ") + word
+
+
 def _candidates(name: str, names: Sequence[str], limit: int = 12) -> str:
     """A short list of what ``name`` could have meant: close matches first, then the rest."""
     if not names:
@@ -107,8 +111,8 @@ def check_connections(items: Sequence[object], ports: Mapping[str, Ports],
         sp = ports[src[0]].lookup(src[1], "output")
         dp = ports[dst[0]].lookup(dst[1], "input")
         if sp.kind != dp.kind:
-            c.bad(prefix, f"a {sp.type} input for the {sp.type} output {s_name} (types must "
-                  "agree)", f"{d_name}, a {dp.type}")
+            c.bad(prefix, f"{_a(sp.type)} input for the {sp.type} output {s_name} (types "
+                  "must agree)", f"{d_name}, {_a(dp.type)}")
             continue
         if sp.unit and dp.unit and sp.unit != dp.unit and not allow:
             c.bad(prefix, f"the unit of {s_name} ({sp.unit!r}) at {d_name}, or "

@@ -267,17 +267,22 @@ def test_unit_mismatch_unless_allowed(tmp_path):
     assert [(w.source, w.target) for w in sc.wires] == [("ball.h", "k.y")]
 
 
-def _vdp_fixed_step(tmp_path: Path) -> Path:
-    """VanDerPol.fmu with canHandleVariableCommunicationStepSize="false" (its XML edited)."""
-    src, dst = FMI2 / "VanDerPol.fmu", tmp_path / "VanDerPolFixed.fmu"
+def _edited(src: Path, dst: Path, edit) -> Path:
+    """A copy of the FMU ``src`` whose modelDescription.xml is ``edit(xml bytes)``."""
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)
             if item.filename == "modelDescription.xml":
-                data = data.replace(b'canHandleVariableCommunicationStepSize="true"',
-                                    b'canHandleVariableCommunicationStepSize="false"')
+                data = edit(data)
             zout.writestr(item, data)
     return dst
+
+
+def _vdp_fixed_step(tmp_path: Path) -> Path:
+    """VanDerPol.fmu with canHandleVariableCommunicationStepSize="false" (its XML edited)."""
+    return _edited(FMI2 / "VanDerPol.fmu", tmp_path / "VanDerPolFixed.fmu",
+                   lambda xml: xml.replace(b'canHandleVariableCommunicationStepSize="true"',
+                                           b'canHandleVariableCommunicationStepSize="false"'))
 
 
 @needs_ref
@@ -407,6 +412,28 @@ def test_info_lists_variables_and_what_the_master_does(tmp_path):
     r = _cli("info", str(not_fmu), "--json")
     assert r.returncode == 2 and "x.fmu" in json.loads(r.stdout)["message"]
     assert "Traceback" not in r.stderr
+
+
+@needs_ref
+def test_a_model_exchange_only_fmu_is_described_and_refused(tmp_path):
+    me = _edited(FMI2 / "VanDerPol.fmu", tmp_path / "VanDerPolME.fmu",
+                 lambda xml: xml[:xml.index(b"<CoSimulation")]
+                 + xml[xml.index(b"</CoSimulation>") + len(b"</CoSimulation>"):])
+    d = json.loads(_cli("info", str(me), "--json").stdout)
+    assert d["kinds"] == ["ME"] and d["master"]["runnable"] is False
+    assert "model exchange" in d["master"]["problem"]
+    r = _cli("run", str(me), "--json", "--out", str(tmp_path / "me.mcap"))
+    assert r.returncode == 2 and "VanDerPolME.fmu" in json.loads(r.stdout)["message"]
+    assert "Traceback" not in r.stderr
+
+
+def test_docs_cli_md_holds_the_whole_shared_contract():
+    shared = REF.parent / "CLI.md"
+    if not shared.is_file():
+        pytest.skip("../shared/CLI.md is absent (a user's clone): nothing to compare with")
+    ours = (ROOT / "docs" / "CLI.md").read_text()
+    missing = [line for line in shared.read_text().splitlines() if line and line not in ours]
+    assert missing == []
 
 
 def test_validate_expand_prints_the_leg_and_biped_in_the_general_form(fmu_path):
