@@ -163,8 +163,7 @@ def apply_general_sets(doc: dict[str, Any], sets: Sequence[str]
 
 # ------------------------------------------------------------------ loading
 def load_general(doc: dict[str, Any], base_dir: str | Path, source: str,
-                 sets: Sequence[str] = (), *, source_bytes: bytes = b"",
-                 check_only: bool = False) -> GeneralScenario:
+                 sets: Sequence[str] = (), *, source_bytes: bytes = b"") -> GeneralScenario:
     """Validate a parsed general-form scenario and build its system; one InputError lists
     every problem. ``base_dir`` is where relative FMU paths start (the file's folder)."""
     doc = copy.deepcopy(doc)
@@ -193,7 +192,7 @@ def load_general(doc: dict[str, Any], base_dir: str | Path, source: str,
     if not isinstance(items, list):
         c.bad("connections", "an array of tables [[connections]]", show(items))
         items = []
-    wires = check_connections(items, ports, c)
+    wires = check_connections(items, ports, c, unbuilt=set(built) - set(ports))
     driven = {w.target for w in wires}
     externals: dict[str, float] = {}
     for name, p in ports.items():

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping, Sequence, Set
 from dataclasses import dataclass
 
 from .fields import Checker
@@ -54,7 +54,7 @@ def _candidates(name: str, names: Sequence[str], limit: int = 12) -> str:
 
 
 def _resolve(text: object, want: str, field: str, ports: Mapping[str, Ports],
-             c: Checker) -> tuple[str, str] | None:
+             c: Checker, unbuilt: Set[str] = frozenset()) -> tuple[str, str] | None:
     """``(component, signal)`` for a ``COMPONENT.VARIABLE`` that is a bus ``want``
     ("input" or "output"), else None with the problem reported."""
     if not isinstance(text, str) or "." not in text:
@@ -62,6 +62,8 @@ def _resolve(text: object, want: str, field: str, ports: Mapping[str, Ports],
         return None
     comp, _, var = text.partition(".")
     p = ports.get(comp)
+    if p is None and comp in unbuilt:  # its own problem is reported: say nothing more here
+        return None
     if p is None:
         c.bad(field, f"a component: {_candidates(comp, list(ports))}", repr(comp))
         return None
@@ -83,9 +85,10 @@ def _resolve(text: object, want: str, field: str, ports: Mapping[str, Ports],
     return comp, var
 
 
-def check_connections(items: Sequence[object], ports: Mapping[str, Ports],
-                      c: Checker) -> list[Wire]:
-    """The ``[[connections]]`` tables, checked (module docstring)."""
+def check_connections(items: Sequence[object], ports: Mapping[str, Ports], c: Checker,
+                      unbuilt: Set[str] = frozenset()) -> list[Wire]:
+    """The ``[[connections]]`` tables, checked (module docstring). ``unbuilt``: components
+    that exist but could not be built (their problems are reported already)."""
     wires: list[Wire] = []
     driver: dict[str, int] = {}
     for i, raw in enumerate(items):
@@ -95,9 +98,9 @@ def check_connections(items: Sequence[object], ports: Mapping[str, Ports],
             continue
         t = c.table(raw, prefix, ("from", "to", "allow_unit_mismatch"))
         allow = t.boolean("allow_unit_mismatch", False)
-        src = _resolve(raw.get("from"), "output", t.field("from"), ports, c) \
+        src = _resolve(raw.get("from"), "output", t.field("from"), ports, c, unbuilt) \
             if "from" in raw else t.string("from")
-        dst = _resolve(raw.get("to"), "input", t.field("to"), ports, c) \
+        dst = _resolve(raw.get("to"), "input", t.field("to"), ports, c, unbuilt) \
             if "to" in raw else t.string("to")
         if not isinstance(src, tuple) or not isinstance(dst, tuple) or allow is None:
             continue
