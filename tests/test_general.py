@@ -227,6 +227,15 @@ def test_unknown_component_and_variable_list_candidates(tmp_path):
 
 
 @needs_ref
+def test_a_component_that_cannot_be_built_is_reported_once(tmp_path):
+    doc = _two_ft(connections=[{"from": "ctl.x", "to": "b.Float64_continuous_input"}])
+    doc["components"]["ctl"] = {"controller": "tests.general_ctl:no_such_factory"}
+    probs = _problems(doc, tmp_path)
+    assert len(probs) == 1 and "components.ctl.controller" in probs[0]
+    assert "no_such_factory" in probs[0]
+
+
+@needs_ref
 def test_input_driven_twice(tmp_path):
     doc = _two_ft(connections=[{"from": "a.Float64_continuous_output",
                                 "to": "b.Float64_continuous_input"},
