@@ -1,0 +1,452 @@
+"""Read an SSP (System Structure and Parameterization, 1.0 or 2.0) package as a general-form
+scenario: the same dict ``tomllib`` gives for a scenario file written in the form of
+``CLI.md`` "Systems of any FMUs", plus the folder its FMU paths are relative to.
+
+    from testbench.ssp import read_ssp
+    sys = read_ssp("system.ssp")       # or an unpacked folder, or its SystemStructure.ssd
+    sys.data   # {"run": {...}, "components": {NAME: {"fmu", "parameters", "start"}},
+               #  "connections": [{"from": "a.y", "to": "b.u"}]}
+    sys.base   # the folder sys.data's "fmu" paths are relative to (the unpacked package)
+
+What is read from ``SystemStructure.ssd`` (the root system, flat):
+- ``ssd:Component`` (FMUs, ``type`` application/x-fmu-sharedlibrary) with ``source``
+  (a relative URI inside the package), ``implementation`` any or CoSimulation, and
+  ``ssd:Connectors`` (name, kind, type); each connector is checked against the FMU's variables.
+- ``ssd:Connection``: its direction comes from the connector kinds (output -> input), not from
+  start/end. ``suppressUnitConversion="true"`` becomes ``allow_unit_mismatch = true``.
+  Connections to the system's own connectors carry nothing in a flat system: skipped, warned.
+- ``ssd:ParameterBinding`` on components and on the system (names ``component.variable``),
+  from ``.ssv`` files (``source``) or inline ``ssd:ParameterValues``, with ``prefix``; later
+  bindings win, and system bindings win over component ones (SSP 2.0, "ParameterBindings").
+  A value lands in ``parameters`` for an FMU parameter, in ``start`` for any other variable.
+  Names the FMU lacks are ignored, as the standard says, with a warning.
+- ``ssd:DefaultExperiment`` ``stopTime`` -> ``run.stop_time``; the master step from the
+  annotation ``com.opensimulationplatform`` ``osp:FixedStepAlgorithm baseStepSize`` (what
+  libcosim reads and ``export-ssp`` writes), else the FMUs' common default step, else none
+  (then ``--set run.step=H``).
+- Ignored (no meaning for a run): geometry, ``ssd:GraphicalElements``, ``ssd:Units``,
+  ``ssd:Enumerations``, annotations, ``ssc:MetaData``, ``ssc:Signature``.
+
+Refused, exit 2, naming the file, the line and the element (the reader would otherwise run a
+different system than the file describes): nested ``ssd:System``, signal dictionaries,
+``ssd:ParameterMapping``, connection transformations, array connectors and indices, components
+that are not FMUs or have no source, ``startTime`` other than 0, and any other SSP element it
+does not know.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import InputError, Problem
+from .ssp_package import Package, open_package, resolve
+from .ssp_values import Value, read_parameter_set, to_fmu_value
+from .ssp_xml import OSP_NS, OSP_TYPE, Document, XmlError, parse, qname, split, tag
+
+FMU_TYPE = "application/x-fmu-sharedlibrary"
+PSET_TYPE = "application/x-ssp-parameter-set"
+# connector kinds by the side of a connection they may stand on (SSP 2.0, "Allowed
+# Connections", element to element); inout is a signal-dictionary kind, not an FMU's
+SOURCE_KINDS = ("output", "local", "calculatedParameter", "constant")
+DEST_KINDS = ("input", "parameter", "structuralParameter")
+# FMU causality that a connector kind must match (SSP 2.0, Connector kind: "for FMI 2.0 and
+# 3.0 the causality of the variable MUST match the kind of the connector")
+SETTABLE_INITIAL = ("exact", "approx")
+
+
+@dataclass
+class SspSystem:
+    """An SSP read as general-form scenario data (see the module docstring)."""
+
+    data: dict[str, Any]
+    base: Path
+    package: Package
+    version: str
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Comp:
+    name: str
+    fmu: Path
+    md: Any  # fmpy ModelDescription
+    connectors: dict[str, tuple[str, ET.Element]]  # name -> (kind, element)
+    values: dict[str, Value] = field(default_factory=dict)
+
+
+class _Reader:
+    def __init__(self, pkg: Package):
+        self.pkg = pkg
+        self.file = pkg.label(pkg.ssd)
+        self.problems: list[Problem] = []
+        self.warnings: list[str] = []
+        self.doc: Document | None = None
+
+    # ---------------------------------------------------------------- helpers
+    def bad(self, el: ET.Element, expected: str, found: str, detail: str = "",
+            file: str | None = None, doc: Document | None = None) -> None:
+        self.problems.append(Problem(file or self.file, (doc or self.doc).where(el, detail),
+                                     expected, found))
+
+    def unsupported(self, el: ET.Element, why: str, detail: str = "") -> None:
+        self.bad(el, why, f"an unsupported {qname(el.tag)}", detail)
+
+    def children(self, el: ET.Element, known: dict[str, str | None],
+                 ignored: tuple[str, ...] = ()) -> dict[str, list[ET.Element]]:
+        """Children of ``el`` by ``prefix:local``; SSP elements neither known nor ignored are
+        reported unsupported (``known`` maps a refused one to the reason)."""
+        out: dict[str, list[ET.Element]] = {}
+        for c in el:
+            prefix, local = split(c.tag)
+            if prefix is None:  # a foreign namespace: annotation content, not ours
+                continue
+            key = f"{prefix}:{local}" if prefix else local
+            if key in ignored:
+                continue
+            if key in known and known[key] is None:
+                out.setdefault(key, []).append(c)
+            elif key in known:
+                self.unsupported(c, known[key])
+            else:
+                self.bad(c, f"one of {', '.join(k for k in known if known[k] is None)} inside "
+                         f"{qname(el.tag)}", f"an unsupported {qname(c.tag)}")
+        return out
+
+    # ---------------------------------------------------------------- top level
+    def read(self) -> SspSystem:
+        try:
+            self.doc = parse(self.pkg.ssd.read_bytes())
+        except XmlError as e:
+            raise InputError(Problem(self.file, f"line {e.line}" if e.line else "",
+                                     "a well-formed SSD (XML)", str(e))) from None
+        root = self.doc.root
+        if root.tag != tag("ssd", "SystemStructureDescription"):
+            raise InputError(Problem(self.file, self.doc.where(root), "the root element "
+                                     "ssd:SystemStructureDescription in namespace "
+                                     "http://ssp-standard.org/SSP1/SystemStructureDescription",
+                                     qname(root.tag)))
+        version = root.get("version", "")
+        if version not in ("1.0", "2.0"):
+            self.bad(root, "version 1.0 or 2.0", repr(version), "version")
+        kids = self.children(root, {"ssd:System": None, "ssd:DefaultExperiment": None},
+                             ("ssd:Units", "ssd:Enumerations", "ssd:Annotations",
+                              "ssc:MetaData", "ssc:Signature"))
+        systems = kids.get("ssd:System", [])
+        if len(systems) != 1:
+            raise InputError(self.problems + [Problem(self.file, self.doc.where(root),
+                                                      "exactly one ssd:System",
+                                                      str(len(systems)))])
+        run = self.experiment(kids.get("ssd:DefaultExperiment", []))
+        comps, connections = self.system(systems[0])
+        if self.problems:
+            raise InputError(self.problems)
+        run.setdefault("name", self.pkg.path.stem)
+        if "step" not in run:
+            steps = {float(c.md.defaultExperiment.stepSize) for c in comps.values()
+                     if c.md.defaultExperiment and c.md.defaultExperiment.stepSize}
+            if len(steps) == 1:
+                run["step"] = steps.pop()
+                self.warnings.append(f"{self.file}: no master step in the SSD (annotation "
+                                     f"{OSP_TYPE}); using the FMUs' default step "
+                                     f"{run['step']} s")
+        data = {"run": run,
+                "components": {c.name: self.component_data(c) for c in comps.values()},
+                "connections": connections}
+        return SspSystem(data, self.pkg.base, self.pkg, version, self.warnings)
+
+    def experiment(self, els: list[ET.Element]) -> dict[str, Any]:
+        run: dict[str, Any] = {}
+        for el in els:
+            for attr, key in (("startTime", None), ("stopTime", "stop_time")):
+                text = el.get(attr)
+                if text is None:
+                    continue
+                try:
+                    x = float(text)
+                except ValueError:
+                    self.bad(el, "a number", repr(text), attr)
+                    continue
+                if key is None:
+                    if x != 0.0:
+                        self.bad(el, "startTime 0 (runs start at t = 0)", text, attr)
+                else:
+                    run[key] = x
+            for ann in el.iter(tag("ssc", "Annotation")):
+                if ann.get("type") != OSP_TYPE:
+                    continue
+                for alg in ann.iter(f"{{{OSP_NS}}}FixedStepAlgorithm"):
+                    try:
+                        run["step"] = float(alg.get("baseStepSize", ""))
+                    except ValueError:
+                        self.bad(alg, "a number", repr(alg.get("baseStepSize")),
+                                 "baseStepSize")
+        return run
+
+    # ---------------------------------------------------------------- the system
+    def system(self, sysel: ET.Element):
+        kids = self.children(sysel, {
+            "ssd:Connectors": None, "ssd:Elements": None, "ssd:Connections": None,
+            "ssd:ParameterBindings": None,
+            "ssd:SignalDictionaries": "a system without signal dictionaries"},
+            ("ssd:ElementGeometry", "ssd:SystemGeometry", "ssd:GraphicalElements",
+             "ssd:Annotations"))
+        own = {}  # the system's own connectors
+        for cs in kids.get("ssd:Connectors", []):
+            own.update(self.connectors(cs, None))
+        comps: dict[str, _Comp] = {}
+        for els in kids.get("ssd:Elements", []):
+            for key, lst in self.children(els, {
+                    "ssd:Component": None,
+                    "ssd:System": "a flat system (components only): nest no ssd:System",
+                    "ssd:SignalDictionaryReference": "a system without signal dictionaries",
+            }).items():
+                for c in lst:
+                    comp = self.component(c)
+                    if comp is None:
+                        continue
+                    if comp.name in comps:
+                        self.bad(c, "a component name unique in its system", "a second "
+                                 f"{comp.name!r}", f"name={comp.name!r}")
+                    comps[comp.name] = comp
+        connections = []
+        for cs in kids.get("ssd:Connections", []):
+            for c in self.children(cs, {"ssd:Connection": None}).get("ssd:Connection", []):
+                conn = self.connection(c, comps, own)
+                if conn:
+                    connections.append(conn)
+        for pb in kids.get("ssd:ParameterBindings", []):  # system level: wins over components
+            for value in self.bindings(pb, None):
+                comp, _, var = value.name.partition(".")
+                if comp in comps and var:
+                    self.apply(comps[comp], var, value)
+                elif value.name not in own:
+                    self.warnings.append(f"{self.file}: system parameter {value.name!r} names "
+                                         "no component variable: ignored")
+        return comps, connections
+
+    def connectors(self, cs: ET.Element, comp: str | None) -> dict[str, tuple[str, ET.Element]]:
+        out = {}
+        for c in self.children(cs, {"ssd:Connector": None}).get("ssd:Connector", []):
+            name, kind = c.get("name"), c.get("kind")
+            if not name or not kind:
+                self.bad(c, "name and kind attributes", f"name={name!r} kind={kind!r}")
+                continue
+            for k in c:
+                p, local = split(k.tag)
+                if p == "ssc" and local == "Dimension" or p == "ssd" and local == "Dimension":
+                    self.unsupported(k, "a scalar connector (name one element of an array, "
+                                     "e.g. 'y[0]')", f"connector {name!r}")
+                elif p == "ssd" and local not in ("ConnectorGeometry", "Annotations", "Clock"):
+                    self.unsupported(k, "a type element (ssc:Real, ...)", f"connector {name!r}")
+                elif p == "ssd" and local == "Clock":
+                    self.unsupported(k, "a connector without clocks", f"connector {name!r}")
+                elif p == "ssc" and local in ("Binary", "Clock"):
+                    self.unsupported(k, "a connector of a numeric, Boolean, String or "
+                                     "Enumeration type", f"connector {name!r}")
+            if name in out:
+                self.bad(c, "a connector name unique in its element", "a second one",
+                         f"name={name!r}")
+            out[name] = (kind, c)
+        return out
+
+    def component(self, el: ET.Element) -> _Comp | None:
+        import fmpy
+
+        name = el.get("name") or ""
+        where = f"name={name!r}"
+        if not name or "." in name:
+            self.bad(el, "a component name, not empty and without '.' (signals are named "
+                     "COMPONENT.VARIABLE)", repr(name), where)
+            return None
+        typ = el.get("type", FMU_TYPE)
+        if typ != FMU_TYPE:
+            self.bad(el, f"a component of type {FMU_TYPE} (an FMU)", repr(typ), where)
+            return None
+        impl = el.get("implementation", "any")
+        if impl not in ("any", "CoSimulation"):
+            self.bad(el, "implementation any or CoSimulation", repr(impl), where)
+        src = el.get("source")
+        if src is None:
+            self.bad(el, "a source (the FMU to run)", "none", where)
+            return None
+        fmu, why = resolve(self.pkg, src, self.pkg.ssd.parent)
+        if fmu is None:
+            self.bad(el, "a source naming an FMU inside the package", why, where)
+            return None
+        try:
+            md = fmpy.read_model_description(str(fmu))
+        except Exception as e:  # noqa: BLE001 - fmpy raises bare Exception on bad FMUs
+            self.bad(el, "a source naming a readable FMU", f"{src}: {e}", where)
+            return None
+        kids = self.children(el, {"ssd:Connectors": None, "ssd:ParameterBindings": None},
+                             ("ssd:ElementGeometry", "ssd:Annotations"))
+        conns: dict[str, tuple[str, ET.Element]] = {}
+        for cs in kids.get("ssd:Connectors", []):
+            conns.update(self.connectors(cs, name))
+        comp = _Comp(name, fmu.relative_to(self.pkg.base.resolve()), md, conns)
+        variables = {v.name: v for v in md.modelVariables}
+        for cname, (kind, cel) in conns.items():
+            var = variables.get(cname)
+            if var is None:
+                close = sorted(v for v in variables if v.lower().startswith(cname[:1].lower()))
+                self.bad(cel, f"a variable of {src}", "no such variable (variables: " +
+                         ", ".join(close or sorted(variables))[:300] + ")",
+                         f"component {name!r}, connector {cname!r}")
+            elif var.causality != kind and not (kind == "parameter" and
+                                                var.causality == "structuralParameter"):
+                self.bad(cel, f"kind {var.causality!r} (the causality of {cname} in {src})",
+                         repr(kind), f"component {name!r}, connector {cname!r}")
+        for pb in kids.get("ssd:ParameterBindings", []):
+            for value in self.bindings(pb, comp):
+                if value.name in variables:
+                    self.apply(comp, value.name, value)
+                else:
+                    self.warnings.append(f"{self.file}: component {name!r}: parameter "
+                                         f"{value.name!r} is no variable of {src}: ignored")
+        return comp
+
+    def connection(self, el: ET.Element, comps: dict[str, _Comp], own: dict) -> dict | None:
+        for c in el:
+            p, local = split(c.tag)
+            if p == "ssc" and local.endswith("Transformation"):
+                self.unsupported(c, "a connection without transformation (the general form "
+                                 "passes values unchanged)")
+                return None
+            if p is not None and not (p == "ssd" and local in ("ConnectionGeometry",
+                                                                "Annotations")):
+                self.unsupported(c, "ssd:ConnectionGeometry or ssd:Annotations")
+        for attr in ("startIndices", "endIndices"):
+            if el.get(attr) is not None:
+                self.bad(el, "a connection of whole scalar connectors", f"{attr}="
+                         f"{el.get(attr)!r}", attr)
+                return None
+        ends = []
+        for side in ("start", "end"):
+            elem, conn = el.get(f"{side}Element"), el.get(f"{side}Connector")
+            detail = f"{side}Element={elem!r}, {side}Connector={conn!r}"
+            if not conn:
+                self.bad(el, f"a {side}Connector attribute", "none", detail)
+                return None
+            if elem is None:
+                if conn not in own:
+                    self.bad(el, "a connector of the system (" + ", ".join(sorted(own)) + ")",
+                             f"unknown connector {conn!r}", detail)
+                    return None
+                ends.append((None, conn, own[conn][0]))
+                continue
+            if elem not in comps:
+                self.bad(el, "an element of the system (" + ", ".join(sorted(comps)) + ")",
+                         f"unknown element {elem!r}", detail)
+                return None
+            cs = comps[elem].connectors
+            if conn not in cs:
+                self.bad(el, f"a connector of {elem} (" + ", ".join(sorted(cs)) + ")",
+                         f"unknown connector {conn!r}", detail)
+                return None
+            ends.append((elem, conn, cs[conn][0]))
+        if ends[0][0] is None or ends[1][0] is None:
+            self.warnings.append(f"{self.file}: {self.doc.where(el)}: a connection to the "
+                                 "system's own connector carries nothing in a flat system: "
+                                 "skipped")
+            return None
+        (e1, c1, k1), (e2, c2, k2) = ends
+        if k1 in SOURCE_KINDS and k2 in DEST_KINDS:
+            src, dst = f"{e1}.{c1}", f"{e2}.{c2}"
+        elif k2 in SOURCE_KINDS and k1 in DEST_KINDS:
+            src, dst = f"{e2}.{c2}", f"{e1}.{c1}"
+        else:
+            self.bad(el, "a connection from an output (or local, constant, calculated "
+                     "parameter) to an input or parameter",
+                     f"{e1}.{c1} ({k1}) and {e2}.{c2} ({k2})")
+            return None
+        out: dict[str, Any] = {"from": src, "to": dst}
+        if el.get("suppressUnitConversion") in ("true", "1"):
+            out["allow_unit_mismatch"] = True
+        return out
+
+    # ---------------------------------------------------------------- parameters
+    def bindings(self, pbs: ET.Element, comp: _Comp | None) -> list[Value]:
+        """Every value of every ssd:ParameterBinding under ``pbs``, in document order, with
+        each binding's prefix applied."""
+        out: list[Value] = []
+        for pb in self.children(pbs, {"ssd:ParameterBinding": None}).get(
+                "ssd:ParameterBinding", []):
+            typ = pb.get("type", PSET_TYPE)
+            if typ != PSET_TYPE:
+                self.bad(pb, f"type {PSET_TYPE}", repr(typ), "type")
+                continue
+            kids = self.children(pb, {"ssd:ParameterValues": None, "ssd:ParameterMapping":
+                                      "a binding without parameter mapping (name the "
+                                      "variables in the parameter set itself)"},
+                                 ("ssd:Annotations",))
+            src = pb.get("source")
+            values: list[Value] = []
+            if src is not None:
+                if pb.get("sourceBase", "SSD") != "SSD":
+                    self.bad(pb, "sourceBase SSD (a parameter file in the package)",
+                             repr(pb.get("sourceBase")), "sourceBase")
+                    continue
+                path, why = resolve(self.pkg, src, self.pkg.ssd.parent)
+                if path is None:
+                    self.bad(pb, "a source naming an .ssv file in the package", why, "source")
+                    continue
+                label = self.pkg.label(path)
+                try:
+                    doc = parse(path.read_bytes())
+                except XmlError as e:
+                    self.problems.append(Problem(label, f"line {e.line}" if e.line else "",
+                                                 "a well-formed SSV (XML)", str(e)))
+                    continue
+                values = read_parameter_set(doc, doc.root, label, self.problems)
+            else:
+                for pv in kids.get("ssd:ParameterValues", []):
+                    sets = [c for c in pv if split(c.tag)[0] is not None]
+                    if len(sets) != 1:
+                        self.bad(pv, "one ssv:ParameterSet", f"{len(sets)} elements")
+                        continue
+                    values += read_parameter_set(self.doc, sets[0], self.file, self.problems)
+            prefix = pb.get("prefix", "")
+            out += [Value(prefix + v.name, v.type, v.value, v.where) for v in values]
+        return out
+
+    def apply(self, comp: _Comp, var: str, value: Value) -> None:
+        comp.values[var] = value  # later (and system-level) bindings replace earlier ones
+
+    def component_data(self, comp: _Comp) -> dict[str, Any]:
+        variables = {v.name: v for v in comp.md.modelVariables}
+        params: dict[str, Any] = {}
+        start: dict[str, Any] = {}
+        for name, value in comp.values.items():
+            var = variables[name]
+            if var.variability == "constant" or var.initial not in (*SETTABLE_INITIAL, None) \
+                    or var.causality in ("independent", "calculatedParameter"):
+                self.warnings.append(f"{self.file}: {value.where}: {comp.name}.{name} cannot "
+                                     f"be set (causality {var.causality}, variability "
+                                     f"{var.variability}, initial {var.initial}): ignored")
+                continue
+            x, why = to_fmu_value(value.value, var)
+            if why:
+                self.problems.append(Problem(self.file, value.where, f"{why} for {comp.name}."
+                                             f"{name} ({var.type})", repr(value.value)))
+                continue
+            target = params if var.causality in ("parameter", "structuralParameter") else start
+            target[name] = x
+        out: dict[str, Any] = {"fmu": comp.fmu.as_posix()}
+        if params:
+            out["parameters"] = params
+        if start:
+            out["start"] = start
+        return out
+
+
+def read_ssp(path: str | Path) -> SspSystem:
+    """Read an ``.ssp`` package (or an unpacked folder, or its ``.ssd``) into general-form
+    scenario data. Raises :class:`InputError` (exit 2) listing every problem found."""
+    reader = _Reader(open_package(path))
+    system = reader.read()
+    if reader.problems:  # value conversions in component_data
+        raise InputError(reader.problems)
+    return system
