@@ -44,7 +44,11 @@ def emit_json(obj: dict) -> None:
 def _load(path: str, sets: list[str]):
     from .scenario import load_scenario
 
-    return load_scenario(path, sets)
+    if path.lower().endswith((".ssp", ".ssd")):  # an SSP package, as the general form
+        from .ssp import load_ssp
+
+        return load_ssp(path, sets)
+    return load_scenario(path, sets, general=True)
 
 
 def cmd_run(args) -> int:
@@ -61,7 +65,7 @@ def cmd_run(args) -> int:
             "realtime": None}
     try:
         sc = _load(args.scenario, sets)
-        asm = assemble(sc, args.hil)
+        asm = sc.assembly if getattr(sc, "general", False) else assemble(sc, args.hil)
     except InputError as e:
         if args.plant and not any(s.partition("=")[0].strip() == "run.plant"
                                   for s in args.set or []):  # --plant went in as a --set
@@ -237,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import montecarlo  # testbench montecarlo
 
     montecarlo.add_parser(sub)
+    from . import ssp_write  # testbench export-ssp
+
+    ssp_write.add_parser(sub)
     from . import review  # review and recover
 
     review.add_parser(sub)

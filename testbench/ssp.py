@@ -36,7 +36,9 @@ does not know.
 
 from __future__ import annotations
 
+import sys
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,7 +46,7 @@ from typing import Any
 from .errors import InputError, Problem
 from .ssp_package import Package, open_package, resolve
 from .ssp_values import Value, read_parameter_set, to_fmu_value
-from .ssp_xml import OSP_NS, OSP_TYPE, Document, XmlError, parse, qname, split, tag
+from .ssp_xml import OSP_NS, OSP_TYPE, TB_NS, TB_TYPE, Document, XmlError, parse, qname, split, tag
 
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 PSET_TYPE = "application/x-ssp-parameter-set"
@@ -55,6 +57,7 @@ DEST_KINDS = ("input", "parameter", "structuralParameter")
 # FMU causality that a connector kind must match (SSP 2.0, Connector kind: "for FMI 2.0 and
 # 3.0 the causality of the variable MUST match the kind of the connector")
 SETTABLE_INITIAL = ("exact", "approx")
+ATTACH_MAX = 16 << 20  # the run log attaches the package itself up to this size
 
 
 @dataclass
@@ -75,6 +78,7 @@ class _Comp:
     md: Any  # fmpy ModelDescription
     connectors: dict[str, tuple[str, ET.Element]]  # name -> (kind, element)
     values: dict[str, Value] = field(default_factory=dict)
+    step: float | None = None  # its own communication step (osp:StepSizeHint)
 
 
 class _Reader:
@@ -175,6 +179,13 @@ class _Reader:
                 else:
                     run[key] = x
             for ann in el.iter(tag("ssc", "Annotation")):
+                if ann.get("type") == TB_TYPE:
+                    for r in ann.iter(f"{{{TB_NS}}}Run"):
+                        if r.get("algorithm") in ("gauss-seidel", "jacobi"):
+                            run["algorithm"] = r.get("algorithm")
+                        else:
+                            self.bad(r, "algorithm gauss-seidel or jacobi",
+                                     repr(r.get("algorithm")), "algorithm")
                 if ann.get("type") != OSP_TYPE:
                     continue
                 for alg in ann.iter(f"{{{OSP_NS}}}FixedStepAlgorithm"):
@@ -287,6 +298,12 @@ class _Reader:
         for cs in kids.get("ssd:Connectors", []):
             conns.update(self.connectors(cs, name))
         comp = _Comp(name, fmu.relative_to(self.pkg.base.resolve()), md, conns)
+        for ann in el.findall(f"{tag('ssd', 'Annotations')}/{tag('ssc', 'Annotation')}"):
+            for hint in ann.iter(f"{{{OSP_NS}}}StepSizeHint"):
+                try:
+                    comp.step = float(hint.get("value", ""))
+                except ValueError:
+                    self.bad(hint, "a number", repr(hint.get("value")), "value")
         variables = {v.name: v for v in md.modelVariables}
         for cname, (kind, cel) in conns.items():
             var = variables.get(cname)
@@ -439,6 +456,8 @@ class _Reader:
             out["parameters"] = params
         if start:
             out["start"] = start
+        if comp.step is not None:
+            out["step"] = comp.step
         return out
 
 
@@ -450,3 +469,21 @@ def read_ssp(path: str | Path) -> SspSystem:
     if reader.problems:  # value conversions in component_data
         raise InputError(reader.problems)
     return system
+
+
+def load_ssp(path: str | Path, sets: Sequence[str] = (), *, warn=None):
+    """``testbench run SYSTEM.ssp``: read the package and load it as a general-form scenario
+    (:func:`testbench.general.load_general`, with ``--set`` overrides as for a TOML file).
+    ``warn(text)`` receives the reader's warnings (default: printed to stderr)."""
+    from .general import load_general
+
+    system = read_ssp(path)
+    for w in system.warnings:
+        (warn or _stderr)(f"warning: {w}")
+    p = Path(path)
+    attach = p.read_bytes() if p.is_file() and p.stat().st_size <= ATTACH_MAX else b""
+    return load_general(system.data, system.base, str(path), sets, source_bytes=attach)
+
+
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr)

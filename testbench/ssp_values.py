@@ -100,7 +100,7 @@ def _parameter(doc: Document, p: ET.Element, file: str,
     if not name:
         problems.append(Problem(file, doc.where(p), "a name attribute", "none"))
         return None
-    typed = [c for c in p if c.tag.startswith("{" + _ssv()) and split(c.tag)[1] in TYPES]
+    typed = [c for c in p if split(c.tag)[0] == "ssv" and split(c.tag)[1] in TYPES]
     dims = [c for c in p if c.tag == tag("ssv", "Dimension")]
     others = [c for c in p if split(c.tag)[0] is not None and c not in typed and c not in dims
               and split(c.tag)[1] not in ("Annotations",)]
@@ -133,10 +133,6 @@ def _parameter(doc: Document, p: ET.Element, file: str,
         problems.append(Problem(file, where, f"a value of type {typ}", repr(text)))
         return None
     return Value(name, typ, value, where)
-
-
-def _ssv() -> str:
-    return tag("ssv", "x")[:-1]
 
 
 def to_fmu_value(value: Any, var) -> tuple[Any, str | None]:

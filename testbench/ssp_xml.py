@@ -30,6 +30,9 @@ _PREFIX = {uri: p for p, uri in NS.items()}
 # the annotation libcosim (and the OSP tools) read the master's step from
 OSP_TYPE = "com.opensimulationplatform"
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+# this project's own annotation: the master algorithm, which SSP has no place for
+TB_TYPE = "testbench.run"
+TB_NS = "urn:testbench:ssp"
 
 
 class XmlError(ValueError):
