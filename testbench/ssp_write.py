@@ -25,6 +25,7 @@ left out).
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import shutil
 import tempfile
 import tomllib
@@ -49,6 +50,9 @@ _TYPES = {"Real": ("Real", "Real"), "Float64": ("Real", "Float64"), "Float32": (
           "UInt64": (None, "UInt64"), "Boolean": ("Boolean", "Boolean"),
           "String": ("String", "String"), "Enumeration": ("Enumeration", "Enumeration")}
 CONNECTOR_CAUSALITIES = ("input", "output", "parameter", "structuralParameter")
+# every component's parameter set has this one name: ecos applies the sets of one name, at
+# init, across components (libcosim takes each component's first set, whatever its name)
+PARAMETER_SET = "initialValues"
 
 
 def _text(x: Any) -> str:
@@ -88,10 +92,6 @@ class _Writer:
 
         out = []
         for name, table in self.data.get("components", {}).items():
-            if "fmu" not in table:
-                self.bad(f"components.{name}", "an FMU component (fmu = PATH): an SSP holds "
-                         "FMUs, not Python controllers", f"controller = {table.get('controller')!r}")
-                continue
             path = Path(table["fmu"])
             path = path if path.is_absolute() else self.scenario.parent / path
             md = fmpy.read_model_description(str(path), validate=False)
@@ -156,7 +156,7 @@ class _Writer:
             ET.SubElement(ann, f"{{{OSP_NS}}}StepSizeHint", {"value": _text(float(step))})
 
     def parameter_set(self, comp: str, values: dict[str, Any], variables) -> ET.Element:
-        pset = ET.Element(tag("ssv", "ParameterSet"), {"version": self.version, "name": comp})
+        pset = ET.Element(tag("ssv", "ParameterSet"), {"version": self.version, "name": PARAMETER_SET})
         params = ET.SubElement(pset, tag("ssv", "Parameters"))
         for key, value in values.items():
             v = variables[key]
@@ -246,13 +246,23 @@ def export_ssp(scenario: str | Path, out: str | Path, *, inline: bool = False,
     from .scenario import load_scenario
 
     scenario = Path(scenario)
+    try:
+        raw = tomllib.loads(scenario.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        raw = {}  # load_scenario below reports it, as for testbench run
+    comps = raw.get("components") if isinstance(raw.get("components"), dict) else {}
+    ctl = [Problem(str(scenario), f"components.{n}", "an FMU component (fmu = PATH): an SSP "
+                   "holds FMUs, not Python controllers", f"controller = {t['controller']!r}")
+           for n, t in comps.items() if isinstance(t, dict) and "controller" in t]
+    if ctl:
+        raise InputError(ctl)
     sc = load_scenario(scenario, sets, general=True)  # every check of the general form
     if not getattr(sc, "general", False):
         raise InputError(Problem(str(scenario), "components", "a general-form scenario "
                                  "([components.NAME] tables)", "a leg or biped scenario"))
     for comp in sc.assembly.system.components:  # built for the checks, never started
         comp.close()
-    data = tomllib.loads(scenario.read_text(encoding="utf-8"))
+    data = raw
     _apply_loaded(data, sc)
     w = _Writer(scenario, data, inline)
     root = w.build()
@@ -263,8 +273,14 @@ def export_ssp(scenario: str | Path, out: str | Path, *, inline: bool = False,
         w.warnings.append(f"{scenario}: {' and '.join(f'[[{k}]]' for k in left)} not in the "
                           "SSP (it describes the system, not the experiment)")
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkstemp(prefix=out.name, suffix=".part", dir=out.parent)[1])
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=out.name, suffix=".part", dir=out.parent)
+    except OSError as e:
+        raise InputError(Problem(str(out), "", "a writable path for the package",
+                                 e.strerror or str(e))) from None
+    os.close(fd)
+    tmp = Path(name)
     try:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr(ROOT_SSD, indent_xml(root))
@@ -289,6 +305,7 @@ def _apply_loaded(data: dict[str, Any], sc) -> None:
         table = data["components"].get(name)
         if table is None or "fmu" not in table:
             continue
+        table["fmu"] = desc.get("path", table["fmu"])  # resolved against the scenario's folder
         table["parameters"] = dict(desc.get("parameters", {}))
         table["start"] = dict(desc.get("start", {}))
     data["connections"] = [{"from": w.source, "to": w.target,
