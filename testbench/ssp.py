@@ -36,6 +36,7 @@ does not know.
 
 from __future__ import annotations
 
+import re
 import sys
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -147,7 +148,9 @@ class _Reader:
         comps, connections = self.system(systems[0])
         if self.problems:
             raise InputError(self.problems)
-        run.setdefault("name", self.pkg.path.stem)
+        # the run's name (default log runs/NAME.mcap): the SSD's name, as a file name
+        name = re.sub(r"[^\w.-]+", "_", root.get("name", "")).strip("._")
+        run.setdefault("name", name or self.pkg.path.stem)
         if "step" not in run:
             steps = {float(c.md.defaultExperiment.stepSize) for c in comps.values()
                      if c.md.defaultExperiment and c.md.defaultExperiment.stepSize}
@@ -231,7 +234,7 @@ class _Reader:
         for pb in kids.get("ssd:ParameterBindings", []):  # system level: wins over components
             for value in self.bindings(pb, None):
                 comp, _, var = value.name.partition(".")
-                if comp in comps and var:
+                if comp in comps and any(v.name == var for v in comps[comp].md.modelVariables):
                     self.apply(comps[comp], var, value)
                 elif value.name not in own:
                     self.warnings.append(f"{self.file}: system parameter {value.name!r} names "
