@@ -485,7 +485,7 @@ def test_unsupported_connection_features(tmp_path, snippet, where, expected):
 def test_unsupported_or_unsafe_elements_are_refused(tmp_path, snippet, element):
     body = COMPONENTS.replace("</ssd:Elements>", snippet + "</ssd:Elements>")
     text = _problems(_third_party(tmp_path, body))
-    assert f"SystemStructure.ssd: line " in text and element in text, text
+    assert "SystemStructure.ssd: line " in text and element in text, text
 
 
 def test_connector_must_be_a_variable_of_its_fmu(tmp_path):
