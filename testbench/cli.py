@@ -45,7 +45,7 @@ def _load(path: str, sets: list[str]):
     """A leg/biped Scenario, or a GeneralScenario (a general-form file, or an FMU alone)."""
     from .scenario import load_scenario
 
-    if path.lower().endswith((".ssp", ".ssd")):  # an SSP package, as the general form
+    if path.lower().endswith((".ssp", ".ssd")) or Path(path).is_dir():  # SSP, general form
         from .ssp import load_ssp
 
         return load_ssp(path, sets)
