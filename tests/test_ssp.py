@@ -200,14 +200,15 @@ def _ours(ssp: Path, algorithm: str) -> np.ndarray:
     return _run(ssp, f'run.algorithm="{algorithm}"')[1:]  # others report after each step
 
 
-def test_libcosim_runs_the_exported_ssp_like_testbench(tmp_path):
+@pytest.mark.parametrize("inline", [False, True], ids=["ssv-files", "inline"])
+def test_libcosim_runs_the_exported_ssp_like_testbench(tmp_path, inline):
     pytest.importorskip("libcosimpy", reason="libcosimpy cannot be imported")
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
 
     ssp = tmp_path / "system.ssp"
-    export_ssp(_system_toml(tmp_path), ssp)
+    export_ssp(_system_toml(tmp_path), ssp, inline=inline)
     log_output_level(CosimLogLevel.ERROR)
     ex = CosimExecution.from_ssp_file(str(ssp))  # step and parameters from the package
     obs = CosimObserver.create_last_value()
@@ -254,7 +255,8 @@ def _tbb_dir() -> Path | None:
     return None
 
 
-def test_ecospy_runs_the_exported_ssp_like_testbench(tmp_path):
+@pytest.mark.parametrize("inline", [False, True], ids=["ssv-files", "inline"])
+def test_ecospy_runs_the_exported_ssp_like_testbench(tmp_path, inline):
     import importlib.util
 
     if importlib.util.find_spec("ecospy") is None:
@@ -263,7 +265,7 @@ def test_ecospy_runs_the_exported_ssp_like_testbench(tmp_path):
     if tbb is None:
         pytest.skip("libtbb from the PyPI tbb package not found (pip install tbb)")
     ssp = tmp_path / "system.ssp"
-    export_ssp(_system_toml(tmp_path), ssp)
+    export_ssp(_system_toml(tmp_path), ssp, inline=inline)
     env = {**os.environ, "LD_LIBRARY_PATH": os.pathsep.join(
         filter(None, [str(tbb), os.environ.get("LD_LIBRARY_PATH")]))}
     r = subprocess.run([sys.executable, "-c", _ECOS, str(ssp), str(round(STOP / STEP)),
