@@ -187,7 +187,7 @@ class _Reader(ReaderBase):
                 comp, _, var = value.name.partition(".")
                 if comp in comps and any(v.name == var for v in comps[comp].md.modelVariables):
                     self.apply(comps[comp], var, value)
-                elif value.name not in own:
+                else:  # a flat system carries no values on its own connectors
                     self.warnings.append(f"{self.file}: system parameter {value.name!r} names "
                                          "no component variable: ignored")
         return comps, connections
