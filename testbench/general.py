@@ -49,7 +49,6 @@ from .system import System
 
 SECTIONS = ("run", "components", "connections", "disturbance", "criteria")
 RUN_KEYS = ("name", "description", "step", "stop_time", "algorithm")
-_NAME = re.compile(r"^[A-Za-z_][\w-]*$")
 _SET_KEY = re.compile(r"^(?P<section>[A-Za-z_][\w-]*)(?:\[(?P<index>\d+)\])?\.(?P<key>.+)$")
 
 
@@ -164,8 +163,7 @@ def apply_general_sets(doc: dict[str, Any], sets: Sequence[str]
 
 # ------------------------------------------------------------------ loading
 def load_general(doc: dict[str, Any], base_dir: str | Path, source: str,
-                 sets: Sequence[str] = (), *, source_bytes: bytes = b"",
-                 check_only: bool = False) -> GeneralScenario:
+                 sets: Sequence[str] = (), *, source_bytes: bytes = b"") -> GeneralScenario:
     """Validate a parsed general-form scenario and build its system; one InputError lists
     every problem. ``base_dir`` is where relative FMU paths start (the file's folder)."""
     doc = copy.deepcopy(doc)
@@ -194,7 +192,7 @@ def load_general(doc: dict[str, Any], base_dir: str | Path, source: str,
     if not isinstance(items, list):
         c.bad("connections", "an array of tables [[connections]]", show(items))
         items = []
-    wires = check_connections(items, ports, c)
+    wires = check_connections(items, ports, c, unbuilt=set(built) - set(ports))
     driven = {w.target for w in wires}
     externals: dict[str, float] = {}
     for name, p in ports.items():
@@ -260,10 +258,10 @@ def _run(t: Table, lone_md: Any, default_name: str
     de_step = _float(getattr(de, "stepSize", None)) if de is not None else None
     de_stop = _float(getattr(de, "stopTime", None)) if de is not None else None
     hint = " (or a default experiment in the system's one FMU)"
-    step = t.number("step", de_step if de_step else t.REQUIRED, gt=0.0) \
-        if "step" in t.raw or de_step else _required(t, "step", hint)
-    stop = t.number("stop_time", de_stop if de_stop else t.REQUIRED, gt=0.0) \
-        if "stop_time" in t.raw or de_stop else _required(t, "stop_time", hint)
+    step = t.number("step", de_step, gt=0.0) if "step" in t.raw or de_step \
+        else _required(t, "step", hint)
+    stop = t.number("stop_time", de_stop, gt=0.0) if "stop_time" in t.raw or de_stop \
+        else _required(t, "stop_time", hint)
     name = t.string("name", default_name)
     description = t.string("description", "")
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))

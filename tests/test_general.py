@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import zipfile
@@ -228,6 +227,15 @@ def test_unknown_component_and_variable_list_candidates(tmp_path):
 
 
 @needs_ref
+def test_a_component_that_cannot_be_built_is_reported_once(tmp_path):
+    doc = _two_ft(connections=[{"from": "ctl.x", "to": "b.Float64_continuous_input"}])
+    doc["components"]["ctl"] = {"controller": "tests.general_ctl:no_such_factory"}
+    probs = _problems(doc, tmp_path)
+    assert len(probs) == 1 and "components.ctl.controller" in probs[0]
+    assert "no_such_factory" in probs[0]
+
+
+@needs_ref
 def test_input_driven_twice(tmp_path):
     doc = _two_ft(connections=[{"from": "a.Float64_continuous_output",
                                 "to": "b.Float64_continuous_input"},
@@ -268,17 +276,22 @@ def test_unit_mismatch_unless_allowed(tmp_path):
     assert [(w.source, w.target) for w in sc.wires] == [("ball.h", "k.y")]
 
 
-def _vdp_fixed_step(tmp_path: Path) -> Path:
-    """VanDerPol.fmu with canHandleVariableCommunicationStepSize="false" (its XML edited)."""
-    src, dst = FMI2 / "VanDerPol.fmu", tmp_path / "VanDerPolFixed.fmu"
+def _edited(src: Path, dst: Path, edit) -> Path:
+    """A copy of the FMU ``src`` whose modelDescription.xml is ``edit(xml bytes)``."""
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item.filename)
             if item.filename == "modelDescription.xml":
-                data = data.replace(b'canHandleVariableCommunicationStepSize="true"',
-                                    b'canHandleVariableCommunicationStepSize="false"')
+                data = edit(data)
             zout.writestr(item, data)
     return dst
+
+
+def _vdp_fixed_step(tmp_path: Path) -> Path:
+    """VanDerPol.fmu with canHandleVariableCommunicationStepSize="false" (its XML edited)."""
+    return _edited(FMI2 / "VanDerPol.fmu", tmp_path / "VanDerPolFixed.fmu",
+                   lambda xml: xml.replace(b'canHandleVariableCommunicationStepSize="true"',
+                                           b'canHandleVariableCommunicationStepSize="false"'))
 
 
 @needs_ref
@@ -340,6 +353,27 @@ to = "a.Float64_continuous_output"
     assert "Traceback" not in r.stderr
 
 
+@needs_ref
+def test_set_overrides_and_bad_fmus_in_a_general_file(tmp_path):
+    doc = {"run": {"step": 0.01, "stop_time": 1.0},
+           "components": {"vdp": {"fmu": str(FMI2 / "VanDerPol.fmu")}}}
+    sc = load_general(doc, tmp_path, "s.toml", ["vdp.mu=3", "vdp.x0=0.5", "run.stop_time=2"])
+    assert sc.components["vdp"]["parameters"] == {"mu": 3}
+    assert sc.components["vdp"]["start"] == {"x0": 0.5}
+    assert sc.run.n_steps == 200
+    with pytest.raises(InputError) as e:
+        load_general(doc, tmp_path, "s.toml", ["vdp.mu=true", "other.k=1"])
+    got = [(p.file, p.field) for p in e.value.problems]
+    assert ("--set", "components.vdp.parameters.mu") in got and ("--set", "other.k") in got
+    not_fmu = tmp_path / "broken.fmu"
+    not_fmu.write_bytes(b"PK not really")
+    doc["components"]["bad"] = {"fmu": "broken.fmu"}
+    doc["components"]["gone"] = {"fmu": "gone.fmu"}
+    probs = _problems(doc, tmp_path)
+    assert any("components.bad.fmu" in p and "modelDescription" in p for p in probs)
+    assert any("components.gone.fmu" in p and "missing" in p for p in probs)
+
+
 # ------------------------------------------------------------------ one FMU, info, expand
 @needs_ref
 def test_run_an_fmu_alone_with_its_default_experiment(tmp_path):
@@ -389,10 +423,34 @@ def test_info_lists_variables_and_what_the_master_does(tmp_path):
     assert "Traceback" not in r.stderr
 
 
-def test_validate_expand_prints_the_leg_in_the_general_form():
-    r = _cli("validate", "--expand", "scenarios/leg_disturbance.toml", "--json")
+@needs_ref
+def test_a_model_exchange_only_fmu_is_described_and_refused(tmp_path):
+    me = _edited(FMI2 / "VanDerPol.fmu", tmp_path / "VanDerPolME.fmu",
+                 lambda xml: xml[:xml.index(b"<CoSimulation")]
+                 + xml[xml.index(b"</CoSimulation>") + len(b"</CoSimulation>"):])
+    d = json.loads(_cli("info", str(me), "--json").stdout)
+    assert d["kinds"] == ["ME"] and d["master"]["runnable"] is False
+    assert "model exchange" in d["master"]["problem"]
+    r = _cli("run", str(me), "--json", "--out", str(tmp_path / "me.mcap"))
+    assert r.returncode == 2 and "VanDerPolME.fmu" in json.loads(r.stdout)["message"]
+    assert "Traceback" not in r.stderr
+
+
+def test_docs_cli_md_holds_the_whole_shared_contract():
+    shared = REF.parent / "CLI.md"
+    if not shared.is_file():
+        pytest.skip("../shared/CLI.md is absent (a user's clone): nothing to compare with")
+    ours = (ROOT / "docs" / "CLI.md").read_text()
+    missing = [line for line in shared.read_text().splitlines() if line and line not in ours]
+    assert missing == []
+
+
+def test_validate_expand_prints_the_leg_and_biped_in_the_general_form(fmu_path):
+    fmu_path("Leg")
+    r = _cli("validate", "--expand", "scenarios/leg_disturbance.toml",
+             "scenarios/biped_walk.toml", "--json")
     assert r.returncode == 0, r.stderr
-    ex = json.loads(r.stdout)["scenarios"][0]["expanded"]
+    ex, biped = (s["expanded"] for s in json.loads(r.stdout)["scenarios"])
     assert set(ex["components"]) == {"encoder", "controller", "plant"}
     assert ex["components"]["plant"]["fmu"].endswith("Leg.fmu")
     assert ex["components"]["controller"]["controller"] == "lqr"
@@ -400,6 +458,11 @@ def test_validate_expand_prints_the_leg_in_the_general_form():
     assert ("controller.tau", "plant.tau_knee") in pairs
     assert ("plant.theta2", "encoder.theta2") in pairs
     assert set(ex["external_inputs"]) == {"plant.d1", "plant.d2"}
+    assert ex["components"]["controller"]["divider"] == 1  # lqr at the step rate (1 kHz)
+    assert biped["components"]["plant"]["fmu"].endswith("Biped.fmu")
+    assert biped["components"]["controller"]["controller"] == "hzd"
+    assert {("controller.u1", "plant.u1"), ("plant.theta3", "controller.theta3")} <= {
+        (c["from"], c["to"]) for c in biped["connections"]}
 
 
 @needs_ref
