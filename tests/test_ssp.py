@@ -350,7 +350,10 @@ SYSTEM_BINDING = f"""
   <ssd:ParameterValues><ssv:ParameterSet version="2.0" name="sys">
     <ssv:Parameters>{_real("k", 3.0)}{_real("nothing", 1.0)}</ssv:Parameters>
   </ssv:ParameterSet></ssd:ParameterValues>
-</ssd:ParameterBinding></ssd:ParameterBindings>"""
+</ssd:ParameterBinding>
+<ssd:ParameterBinding><ssd:ParameterValues><ssv:ParameterSet version="2.0" name="sys">
+  <ssv:Parameters>{_real("vdp.x0", 1.25)}</ssv:Parameters></ssv:ParameterSet>
+</ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"""
 EXPERIMENT = """<ssd:DefaultExperiment startTime="0.0" stopTime="2.5"><ssd:Annotations>
 <ssc:Annotation type="com.opensimulationplatform">
   <osp:Algorithm xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations">
@@ -377,7 +380,7 @@ def test_reads_an_ssp_2_0_written_by_another_tool(tmp_path):
         "run": {"name": "sys", "step": 0.05, "stop_time": 2.5},
         "components": {
             "vdp": {"fmu": "resources/VanDerPol.fmu", "parameters": {"mu": 2.5},
-                    "start": {"x0": 1.0}},
+                    "start": {"x0": 1.25}},  # a.ssv's 1.0, overridden by the system's
             "dq": {"fmu": "resources/Dahlquist.fmu", "parameters": {"k": 3.0}},
             "ft": {"fmu": "resources/Feedthrough.fmu"}},
         "connections": [{"from": "dq.x", "to": "ft.Float64_continuous_input",
@@ -388,6 +391,31 @@ def test_reads_an_ssp_2_0_written_by_another_tool(tmp_path):
 
     sc = load_ssp(tmp_path / "sys.ssp", warn=lambda _: None)  # the general form accepts it
     assert sc.run.n_steps == 50 and len(sc.wires) == 2
+
+
+def _typed(tmp: Path, enum_item: str) -> Path:
+    params = ('<ssv:Parameter name="Enumeration_input"><ssv:Enumeration value="{e}"/>'
+              '</ssv:Parameter><ssv:Parameter name="Boolean_input"><ssv:Boolean value="true"/>'
+              '</ssv:Parameter><ssv:Parameter name="Int32_input"><ssv:Int32 value="7"/>'
+              '</ssv:Parameter><ssv:Parameter name="String_input"><ssv:String value="hi"/>'
+              '</ssv:Parameter>').format(e=enum_item)
+    body = ('<ssd:Elements><ssd:Component name="ft" source="resources/Feedthrough.fmu">'
+            '<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
+            f'<ssv:ParameterSet version="2.0" name="p"><ssv:Parameters>{params}'
+            '</ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding>'
+            '</ssd:ParameterBindings></ssd:Component></ssd:Elements>')
+    return _package(tmp, _ssd(body), fmus=("Feedthrough",), name=f"{enum_item}.ssp")
+
+
+def test_typed_values_take_the_fmu_variable_types(tmp_path):
+    """SSV types map onto the FMU's: an Enumeration by item name ("Option 2" is 2 in
+    Feedthrough's type Option), Boolean, Int32 and String as themselves."""
+    data = read_ssp(_typed(tmp_path, "Option 2")).data
+    assert data["components"]["ft"]["start"] == {"Enumeration_input": 2, "Boolean_input": True,
+                                                 "Int32_input": 7, "String_input": "hi"}
+    text = _problems(_typed(tmp_path, "Option 9"))
+    assert "ssv:Parameter (name='Enumeration_input'): expected an item of Option: " \
+           "'Option 1', 'Option 2' for ft.Enumeration_input (Enumeration), got 'Option 9'" in text
 
 
 def test_reads_an_unpacked_folder_and_its_ssd(tmp_path):
