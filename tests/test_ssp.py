@@ -51,8 +51,8 @@ def _shared_fmus() -> Path:
 
 
 FMI2 = _shared_fmus() / "fmi2"
-pytestmark = pytest.mark.skipif(not (FMI2 / "VanDerPol.fmu").is_file(),
-                                reason="the Reference FMUs (../shared/fmus/fmi2) are absent")
+needs_ref = pytest.mark.skipif(not (FMI2 / "VanDerPol.fmu").is_file(),
+                               reason="the Reference FMUs (../shared/fmus/fmi2) are absent")
 STEP, STOP = 0.1, 3.0
 SIGNALS = ("vdp.x0", "vdp.x1", "dq.x", "ft.Float64_continuous_output",
            "ft.Float64_discrete_output")
@@ -131,6 +131,7 @@ def _check_trajectory(ssp_rows: np.ndarray, toml_rows: np.ndarray) -> None:
     assert np.abs(mu1["x1"] - ssp_rows[:, 2]).max() > 1e-2  # mu = 1 would differ
 
 
+@needs_ref
 def test_toml_export_run_gives_the_toml_trajectory_through_the_cli(tmp_path):
     toml = _system_toml(tmp_path)
     ssp = tmp_path / "system.ssp"
@@ -146,6 +147,7 @@ def test_toml_export_run_gives_the_toml_trajectory_through_the_cli(tmp_path):
     _check_trajectory(rows["ssp"], rows["toml"])
 
 
+@needs_ref
 def test_round_trip_keeps_jacobi_and_inline_parameters(tmp_path):
     toml = _system_toml(tmp_path, "jacobi")
     ssp = tmp_path / "system.ssp"
@@ -159,6 +161,7 @@ def test_round_trip_keeps_jacobi_and_inline_parameters(tmp_path):
     assert np.abs(gs[:, 4] - toml_rows[:, 4]).max() > 1e-2
 
 
+@needs_ref
 def test_exported_package_reads_back_as_the_general_form(tmp_path):
     toml = _system_toml(tmp_path)
     ssp = tmp_path / "system.ssp"
@@ -200,6 +203,7 @@ def _ours(ssp: Path, algorithm: str) -> np.ndarray:
     return _run(ssp, f'run.algorithm="{algorithm}"')[1:]  # others report after each step
 
 
+@needs_ref
 @pytest.mark.parametrize("inline", [False, True], ids=["ssv-files", "inline"])
 def test_libcosim_runs_the_exported_ssp_like_testbench(tmp_path, inline):
     pytest.importorskip("libcosimpy", reason="libcosimpy cannot be imported")
@@ -255,6 +259,7 @@ def _tbb_dir() -> Path | None:
     return None
 
 
+@needs_ref
 @pytest.mark.parametrize("inline", [False, True], ids=["ssv-files", "inline"])
 def test_ecospy_runs_the_exported_ssp_like_testbench(tmp_path, inline):
     import importlib.util
@@ -370,6 +375,7 @@ def _third_party(tmp: Path, body: str | None = None, **kw) -> Path:
     return _package(tmp, ssd, ssvs)
 
 
+@needs_ref
 def test_reads_an_ssp_2_0_written_by_another_tool(tmp_path):
     """Connection direction from the connector kinds (the first one starts at an input),
     later bindings win over earlier, system bindings (with prefix) over component ones, the
@@ -407,6 +413,7 @@ def _typed(tmp: Path, enum_item: str) -> Path:
     return _package(tmp, _ssd(body), fmus=("Feedthrough",), name=f"{enum_item}.ssp")
 
 
+@needs_ref
 def test_typed_values_take_the_fmu_variable_types(tmp_path):
     """SSV types map onto the FMU's: an Enumeration by item name ("Option 2" is 2 in
     Feedthrough's type Option), Boolean, Int32 and String as themselves."""
@@ -418,6 +425,7 @@ def test_typed_values_take_the_fmu_variable_types(tmp_path):
            "'Option 1', 'Option 2' for ft.Enumeration_input (Enumeration), got 'Option 9'" in text
 
 
+@needs_ref
 def test_reads_an_unpacked_folder_and_its_ssd(tmp_path):
     pkg = _third_party(tmp_path)
     folder = tmp_path / "unpacked"
@@ -473,6 +481,7 @@ def test_malformed_xml_and_entities_name_the_line(tmp_path):
         in _problems(pkg)
 
 
+@needs_ref
 def test_unknown_connector_and_element_name_the_connection(tmp_path):
     body = COMPONENTS + CONNECTIONS.replace('endConnector="x"', 'endConnector="y"').replace(
         'startElement="vdp"', 'startElement="vanderpol"')
@@ -485,6 +494,7 @@ def test_unknown_connector_and_element_name_the_connection(tmp_path):
            "system (dq, ft, vdp), got unknown element 'vanderpol'" in text  # both at once
 
 
+@needs_ref
 @pytest.mark.parametrize("snippet,where,expected", [
     ('<ssd:Connection startElement="dq" startConnector="x" endElement="ft" '
      'endConnector="Float64_continuous_input"><ssc:LinearTransformation factor="2"/>'
@@ -499,6 +509,7 @@ def test_unsupported_connection_features(tmp_path, snippet, where, expected):
     assert f"{where}" in text and f"expected {expected}" in text
 
 
+@needs_ref
 @pytest.mark.parametrize("snippet,element", [
     ('<ssd:System name="inner"/>', "ssd:System"),
     ('<ssd:SignalDictionaryReference name="d" dictionary="bus"/>',
@@ -518,6 +529,7 @@ def test_unsupported_or_unsafe_elements_are_refused(tmp_path, snippet, element):
     assert "SystemStructure.ssd: line " in text and element in text, text
 
 
+@needs_ref
 def test_connector_must_be_a_variable_of_its_fmu(tmp_path):
     body = COMPONENTS.replace('name="x" kind="output"', 'name="xx" kind="output"').replace(
         'name="x0" kind="output"', 'name="x0" kind="input"')
@@ -528,6 +540,7 @@ def test_connector_must_be_a_variable_of_its_fmu(tmp_path):
            "resources/VanDerPol.fmu), got 'input'" in text
 
 
+@needs_ref
 @pytest.mark.parametrize("case", ["not-zip", "unknown-connector"])
 def test_cli_bad_ssp_exits_2_naming_file_and_element(tmp_path, case):
     if case == "not-zip":
