@@ -45,6 +45,10 @@ def _load(path: str, sets: list[str]):
     """A leg/biped Scenario, or a GeneralScenario (a general-form file, or an FMU alone)."""
     from .scenario import load_scenario
 
+    if path.lower().endswith((".ssp", ".ssd")) or Path(path).is_dir():  # SSP, general form
+        from .ssp import load_ssp
+
+        return load_ssp(path, sets)
     if path.endswith(".fmu"):
         from .fmu_info import single_fmu_doc
         from .general import load_general
@@ -291,6 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import montecarlo  # testbench montecarlo
 
     montecarlo.add_parser(sub)
+    from . import ssp_write  # testbench export-ssp
+
+    ssp_write.add_parser(sub)
     from . import review  # review and recover
 
     review.add_parser(sub)
