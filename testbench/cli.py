@@ -82,6 +82,16 @@ def cmd_run(args) -> int:
         observers.append(logger)
     except OSError as e:
         return _bad_input(InputError(f"--out: cannot write {out}: {e.strerror or e}"), args, base)
+    if args.live is not None:  # the same channels over Foxglove's WebSocket protocol
+        from .live import live_observer, parse_address
+
+        try:
+            live = live_observer(parse_address(args.live), args.live_rate)
+        except InputError as e:
+            return _bad_input(e, args, base)
+        observers.append(live)
+        print(f"live: {live.url} (Foxglove: Open connection, Foxglove WebSocket)",
+              file=sys.stderr, flush=True)
     if hasattr(asm, "extra_observers"):  # e.g. the biped's impact events (assemble_biped)
         observers += asm.extra_observers(list(observers))
     if not args.quiet and sys.stderr.isatty():
@@ -206,6 +216,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override one scenario value, e.g. plant.M1=17.5 (repeatable)")
     r.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    r.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="[HOST:]PORT",
+                   help="serve the run as it happens to Foxglove (WebSocket; default "
+                   "127.0.0.1:8765, loopback only; another HOST exposes it on that address)")
+    r.add_argument("--live-rate", type=float, default=100.0, metavar="HZ",
+                   help="with --live: at most HZ messages per second per channel (default "
+                   "100; 0: every step). The log still gets every step")
     r.set_defaults(func=cmd_run)
 
     v = sub.add_parser("validate", help="check scenario files without running them")

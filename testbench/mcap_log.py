@@ -127,9 +127,14 @@ class McapLogger:
         self._t_last = 0
         self._events_channel = 0
 
-    def _open(self) -> McapWriter:
+    def _make_writer(self) -> McapWriter:
+        """Where the records go: the file. testbench/live.py overrides this to send the same
+        schemas, channels and messages to a Foxglove WebSocket server instead."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        w = McapWriter(self.path, self._chunk_size, self._max_chunk_ns, self._compression)
+        return McapWriter(self.path, self._chunk_size, self._max_chunk_ns, self._compression)
+
+    def _open(self) -> McapWriter:
+        w = self._make_writer()
         self._events_channel = w.add_channel("/events", w.add_schema("testbench.Event",
                                                                      EVENT_SCHEMA))
         self._w = w

@@ -1,0 +1,188 @@
+"""The live view (testbench/live.py): a real ``testbench run --live`` subprocess, real
+WebSocket clients (``websockets``) speaking the Foxglove WebSocket protocol's subscribe flow,
+and the run's real MCAP log read back with the mcap reader as the oracle.
+
+The oracle is the log of the same run: the live server is the MCAP logger with another sink,
+so every message it sends must be byte for byte the log's message at the same log time on the
+same topic, and its channel list the log's topics with the log's schemas. No tolerance: the
+same formatting code made both.
+
+The SDK's server accepts the subprotocol ``foxglove.sdk.v1`` (foxglove-sdk >= 0.x renamed
+``foxglove.websocket.v1``; the messages are the same); the clients offer both names.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import struct
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+websockets = pytest.importorskip("websockets")
+pytest.importorskip("foxglove")
+
+from mcap.reader import make_reader  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+CLI = [sys.executable, "-m", "testbench.cli"]
+LEG = ROOT / "build/fmus/Leg.fmu"
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+STOP_S = 28  # before the 2nd pulse, after the 1st recovered (exit 0); ~0.7 s wall unloaded
+MIDRUN_AFTER = 20  # client 1's /plant messages before client 2 connects (0.1 s at 200 Hz)
+
+pytestmark = pytest.mark.skipif(not LEG.exists(), reason="build/fmus/Leg.fmu missing: make fmus")
+
+
+def _start(out: Path, *extra: str) -> tuple[subprocess.Popen, str, list[str]]:
+    """``testbench run --live 0`` (any free port); returns the process, the URL it printed
+    and a list that a thread keeps filling with the rest of its stderr."""
+    proc = subprocess.Popen(
+        [*CLI, "run", "scenarios/leg_disturbance.toml", "--out", str(out), "--live", "0",
+         "--live-rate", "200", "--set", f"run.stop_time={STOP_S}", *extra],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = proc.stderr.readline()
+    assert first.startswith("live: ws://127.0.0.1:"), first + proc.stderr.read()
+    rest: list[str] = []
+    threading.Thread(target=lambda: rest.extend(proc.stderr), daemon=True).start()
+    return proc, first.split()[1], rest
+
+
+def _log(path: Path) -> tuple[dict, dict[str, dict[int, bytes]], dict[str, int]]:
+    """Topics -> (schema name, schema text); topic -> {log_time: body}; topic -> count."""
+    topics: dict[str, tuple[str, str]] = {}
+    bodies: dict[str, dict[int, bytes]] = {}
+    counts: dict[str, int] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        for schema, channel, message in reader.iter_messages():
+            topics[channel.topic] = (schema.name, schema.data.decode())
+            bodies.setdefault(channel.topic, {})[message.log_time] = message.data
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return topics, bodies, counts
+
+
+class Client:
+    """One Foxglove WebSocket client: serverInfo, advertise, subscribe by topic, then binary
+    MessageData frames (opcode 1, subscription id u32, log time u64 ns, payload)."""
+
+    def __init__(self, url: str):
+        self.url = url
+        self.info: dict | None = None
+        self.channels: dict[str, dict] = {}
+        self.received: list[tuple[int, bytes]] = []
+
+    async def open(self, topic: str):
+        self.ws = await websockets.connect(self.url, subprotocols=SUBPROTOCOLS,
+                                           max_size=None, open_timeout=30)
+        assert self.ws.subprotocol in SUBPROTOCOLS
+        while topic not in self.channels:
+            msg = json.loads(await asyncio.wait_for(self.ws.recv(), 30))
+            if msg["op"] == "serverInfo":
+                self.info = msg
+            elif msg["op"] == "advertise":
+                self.channels.update({c["topic"]: c for c in msg["channels"]})
+        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": 1, "channelId": self.channels[topic]["id"]}]}))
+
+    async def collect(self, until: int | None = None, got_some: asyncio.Event | None = None):
+        """Binary messages until the server closes (or ``until`` of them)."""
+        try:
+            async for frame in self.ws:
+                if isinstance(frame, bytes) and frame[0] == 1:
+                    sub, t_ns = struct.unpack_from("<IQ", frame, 1)
+                    assert sub == 1
+                    self.received.append((t_ns, frame[13:]))
+                    if got_some is not None and len(self.received) >= MIDRUN_AFTER:
+                        got_some.set()
+                    if until is not None and len(self.received) >= until:
+                        return
+        except websockets.ConnectionClosed:
+            pass
+
+
+async def _three_clients(url: str):
+    first, second, third = Client(url), Client(url), Client(url)
+    got_some = asyncio.Event()
+    await first.open("/plant")
+    task = asyncio.create_task(first.collect(got_some=got_some))
+    await asyncio.wait_for(got_some.wait(), 60)
+    seen_before = first.received[-1][0]  # already sent before client 2 existed
+    await second.open("/plant")
+    task2 = asyncio.create_task(second.collect())
+    await third.open("/plant")
+    await third.collect(until=5)
+    third.ws.transport.abort()  # gone without a closing handshake
+    await asyncio.wait_for(asyncio.gather(task, task2), 120)
+    return first, second, third, seen_before
+
+
+def test_live_clients_see_the_log(tmp_path):
+    out = tmp_path / "live.mcap"
+    proc, url, stderr = _start(out)
+    try:
+        first, second, third, seen_before = asyncio.run(_three_clients(url))
+        assert proc.wait(timeout=120) == 0, "".join(stderr)
+    finally:
+        proc.kill()
+    topics, bodies, counts = _log(out)
+
+    # the log is whole although a client vanished mid-run: t0 + one message per step
+    n = STOP_S * 1000  # scenario step 1 ms
+    for topic in ("/plant", "/controller", "/encoder"):
+        assert counts[topic] == n + 1, topic
+    assert json.loads(list(bodies["/events"].values())[-1])["kind"] == "run_end"
+
+    for client in (first, second):
+        # the channel list: the log's topics, each with the log's schema
+        assert client.info["name"] == "testbench"
+        assert {t: (c["schemaName"], c["schema"]) for t, c in client.channels.items()} \
+            == topics
+        assert all(c["encoding"] == "json" for c in client.channels.values())
+        # every message is the log's message at that log time, byte for byte
+        assert len(client.received) >= 5
+        times = [t for t, _ in client.received]
+        assert times == sorted(set(times))
+        for t_ns, body in client.received:
+            assert body == bodies["/plant"][t_ns], t_ns
+    assert len(first.received) >= MIDRUN_AFTER
+    # the mid-run client gets the data from then on: nothing the first had before it came
+    assert second.received[0][0] > seen_before
+    assert len(third.received) == 5
+
+
+def _bad(*live: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*CLI, "run", "scenarios/leg_disturbance.toml", "--out",
+                           "/dev/null", *live], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+
+
+@pytest.mark.parametrize("value", ["99999", "host:", "abc", "[::1]8765", "-1"])
+def test_bad_live_address_exits_2_before_the_run(value):
+    r = _bad(f"--live={value}")
+    assert r.returncode == 2, r.stderr
+    assert "--live: expected [HOST:]PORT" in r.stderr and repr(value) in r.stderr
+    assert "steps" not in r.stderr and "Traceback" not in r.stderr  # no run happened
+
+
+def test_live_port_in_use_exits_2_before_the_run():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = _bad("--live", str(port))
+    assert r.returncode == 2, r.stderr
+    assert f"--live: expected a free port" in r.stderr and f"127.0.0.1:{port}" in r.stderr
+    assert "in use" in r.stderr and "steps" not in r.stderr and "Traceback" not in r.stderr
+
+
+def test_bad_live_rate_exits_2():
+    r = _bad("--live", "0", "--live-rate", "-5")
+    assert r.returncode == 2, r.stderr
+    assert "--live-rate: expected messages per second" in r.stderr
+    assert "Traceback" not in r.stderr
