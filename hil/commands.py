@@ -17,7 +17,7 @@ def cmd_emulate(args) -> int:
         raise InputError("emulate: give exactly one of --pty or --port DEVICE")
     return emulator.main(args.pty, args.port, list(args.fault or []), args.scenario,
                          list(args.set or []), args.tick_us, args.amp_lag_ms, args.protocol,
-                         args.hil, args.cpu)
+                         args.hil, args.cpu, args.live, args.live_rate)
 
 
 def cmd_hil_zero(args) -> int:
@@ -82,6 +82,13 @@ def add_parsers(sub) -> None:
     e.add_argument("--cpu", type=int, metavar="N",
                    help="pin the emulator to CPU N (negative: from the last), away from the "
                    "run's own (the HIL file's realtime.cpu)")
+    e.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="[HOST:]PORT",
+                   help="serve the board's side (its world: angles, rates, applied torque; "
+                   "its event lines) to Foxglove; default 127.0.0.1:8765 (loopback only); "
+                   "give the host run another port")
+    e.add_argument("--live-rate", type=float, default=100.0, metavar="HZ",
+                   help="with --live: at most HZ samples per second (default 100; 0: every "
+                   "serve-loop turn)")
     e.set_defaults(func=cmd_emulate)
 
     h = sub.add_parser("hil", help="HIL set-up commands")

@@ -156,6 +156,7 @@ class Board:
         self.sent = 0
         self.service = np.zeros(1 << 16, dtype=np.int64)
         self.n_service = 0
+        self.live = None  # a testbench.live.BoardView (emulate --live)
 
     def _reset_state(self) -> None:
         self.running = False
@@ -176,6 +177,8 @@ class Board:
     def emit(self, event: str, **kw) -> None:
         self.out.write(json.dumps({"event": event, **kw}) + "\n")
         self.out.flush()
+        if self.live is not None:
+            self.live.event(event, kw)
 
     def world_ns(self, now: int) -> int:
         return now - self.t_world0 if self.running else 0
@@ -186,6 +189,10 @@ class Board:
     def _tick(self, now: int) -> None:
         if self.running:
             self.world.advance(self.world_ns(now), self._target())
+            if self.live is not None and self.live.due():  # one clock read, mostly
+                w = self.world
+                self.live.sample(self.world_ns(now), (self._target(), float(self.enabled),
+                                                      *w.theta, *w.omega, w.applied))
         t = self.world_ns(now) * 1e-9
         while self.running and self.pending and self.pending[0].at <= t:
             f = self.pending.pop(0)
@@ -350,10 +357,12 @@ def open_pty() -> tuple[int, int, str]:
 
 def main(pty: bool, port: str | None, faults: list[str], scenario: str, sets: list[str],
          tick_us: float, amp_lag_ms: float, protocol: str = "binary",
-         hil: str | None = None, cpu: int | None = None) -> int:
+         hil: str | None = None, cpu: int | None = None, live: str | None = None,
+         live_rate: float = 100.0) -> int:
     """Serve until SIGTERM/SIGINT. ``protocol`` "odrive": the ODrive's ASCII protocol
     (hil/odrive_emulator.py), wired as the HIL file ``hil`` says (default hil/leg.toml).
-    ``cpu``: pin the serve loop to that CPU (see hil/leg.toml, realtime.cpu)."""
+    ``cpu``: pin the serve loop to that CPU (see hil/leg.toml, realtime.cpu). ``live``:
+    ``[HOST:]PORT`` to serve the board's side to Foxglove (testbench/live.py, BoardView)."""
     specs = [FaultSpec.parse(f) for f in faults]
     cfg = None
     if protocol == "odrive":
@@ -367,6 +376,12 @@ def main(pty: bool, port: str | None, faults: list[str], scenario: str, sets: li
     elif protocol != "binary":
         raise InputError(Problem("--protocol", "", "'binary' or 'odrive'", repr(protocol)))
     world = World(scenario, sets, int(tick_us * 1000), amp_lag_ms * 1e-3)
+    view = None
+    if live is not None:  # bound before PORT is printed: a taken port is bad input (exit 2)
+        from testbench.live import BoardView, parse_address
+
+        view = BoardView(parse_address(live), live_rate)
+        print(f"live: {view.url} (the board's side)", file=sys.stderr, flush=True)
     keep = None
     ser = None
     if pty:
@@ -383,6 +398,9 @@ def main(pty: bool, port: str | None, faults: list[str], scenario: str, sets: li
         board = OdriveBoard(fd, world, specs, cfg)
     else:
         board = Board(fd, world, specs)
+    if view is not None:
+        board.live = view
+        view.start(scenario)
 
     def stop(signum, frame):
         board.stop = True
@@ -396,6 +414,8 @@ def main(pty: bool, port: str | None, faults: list[str], scenario: str, sets: li
         board.serve()
     finally:
         board.summary()
+        if view is not None:
+            view.stop({"commands": board.commands, "sent": board.sent})
         world.fmu.close()
         if keep is not None:
             os.close(keep)

@@ -234,13 +234,14 @@ class _Signals:
 
 class BoardView:
     """``testbench emulate --live``: the board's world as one component ``board`` (inputs
-    ``command`` N.m at the knee and ``enabled``; outputs the two angles and rates of the
-    plant and the ``applied`` knee torque after the amplifier, SI) on ``/board``, and each
+    ``target``, the knee torque the amplifier chases, N.m, zero while disabled, faulted or
+    after the watchdog, and ``enabled`` 0/1; outputs the two angles and rates of the plant
+    and the ``applied`` knee torque after the amplifier lag, SI) on ``/board``, and each
     witness line the emulator prints as an ``/events`` message (kind = its ``event``).
     In the serve loop ``if view.due(): view.sample(t_ns, values)`` costs one clock read, and
     a bus write and a queue put when the rate limit lets it through."""
 
-    INPUTS = ("command", "enabled")
+    INPUTS = ("target", "enabled")
     OUTPUTS = ("theta1", "theta2", "omega1", "omega2", "applied")
 
     def __init__(self, addr: LiveAddress, rate_hz: float = DEFAULT_RATE_HZ):
