@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import socket
 import struct
 import subprocess
@@ -186,3 +187,63 @@ def test_bad_live_rate_exits_2():
     assert r.returncode == 2, r.stderr
     assert "--live-rate: expected messages per second" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+# ----------------------------------------------------------------------------- layouts
+_PATH = re.compile(r"^(/[a-z_]+(?:/[a-z_]+)?)"  # topic
+                   r"(\{kind==\"([a-z_]+)\"\})?"  # an /events filter
+                   r"((?:\.[A-Za-z_0-9]+)*?)(\.@degrees)?$")  # fields, a unit conversion
+
+
+def _leaves(node):
+    if isinstance(node, str):
+        return [node]
+    return _leaves(node["first"]) + _leaves(node["second"])
+
+
+def _layout_paths(layout: dict) -> list[str]:
+    return [p["value"] for cfg in layout["configById"].values() for p in cfg.get("paths", [])] \
+        + [cfg["topicPath"] for cfg in layout["configById"].values() if "topicPath" in cfg]
+
+
+@pytest.mark.parametrize("name, scenario, stop", [
+    ("leg", "scenarios/leg_disturbance.toml", 18.5),  # past the first pulse (17-18 s)
+    ("biped", "scenarios/biped_walk.toml", 0.7),  # past the first impact (0.62 s)
+])
+def test_layout_paths_name_what_the_log_holds(tmp_path, name, scenario, stop):
+    """Every message path of layouts/NAME.json names a topic and field of a real log of that
+    robot (its schemas), an event kind and data key the log's events carry, or a field the
+    layout's own user script returns; every panel of the mosaic has a config and back."""
+    layout = json.loads((ROOT / "layouts" / f"{name}.json").read_text())
+    assert sorted(_leaves(layout["layout"])) == sorted(layout["configById"])
+    out = tmp_path / f"{name}.mcap"
+    r = subprocess.run([*CLI, "run", scenario, "--out", str(out), "--quiet", "--set",
+                        f"run.stop_time={stop}"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode in (0, 1), r.stderr  # a criterion may fail on a cut-short run
+    topics, bodies, _ = _log(out)
+    schema = {t: json.loads(s) for t, (_, s) in topics.items()}
+    events = [json.loads(b) for b in bodies["/events"].values()]
+    data_keys = {e["kind"]: set(e["data"]) for e in events}
+    data_keys["fault"] = set()  # testbench/runner.py's one fault path: kind "fault"
+    script = "".join(n["sourceCode"] for n in layout["userNodes"].values())
+    outputs = {f"/studio_script/{m}" for m in re.findall(r'output = "/studio_script/(\w+)"',
+                                                         script)}
+    paths = _layout_paths(layout)
+    assert paths
+    for path in paths:
+        m = _PATH.match(path)
+        assert m, path
+        topic, kind, fields = m.group(1), m.group(3), m.group(4).lstrip(".").split(".")
+        if topic.startswith("/studio_script/"):
+            assert topic in outputs and re.search(rf"\b{fields[0]}:", script), path
+        elif topic == "/events":
+            assert kind is None or kind in data_keys, path
+            if fields[0] == "data":
+                assert fields[1] in data_keys[kind], path
+            else:
+                assert fields == [""] or fields[0] in schema["/events"]["properties"], path
+        else:
+            assert topic in schema, path
+            group, signal = fields
+            assert signal in schema[topic]["properties"][group]["properties"], path
