@@ -247,3 +247,59 @@ def test_layout_paths_name_what_the_log_holds(tmp_path, name, scenario, stop):
             assert topic in schema, path
             group, signal = fields
             assert signal in schema[topic]["properties"][group]["properties"], path
+
+
+# ------------------------------------------------------------------------------ emulate
+async def _watch_board(url: str, host_cmd: list[str]) -> tuple[Client, list[bytes], int]:
+    """Subscribe to /board and /events, run the host against the emulator, collect."""
+    c = Client(url)
+    await c.open("/board")
+    await c.ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+        {"id": 2, "channelId": c.channels["/events"]["id"]}]}))
+    host = await asyncio.create_subprocess_exec(*host_cmd, cwd=ROOT,
+                                                stdout=asyncio.subprocess.DEVNULL,
+                                                stderr=asyncio.subprocess.DEVNULL)
+    events: list[bytes] = []
+    done = asyncio.ensure_future(host.wait())
+    loop = asyncio.get_running_loop()
+    end = None  # the board's world runs on after the host stops: read 1 s more, then stop
+    while end is None or loop.time() < end:
+        if end is None and done.done():
+            end = loop.time() + 1.0
+        try:
+            frame = await asyncio.wait_for(c.ws.recv(), 0.5)
+        except asyncio.TimeoutError:
+            continue
+        sub, t_ns = struct.unpack_from("<IQ", frame, 1)
+        (c.received.append((t_ns, frame[13:])) if sub == 1 else events.append(frame[13:]))
+    await c.ws.close()
+    return c, events, done.result()
+
+
+def test_emulate_live_serves_the_board(tmp_path):
+    """``testbench emulate --pty --live 0``: a client sees the board's world on /board and
+    the emulator's witness lines (its stdout, the oracle) as /events, same data, in order."""
+    emu = subprocess.Popen([*CLI, "emulate", "--pty", "--live", "0"], cwd=ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = emu.stderr.readline()
+        assert line.startswith("live: ws://127.0.0.1:"), line
+        port = emu.stdout.readline().split()[1]
+        host = [*CLI, "run", "scenarios/leg_disturbance.toml", "--plant", f"serial:{port}",
+                "--set", "run.stop_time=1", "--out", str(tmp_path / "hil.mcap"), "--quiet"]
+        client, events, _ = asyncio.run(_watch_board(line.split()[1], host))
+    finally:
+        emu.terminate()
+        out, _ = emu.communicate(timeout=60)
+    witness = [json.loads(x) for x in out.splitlines() if x.startswith("{")]
+    served = [json.loads(b) for b in events]
+    assert [e["kind"] for e in served][:2] == ["configure", "enabled"]
+    for e in served:  # each one of the lines, with the same fields (the summary comes later)
+        assert {"event": e["kind"], **e["data"]} in witness and e["source"] == "emulator"
+    assert client.channels["/board"]["schemaName"] == "board"
+    assert len(client.received) >= 5  # 100 Hz for the ~1 s the host ran, at least
+    for t_ns, body in client.received:
+        msg = json.loads(body)
+        assert set(msg["inputs"]) == {"target", "enabled"}
+        assert set(msg["outputs"]) == {"theta1", "theta2", "omega1", "omega2", "applied"}
+        assert all(isinstance(v, float) for v in msg["outputs"].values())
