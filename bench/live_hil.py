@@ -15,8 +15,14 @@ machine's load falls on all of them:
   what it receives.
 
 Prints per run the ``realtime`` statistics the run reports (lateness p50/p99/max in µs,
-lost steps) and the load average. Never asserted: the numbers depend on the machine and on
-what else runs on it.
+lost steps) and the load average, then the median of each over the runs of a mode.
+
+First, what the run loop itself pays, in process and without a link (less at the mercy of
+the load than a HIL run): ``on_step`` of the live observer on the leg's bus, per step, when
+the rate limit holds a step back and when it lets one through, next to the MCAP logger's
+``QueuedObserver.on_step`` (what a real-time run already pays for the log).
+
+Never asserted: the numbers depend on the machine and on what else runs on it.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import argparse
 import asyncio
 import json
 import os
+import statistics
 import struct
 import subprocess
 import sys
@@ -93,12 +100,53 @@ def one_run(port: str, hil: Path, seconds: float, mode: str, rate: float, out: P
             "load": round(os.getloadavg()[0], 2)}
 
 
+def loop_cost(n: int = 20000) -> None:
+    """µs per on_step call as the run loop sees it (a thread drains behind it)."""
+    import time
+
+    import numpy as np
+
+    from testbench.component import FunctionComponent
+    from testbench.live import LiveAddress, live_observer
+    from testbench.mcap_log import McapLogger
+    from testbench.observer import RunInfo
+    from testbench.realtime import QueuedObserver
+    from testbench.system import System
+
+    ctrl = FunctionComponent("controller", ["theta1", "theta2"], ["tau"], lambda t, u: [0.0])
+    plant = FunctionComponent("plant", ["tau", "d1"], ["theta1", "theta2", "omega1",
+                                                       "omega2"], lambda t, u: [0.0] * 4)
+    system = System([ctrl, plant], ["plant.theta1 -> controller.theta1",
+                                    "plant.theta2 -> controller.theta2",
+                                    "controller.tau -> plant.tau"], externals=["plant.d1"])
+    info = RunInfo("bench", 1_000_000, n * 1_000_000)
+    bus = np.linspace(0.1, 1.0, system.size)
+
+    def per_step(obs) -> float:
+        obs.on_start(system, info, bus)
+        t0 = time.perf_counter()
+        for k in range(n):
+            obs.on_step(k, (k + 1) * 1_000_000, bus)
+        dt = (time.perf_counter() - t0) / n * 1e6
+        obs.on_stop({})
+        return dt
+
+    with tempfile.TemporaryDirectory() as tmp:
+        log = per_step(QueuedObserver(McapLogger(Path(tmp) / "x.mcap")))
+    held = per_step(live_observer(LiveAddress("127.0.0.1", 0), 100.0))
+    passed = per_step(live_observer(LiveAddress("127.0.0.1", 0), 0.0))
+    print(f"run loop's cost per on_step: live view, step held back by --live-rate "
+          f"{held:.2f} µs; every step let through (--live-rate 0) {passed:.2f} µs; the MCAP "
+          f"logger's QueuedObserver {log:.2f} µs; load average {os.getloadavg()[0]:.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--rate", type=float, default=100.0, help="--live-rate (0: every step)")
     args = ap.parse_args()
+    loop_cost()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         hil = bench_hil_toml(Path(tmp) / "hil.toml", pin=True)
@@ -114,12 +162,13 @@ def main() -> None:
                           f"{row['lost_steps']!s:>4}  received {row['received']:6d}  load "
                           f"{row['load']}", flush=True)
     for mode in ("off", "live", "live+client"):
-        mine = [r["lateness_us"] for r in rows if r["mode"] == mode and r["lateness_us"]]
+        mine = [r for r in rows if r["mode"] == mode and r["lateness_us"]]
         if mine:
-            print(f"{mode:12s} median over runs: p50 "
-                  f"{sorted(x['p50'] for x in mine)[len(mine) // 2]} p99 "
-                  f"{sorted(x['p99'] for x in mine)[len(mine) // 2]} max "
-                  f"{sorted(x['max'] for x in mine)[len(mine) // 2]} µs")
+            med = {k: statistics.median(r["lateness_us"][k] for r in mine)
+                   for k in ("p50", "p99", "max")}
+            lost = statistics.median(r["lost_steps"] for r in mine)
+            print(f"{mode:12s} median of {len(mine)} runs: lateness p50 {med['p50']:.1f} p99 "
+                  f"{med['p99']:.1f} max {med['max']:.1f} µs, lost steps {lost:.0f}")
 
 
 if __name__ == "__main__":

@@ -63,7 +63,8 @@ def steps(log: dict) -> tuple[list, list]:
     return list(per_t.items()), events
 
 
-def write_ours(log: dict, path: Path, topics: list[str], schemas: dict) -> float:
+def write_ours(log: dict, path: Path, topics: list[str], schemas: dict) -> tuple[float, float]:
+    """Wall and CPU time (all threads of the process), s."""
     grouped, events = steps(log)
     w = McapWriter(path, DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_NS, "lz4")
     ids = {t: w.add_channel(t, w.add_schema(*schemas[t])) for t in topics}
@@ -75,16 +76,17 @@ def write_ours(log: dict, path: Path, topics: list[str], schemas: dict) -> float
             for k, (t, ms) in enumerate(grouped)]
     ev = [(e[1], ids["/events"], e[2]) for e in events]
     add = w.add_messages
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for t, seq, chans, bodies in plan:
         add(t, seq, chans, bodies)
     for t, cid, body in ev:
         add(t, 0, (cid,), (body,))
     w.finish()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
-def write_sdk(log: dict, path: Path, topics: list[str], schemas: dict) -> float:
+def write_sdk(log: dict, path: Path, topics: list[str], schemas: dict) -> tuple[float, float]:
+    """Wall and CPU time (all threads: the SDK may work on threads of its own), s."""
     import foxglove
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
@@ -105,11 +107,11 @@ def write_sdk(log: dict, path: Path, topics: list[str], schemas: dict) -> float:
     grouped, events = steps(log)
     plan = [(logs[topic], body, t) for _, ms in grouped for topic, t, body in ms]
     plan += [(logs["/events"], body, t) for _, t, body in events]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for fn, body, t in plan:
         fn(body, t)
     w.close()
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def encode_cost(log: dict) -> tuple[float, float]:
@@ -143,9 +145,11 @@ def compare(a: dict, b: dict) -> list[str]:
     key = lambda m: (m[0], m[4], m[7])  # noqa: E731 - order within one log time may differ
     ma, mb = sorted(a["messages"], key=key), sorted(b["messages"], key=key)
     for i, name in enumerate(fields):
-        n = sum(x[i] != y[i] for x, y in zip(ma, mb))
-        if n:
-            out.append(f"{name}: {n} of {len(ma)} messages differ")
+        diff = [(x, y) for x, y in zip(ma, mb) if x[i] != y[i]]
+        if diff:
+            x, y = diff[0]
+            out.append(f"{name}: {len(diff)} of {len(ma)} messages differ (e.g. {x[0]} at "
+                       f"{x[4]} ns: {x[i]!r:.40} vs {y[i]!r:.40})")
     if a["metadata"] != b["metadata"]:
         out.append("metadata differs")
     if a["attachments"] != b["attachments"]:
@@ -178,15 +182,17 @@ def main() -> None:
         n = len(log["messages"])
         print(f"{src}: {n} messages on {', '.join(topics)}; "
               f"{os.path.getsize(src) / 1e6:.2f} MB; load average {os.getloadavg()[0]:.2f}")
-        ours = min(write_ours(log, tmp / "ours.mcap", topics, schemas)
-                   for _ in range(args.repeat))
-        sdk = min(write_sdk(log, tmp / "sdk.mcap", topics, schemas)
-                  for _ in range(args.repeat))
+        runs = {"ours": [], "sdk": []}
+        for _ in range(args.repeat):  # interleaved: a change of load falls on both
+            runs["ours"].append(write_ours(log, tmp / "ours.mcap", topics, schemas))
+            runs["sdk"].append(write_sdk(log, tmp / "sdk.mcap", topics, schemas))
+        (ours, ours_cpu), (sdk, sdk_cpu) = (min(runs["ours"]), min(runs["sdk"]))
         fmt, dumps = encode_cost(log)
-        print(f"ours (testbench/mcap_writer.py): {ours / n * 1e6:6.2f} µs/message, "
-              f"{os.path.getsize(tmp / 'ours.mcap') / 1e6:.2f} MB")
-        print(f"foxglove-sdk open_mcap:          {sdk / n * 1e6:6.2f} µs/message, "
-              f"{os.path.getsize(tmp / 'sdk.mcap') / 1e6:.2f} MB  ({sdk / ours:.2f}x ours)")
+        print(f"ours (testbench/mcap_writer.py): {ours / n * 1e6:6.2f} µs/message wall, "
+              f"{ours_cpu / n * 1e6:6.2f} CPU, {os.path.getsize(tmp / 'ours.mcap') / 1e6:.2f} MB")
+        print(f"foxglove-sdk open_mcap:          {sdk / n * 1e6:6.2f} µs/message wall, "
+              f"{sdk_cpu / n * 1e6:6.2f} CPU, {os.path.getsize(tmp / 'sdk.mcap') / 1e6:.2f} MB"
+              f"  (wall {sdk / ours:.2f}x ours, CPU {sdk_cpu / ours_cpu:.2f}x)")
         print(f"encoding, for scale: the logger's template {fmt:.2f} µs/step (3 channels); "
               f"json.dumps of one /plant message {dumps:.2f} µs")
         print("ours vs the source log:", compare(log, read(tmp / "ours.mcap")) or "identical")
