@@ -7,8 +7,9 @@ so every message it sends must be byte for byte the log's message at the same lo
 same topic, and its channel list the log's topics with the log's schemas. No tolerance: the
 same formatting code made both.
 
-The SDK's server accepts the subprotocol ``foxglove.sdk.v1`` (foxglove-sdk >= 0.x renamed
-``foxglove.websocket.v1``; the messages are the same); the clients offer both names.
+foxglove-sdk's server (0.30 here) accepts only the subprotocol ``foxglove.sdk.v1``, its name
+for ``foxglove.websocket.v1`` (the same messages: serverInfo, advertise, subscribe, binary
+MessageData); the clients offer both names and take what the server picks.
 """
 
 from __future__ import annotations
@@ -178,7 +179,7 @@ def test_live_port_in_use_exits_2_before_the_run():
         port = s.getsockname()[1]
         r = _bad("--live", str(port))
     assert r.returncode == 2, r.stderr
-    assert f"--live: expected a free port" in r.stderr and f"127.0.0.1:{port}" in r.stderr
+    assert "--live: expected a free port" in r.stderr and f"127.0.0.1:{port}" in r.stderr
     assert "in use" in r.stderr and "steps" not in r.stderr and "Traceback" not in r.stderr
 
 
