@@ -1,90 +1,150 @@
-"""An FMI 2.0 co-simulation FMU as a :class:`~testbench.component.Component`, on fmpy.
+"""An FMU (FMI 2.0 or 3.0, co-simulation or model exchange) as a
+:class:`~testbench.component.Component`, on fmpy.
 
 This module is the only place where FMI status codes become
-:class:`~testbench.errors.ComponentError`. fmpy does the lifecycle (extract, load,
-instantiate, initialise); the per-step path calls the library's ctypes functions directly
-with value-reference and value arrays built once, so a step is one fmi2SetReal, one
-fmi2DoStep and one fmi2GetReal, and no Python lists are made.
+:class:`~testbench.errors.ComponentError`. Everything checkable before the first step is
+checked in the constructor and raised as one :class:`~testbench.errors.InputError` (exit 2):
+the archive, version, kind and binary (:mod:`testbench.fmu_archive`), the signal names, and
+parameter/start values against the model description's types and min/max
+(:mod:`testbench.fmu_vars`).
+
+    plant = FmuComponent("plant", "Model.fmu", parameters={"k": 2.0}, start={"x": 1.0},
+                         interface="me", max_step=1e-3)
+    plant.signal_info["x"]   # {"unit", "description", "min", "max", "type", ...}
+
+``interface``: ``"cs"`` (co-simulation) or ``"me"`` (model exchange, integrated inside the
+component by :mod:`testbench.fmu_me`: fixed-step RK4, ``max_step`` its longest sub-step,
+``event_tol`` the width in seconds to which a state event is located); default: CS when the
+FMU has it. Signals are every numeric input/output in model-description order (FMI 3 arrays
+flattened as ``y[0]``, ``y[1]``, …; Boolean as 0/1) unless ``inputs``/``outputs`` name them.
+
+The per-step path calls the library's ctypes functions directly with value-reference arrays
+and buffers built once: for an all-Real FMI 2 co-simulation FMU (the leg, the biped) a step
+is one fmi2SetReal, one fmi2DoStep and one fmi2GetReal, and no Python lists are made.
 """
 
 from __future__ import annotations
 
+import ctypes
 import shutil
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from fmpy import calloc, extract, free, read_model_description
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Real,
-                       fmi2ValueReference)
+from fmpy import calloc, free
+from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
+                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                       fmi2CallbackLoggerTYPE, fmi2Real, fmi2ValueReference)
+from fmpy.fmi3 import FMU3Model, FMU3Slave, fmi3IntermediateUpdateCallback, \
+    fmi3LogMessageCallback, fmi3ValueReference
 
 from .errors import ComponentError, InputError, Problem
+from .fmu_archive import Interface, extract_fmu, open_fmu, resource_location
+from .fmu_vars import Signal, TypedIO, check_values, info, signal_index, signals, start_values
 
 _STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+_START_CAUSALITIES = ("input", "output", "local", "parameter")
 
 
 class FmuComponent:
-    """A co-simulation FMU whose real inputs and outputs are the component's signals.
+    """An FMU whose numeric inputs and outputs are the component's signals.
 
-    ``inputs``/``outputs`` default to every real input/output of the FMU, in
-    modelDescription order. ``parameters`` (name -> value) are set before initialisation.
-    Time is converted from integer ns to the FMU's float seconds at this boundary.
+    ``parameters`` (name -> value; an FMI 3 array takes a sequence, ``A[4]`` one element)
+    are variables of causality parameter; ``start`` sets the start value of any other
+    variable that has a settable one (an input, a state such as BouncingBall's ``h``). Both
+    are set before initialisation. Time is converted from integer ns to the FMU's float
+    seconds at this boundary.
     """
 
-    def __init__(self, name: str, path: str | Path, parameters: Mapping[str, float] | None = None,
-                 inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None):
+    def __init__(self, name: str, path: str | Path, parameters: Mapping[str, Any] | None = None,
+                 inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None, *,
+                 start: Mapping[str, Any] | None = None, interface: Interface | None = None,
+                 max_step: float | None = None, event_tol: float = 1e-10):
         self.name = name
         self.path = Path(path)
-        if not self.path.is_file():
-            raise InputError(Problem(str(self.path), "", "an FMU file (run `make` to build it)",
-                                     "no such file"))
-        md = read_model_description(str(self.path), validate=False)
-        if md.coSimulation is None:
-            raise InputError(Problem(str(self.path), "CoSimulation", "a co-simulation FMU",
-                                     "model exchange only"))
+        fmu = open_fmu(self.path, interface)
+        self.fmu = fmu
+        md = fmu.md
+        where = str(self.path)
         self.model_description = md
-        self.guid = md.guid
-        self._vars = {v.name: v for v in md.modelVariables}
-        reals = [v for v in md.modelVariables if v.type == "Real"]
-        self.inputs = tuple(inputs) if inputs is not None else tuple(
-            v.name for v in reals if v.causality == "input")
-        self.outputs = tuple(outputs) if outputs is not None else tuple(
-            v.name for v in reals if v.causality == "output")
+        self.version = fmu.version
+        self.interface = fmu.interface
+        self.guid = md.guid if fmu.version == 2 else md.instantiationToken
+        ins = signals(md, "input", fmu.version, f"{where} ({name})")
+        outs = signals(md, "output", fmu.version, f"{where} ({name})")
+        index = signal_index(md, fmu.version)
+        problems: list[Problem] = []
+        picked = []
+        for kind, given, default in (("input", inputs, ins), ("output", outputs, outs)):
+            if given is None:
+                picked.append(default)
+                continue
+            chosen = []
+            for n in given:
+                s = index.get(n)
+                if s is None or s.var.causality != kind:
+                    names = [x.name for x in default]
+                    problems.append(Problem(where, n, f"a numeric {kind} of the FMU "
+                                            f"({', '.join(names) or 'it has none'})",
+                                            "no such variable" if s is None
+                                            else s.var.causality))
+                else:
+                    chosen.append(s)
+            picked.append(chosen)
+        self._in_sigs, self._out_sigs = picked
+        self.inputs = tuple(s.name for s in self._in_sigs)
+        self.outputs = tuple(s.name for s in self._out_sigs)
         self.parameters = dict(parameters or {})
-        problems = []
-        for kind, names in (("input", self.inputs), ("output", self.outputs)):
-            for n in names:
-                v = self._vars.get(n)
-                if v is None or v.causality != kind or v.type != "Real":
-                    problems.append(Problem(str(self.path), n, f"a Real {kind} of the FMU",
-                                            "no such variable" if v is None else v.causality))
-        for n in self.parameters:
-            v = self._vars.get(n)
-            if v is None or v.causality != "parameter":
-                known = sorted(x.name for x in md.modelVariables if x.causality == "parameter")
-                problems.append(Problem(str(self.path), n, f"a parameter in {known}",
-                                        "no such parameter"))
+        self.start_values = dict(start or {})
+        p1, self._param_vals = check_values(where, md, fmu.version, self.parameters,
+                                            ("parameter",), "parameters")
+        p2, self._start_vals = check_values(where, md, fmu.version, self.start_values,
+                                            _START_CAUSALITIES, "start")
+        problems += p1 + p2
+        if max_step is not None and not (max_step > 0):
+            problems.append(Problem(where, "max_step", "a positive step in s", repr(max_step)))
+        if fmu.interface == "me" and not event_tol > 0:
+            problems.append(Problem(where, "event_tol", "a positive time in s", repr(event_tol)))
         if problems:
             raise InputError(problems)
-        self._slave: FMU2Slave | None = None
+        self.max_step = max_step
+        self.event_tol = event_tol
+        #: name -> unit, description, min, max, type, causality, variability (from the FMU)
+        self.signal_info: dict[str, dict[str, Any]] = {
+            s.name: info(s.var) for s in (*self._in_sigs, *self._out_sigs)}
+        self._fmi: Any = None
         self._unzip: str | None = None
         self._instantiated = False
-        self._failed = False  # a call returned Error/Fatal: fmi2Terminate is no longer allowed
+        self._failed = False  # a call returned Error/Fatal: terminate is no longer allowed
         self._last_error = ""  # the FMU's last Error/Fatal log message, for the fault message
+        self._me = None
+        # the step method is fixed now: the algorithm takes c.step before start()
+        real2 = (fmu.version == 2 and all(s.var.type == "Real" for s in
+                                          (*self._in_sigs, *self._out_sigs)))
+        if fmu.interface == "me":
+            self.step = self._step_me
+        elif real2:
+            self.step = self._step_cs2_real
+        else:
+            self.step = self._step_cs
 
-    def _callbacks(self) -> fmi2CallbackFunctions:
+    # ------------------------------------------------------------------ logging
+    def _log(self, status: int, message: bytes | None) -> None:
+        text = message.decode("utf-8", "replace") if message else ""
+        if status > 1:
+            self._last_error = text
+        print(f"{self.name}: [{_STATUS.get(status, status)}] {text}", file=sys.stderr)
+
+    def _callbacks2(self) -> fmi2CallbackFunctions:
         """Callbacks whose logger writes to stderr (fmpy's default prints to stdout, which
         would break ``--json``) and keeps the last error text for :meth:`_check`."""
         def log(env, instance, status, category, message) -> None:
             # the message is a printf format; fmpy's native formatting proxy is one global
             # for the process (the last FMU registered would get every message), so take
             # the text as is: an FMU that pre-formats only escapes '%'
-            text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
-            if status > 1:
-                self._last_error = text
-            print(f"{self.name}: [{_STATUS.get(status, status)}] {text}", file=sys.stderr)
+            self._log(status, message.replace(b"%%", b"%") if message else message)
 
         cb = fmi2CallbackFunctions()
         # the ctypes wrappers must outlive the instance: keep them on self
@@ -96,38 +156,124 @@ class FmuComponent:
 
     # --------------------------------------------------------------- lifecycle
     def start(self, t0_ns: int) -> np.ndarray:
-        md = self.model_description
-        self._unzip = extract(str(self.path))
-        self._slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip,
-                                modelIdentifier=md.coSimulation.modelIdentifier,
-                                instanceName=self.name)
-        s = self._slave
+        fmu, md = self.fmu, self.model_description
+        self._unzip = extract_fmu(fmu)
+        cls = {(2, "cs"): FMU2Slave, (2, "me"): FMU2Model, (3, "cs"): FMU3Slave,
+               (3, "me"): FMU3Model}[fmu.version, fmu.interface]
         try:
-            s.instantiate(callbacks=self._callbacks())
+            self._fmi = cls(guid=self.guid, unzipDirectory=self._unzip,
+                            modelIdentifier=fmu.model_identifier, instanceName=self.name)
+        except Exception as e:  # the library does not load (missing symbols, libraries)
+            raise InputError(Problem(str(self.path), fmu.binary, "a shared library that "
+                                     "loads", f"{type(e).__name__}: {e}")) from e
+        s = self._fmi
+        t0 = t0_ns * 1e-9
+        try:
+            self._instantiate(s)
             self._instantiated = True
-            s.setupExperiment(startTime=t0_ns * 1e-9)
-            if self.parameters:
-                s.setReal([self._vars[n].valueReference for n in self.parameters],
-                          [float(v) for v in self.parameters.values()])
-            s.enterInitializationMode()
+            if fmu.version == 2:
+                s.setupExperiment(startTime=t0)
+            self._apply_values(s, before_init=True)
+            if fmu.version == 2:
+                s.enterInitializationMode()
+            else:
+                s.enterInitializationMode(startTime=t0)
+            self._apply_values(s, before_init=False)
             s.exitInitializationMode()
+        except ComponentError:
+            raise
         except Exception as e:  # fmpy raises FMICallException with the function and status
-            raise ComponentError(self.name, f"initialisation failed: {e}") from e
-        vr = lambda names: (fmi2ValueReference * len(names))(  # noqa: E731
-            *[self._vars[n].valueReference for n in names])
-        self._in_vr, self._out_vr = vr(self.inputs), vr(self.outputs)
-        self._in_buf = (fmi2Real * len(self.inputs))()
-        self._out_buf = (fmi2Real * len(self.outputs))()
-        self._in_np = np.ctypeslib.as_array(self._in_buf) if self.inputs else np.zeros(0)
-        self._out_np = np.ctypeslib.as_array(self._out_buf) if self.outputs else np.zeros(0)
-        dll, comp = s.dll, s.component
-        self._set, self._do, self._get = dll.fmi2SetReal, dll.fmi2DoStep, dll.fmi2GetReal
-        self._comp = comp
-        self._n_in, self._n_out = len(self.inputs), len(self.outputs)
-        self._check("fmi2GetReal", self._get(comp, self._out_vr, self._n_out, self._out_buf), 0)
+            self._failed = True
+            raise ComponentError(self.name, f"initialisation failed: {e}"
+                                 + (f": {self._last_error}" if self._last_error else "")) from e
+        dll, self._comp = s.dll, s.component
+        self._in = TypedIO(dll, fmu.version, self._in_sigs, get=False)
+        self._outio = TypedIO(dll, fmu.version, self._out_sigs, get=True)
+        g = self._outio.single
+        self._out_np = g.view if g is not None and g.suffix in ("Real", "Float64") else \
+            np.zeros(len(self.outputs))
+        if fmu.interface == "me":
+            from .fmu_me import MeIntegrator
+            self._me = MeIntegrator(self, s, t0)
+        elif fmu.version == 2:
+            self._setup_cs2(dll)
+        else:
+            self._setup_cs3(dll)
+        self._read(t0_ns)
         return self._out_np.copy()
 
-    def step(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+    def _instantiate(self, s: Any) -> None:
+        fmu = self.fmu
+        loc = resource_location(self._unzip, fmu.version)
+        name, token = self.name.encode(), self.guid.encode()
+        if fmu.version == 2:
+            kind = 0 if fmu.interface == "me" else 1  # fmi2ModelExchange, fmi2CoSimulation
+            s.callbacks = self._callbacks2()
+            comp = s.fmi2Instantiate(name, kind, token, loc, ctypes.byref(s.callbacks),
+                                     False, False)
+        else:
+            self._log3 = fmi3LogMessageCallback(
+                lambda env, status, category, message: self._log(status, message))
+            if fmu.interface == "me":
+                comp = s.fmi3InstantiateModelExchange(name, token, loc, False, False, None,
+                                                      self._log3)
+            else:
+                self._no_update = fmi3IntermediateUpdateCallback()
+                comp = s.fmi3InstantiateCoSimulation(
+                    name, token, loc, False, False, False, False, (fmi3ValueReference * 0)(),
+                    0, None, self._log3, self._no_update)
+        if not comp:
+            raise ComponentError(self.name, "instantiation failed"
+                                 + (f": {self._last_error}" if self._last_error else ""))
+        s.component = comp
+
+    def _apply_values(self, s: Any, before_init: bool) -> None:
+        """Parameters and start values. Inputs are set in initialisation mode (FMI 2 and 3
+        allow it there), everything else before it."""
+        for vals in (self._param_vals, self._start_vals):
+            for v, elems in vals.items():
+                if (v.causality == "input") == before_init:
+                    continue
+                if v.type == "String":
+                    s.setString([v.valueReference], [elems[0]])
+                    continue
+                full = [x if x is not None else d for x, d in zip(elems, start_values(v))]
+                sigs = [Signal(v.name, v, i) for i in range(len(full))]
+                st, fn = TypedIO(s.dll, self.version, sigs, get=False).write(
+                    s.component, np.asarray(full, dtype=float))
+                if st > 1:
+                    shown = full if len(full) > 1 else full[0]
+                    raise ComponentError(self.name, f"setting {v.name} = {shown!r}: {fn} "
+                                         f"returned {_STATUS.get(st, st)}"
+                                         + (f": {self._last_error}" if self._last_error else ""))
+
+    def _read(self, t_ns: int) -> None:
+        st, fn = self._outio.read(self._comp, self._out_np)
+        if st:
+            self._check(fn, st, t_ns)
+
+    # ------------------------------------------------------------ co-simulation
+    def _setup_cs2(self, dll: Any) -> None:
+        self._do = dll.fmi2DoStep
+        if self.step != self._step_cs2_real:
+            return
+        # the leg's path: the single Real group's own value references and buffers
+        self._set, self._get = dll.fmi2SetReal, dll.fmi2GetReal
+        self._n_in, self._n_out = len(self.inputs), len(self.outputs)
+        gi, go = self._in.single, self._outio.single
+        self._in_vr, self._in_buf = (gi.vr, gi.buf) if gi else (
+            (fmi2ValueReference * 0)(), (fmi2Real * 0)())
+        self._in_np = gi.view if gi else np.zeros(0)
+        self._out_vr, self._out_buf = (go.vr, go.buf) if go else (
+            (fmi2ValueReference * 0)(), (fmi2Real * 0)())
+
+    def _setup_cs3(self, dll: Any) -> None:
+        self._do = dll.fmi3DoStep
+        self._flags = [ctypes.c_bool() for _ in range(3)]
+        self._last_t = ctypes.c_double()
+        self._flag_refs = (*(ctypes.byref(f) for f in self._flags), ctypes.byref(self._last_t))
+
+    def _step_cs2_real(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
         comp = self._comp
         if self._n_in:
             self._in_np[:] = u
@@ -142,6 +288,32 @@ class FmuComponent:
             self._check("fmi2GetReal", st, t_ns)
         return self._out_np
 
+    def _step_cs(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+        comp = self._comp
+        if self.inputs:
+            st, fn = self._in.write(comp, u)
+            if st:
+                self._check(fn, st, t_ns)
+        if self.version == 2:
+            st = self._do(comp, t_ns * 1e-9, dt_ns * 1e-9, 1)
+        else:
+            ev, term, early, last = self._flag_refs
+            st = self._do(comp, t_ns * 1e-9, dt_ns * 1e-9, True, ev, term, early, last)
+            if self._flags[1].value:
+                raise ComponentError(self.name, f"the FMU ended the simulation (fmi3DoStep "
+                                     f"terminateSimulation) at t = {t_ns * 1e-9:.6f} s",
+                                     kind="fmu_terminated")
+        if st:
+            self._check("fmi2DoStep" if self.version == 2 else "fmi3DoStep", st, t_ns)
+        self._read(t_ns)
+        return self._out_np
+
+    # ------------------------------------------------------------ model exchange
+    def _step_me(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+        self._me.step(t_ns, dt_ns, u)
+        self._read(t_ns + dt_ns)
+        return self._out_np
+
     def _check(self, function: str, status: int, t_ns: int) -> None:
         if status > 1:  # Warning is not a failure
             self._failed = status > 2
@@ -153,7 +325,7 @@ class FmuComponent:
         """A simulated plant has no actuator to disable: nothing to do, never raises."""
 
     def close(self) -> None:
-        s, self._slave = self._slave, None
+        s, self._fmi = self._fmi, None
         if s is not None:
             try:
                 if self._instantiated and not self._failed:
@@ -161,7 +333,10 @@ class FmuComponent:
             except Exception:  # terminate after an error may fail: freeing still must happen
                 pass
             try:
-                s.freeInstance()
+                if self._instantiated:
+                    s.freeInstance()
+                else:
+                    s.freeLibrary()
             except Exception:
                 pass
         if self._unzip:
@@ -169,14 +344,24 @@ class FmuComponent:
             self._unzip = None
 
     def set_real(self, names: Sequence[str], values: Sequence[float]) -> None:
-        """Set variables between steps (tests, tunable inputs)."""
-        vr = (fmi2ValueReference * len(names))(*[self._vars[n].valueReference for n in names])
+        """Set Real variables between steps (tests, tunable inputs)."""
+        vr = (fmi2ValueReference * len(names))(
+            *[self.model_description_var(n).valueReference for n in names])
         buf = (fmi2Real * len(names))(*values)
-        self._check("fmi2SetReal", self._set(self._comp, vr, len(names), buf), 0)
+        fn = self._fmi.dll.fmi2SetReal if self.version == 2 else None
+        st = fn(self._comp, vr, len(names), buf) if fn else \
+            self._fmi.dll.fmi3SetFloat64(self._comp, vr, len(names), buf, len(names))
+        self._check("set", st, 0)
+
+    def model_description_var(self, name: str) -> Any:
+        for v in self.model_description.modelVariables:
+            if v.name == name:
+                return v
+        raise KeyError(name)
 
 
 def parameter_names(path: str | Path) -> tuple[str, ...]:
-    md = read_model_description(str(path), validate=False)
+    md = open_fmu(path).md
     return tuple(v.name for v in md.modelVariables if v.causality == "parameter")
 
 

@@ -1,0 +1,188 @@
+"""An FMU file checked before anything runs: archive, model description, kind, binary.
+
+:func:`open_fmu` is the one gate every FMU passes before :class:`~testbench.fmu.FmuComponent`
+uses it. It reads the zip without extracting it and collects every problem as bad input
+(:class:`~testbench.errors.InputError`, exit 2) naming the file: not a zip, no
+``modelDescription.xml``, an FMI version other than 2.0 / 3.0, no interface of the kind asked
+for, a zip entry that would land outside the folder it is extracted to, no binary for this
+platform, a binary that is not a shared library this process can load (wrong ELF class or
+machine). :func:`extract_fmu` then unpacks a checked archive into a fresh temporary folder.
+
+    info = open_fmu("Model.fmu", interface="cs")    # -> FmuFile (model description, paths)
+    folder = extract_fmu(info)                      # caller removes it (shutil.rmtree)
+"""
+
+from __future__ import annotations
+
+import struct
+import sys
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import Any, Literal
+
+from fmpy import platform as FMI2_PLATFORM, platform_tuple as FMI3_PLATFORM, \
+    read_model_description, sharedLibraryExtension
+
+from .errors import InputError, Problem
+
+Interface = Literal["cs", "me"]
+SUPPORTED_VERSIONS = ("2.0", "3.0")
+
+
+@dataclass(frozen=True)
+class FmuFile:
+    """A checked FMU: its model description, FMI major version, interface and binary."""
+
+    path: Path
+    md: Any                 # fmpy.model_description.ModelDescription
+    version: int            # 2 or 3
+    interface: Interface
+    model_identifier: str
+    binary: str             # the zip entry of the shared library for this platform
+
+
+def _host_elf() -> tuple[int, int] | None:
+    """(EI_CLASS, e_machine) of this Python process, read from its own executable: the
+    class and machine a shared library must have to load here. None off Linux."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        with open(sys.executable, "rb") as f:
+            head = f.read(20)
+        return _elf_id(head)
+    except OSError:
+        return None
+
+
+def _elf_id(head: bytes) -> tuple[int, int] | None:
+    if len(head) < 20 or head[:4] != b"\x7fELF":
+        return None
+    endian = "<" if head[5] == 1 else ">"
+    return head[4], struct.unpack(endian + "H", head[18:20])[0]
+
+
+_ELF_CLASS = {1: "32-bit", 2: "64-bit"}
+_ELF_MACHINE = {3: "x86 (i386)", 40: "ARM", 62: "x86-64", 183: "AArch64", 243: "RISC-V"}
+
+
+def unsafe_entries(names: list[str]) -> list[str]:
+    """Zip entry names that would be written outside the extraction folder: absolute paths,
+    drive letters, backslash paths and any '..' component."""
+    bad = []
+    for n in names:
+        p = PurePosixPath(n.replace("\\", "/"))
+        if p.is_absolute() or ".." in p.parts or (p.parts and ":" in p.parts[0]):
+            bad.append(n)
+    return bad
+
+
+def open_fmu(path: str | Path, interface: Interface | None = None) -> FmuFile:
+    """Check ``path`` and return what it holds. ``interface`` ``"cs"`` or ``"me"``; None
+    chooses co-simulation when the FMU has it, else model exchange. Every problem found
+    is raised at once as one InputError naming the file."""
+    path = Path(path)
+    where = str(path)
+    if not path.is_file():
+        raise InputError(Problem(where, "", "an FMU file (run `make` to build it)",
+                                 "no such file"))
+    if interface not in (None, "cs", "me"):
+        raise InputError(Problem(where, "interface", "'cs' or 'me'", repr(interface)))
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            infos = {i.filename: i for i in z.infolist()}
+            bad = unsafe_entries(names)
+            if bad:
+                raise InputError(Problem(where, "zip entries", "paths inside the FMU folder",
+                                         "entries that would be extracted outside it: "
+                                         + ", ".join(map(repr, bad))))
+            if "modelDescription.xml" not in names:
+                raise InputError(Problem(where, "modelDescription.xml",
+                                         "an FMU (a zip with modelDescription.xml at its root)",
+                                         "a zip without it"))
+            md = _read_md(path)
+            problems: list[Problem] = []
+            if md.fmiVersion not in SUPPORTED_VERSIONS:
+                raise InputError(Problem(where, "fmiVersion",
+                                         "FMI " + " or ".join(SUPPORTED_VERSIONS),
+                                         repr(md.fmiVersion)))
+            version = 2 if md.fmiVersion == "2.0" else 3
+            kinds = {"cs": md.coSimulation, "me": md.modelExchange}
+            if interface is None:
+                interface = "cs" if md.coSimulation is not None else "me"
+            if kinds[interface] is None:
+                have = [k for k, v in kinds.items() if v is not None]
+                raise InputError(Problem(where, "interface", {
+                    "cs": "a co-simulation FMU", "me": "a model-exchange FMU"}[interface],
+                    "an FMU with " + (" and ".join(have) or "neither co-simulation nor "
+                                      "model exchange (scheduled execution is not supported)")))
+            ident = kinds[interface].modelIdentifier
+            plat = FMI2_PLATFORM if version == 2 else FMI3_PLATFORM
+            binary = f"binaries/{plat}/{ident}{sharedLibraryExtension}"
+            if binary not in infos:
+                found = sorted(n for n in names if n.startswith("binaries/") and
+                               not n.endswith("/"))
+                problems.append(Problem(where, binary, f"a binary for this platform ({plat})",
+                                        "binaries " + ", ".join(found) if found
+                                        else "no binaries"))
+            else:
+                problems += _check_binary(where, binary, z.read(binary)[:64])
+    except zipfile.BadZipFile as e:
+        raise InputError(Problem(where, "", "an FMU (a zip archive)", f"not a zip file ({e})"))
+    except OSError as e:
+        raise InputError(Problem(where, "", "a readable FMU file", str(e)))
+    if problems:
+        raise InputError(problems)
+    return FmuFile(path, md, version, interface, ident, binary)
+
+
+def _read_md(path: Path) -> Any:
+    try:
+        return read_model_description(str(path), validate=False)
+    except Exception as e:  # fmpy raises plain Exception (or lxml's) for a broken file
+        raise InputError(Problem(str(path), "modelDescription.xml", "a readable FMI model "
+                                 "description", f"{type(e).__name__}: {e}")) from None
+
+
+def _check_binary(where: str, entry: str, head: bytes) -> list[Problem]:
+    """A shared library this process can load: on Linux an ELF of our class and machine."""
+    host = _host_elf()
+    if host is None:
+        return []
+    got = _elf_id(head)
+    if got is None:
+        return [Problem(where, entry, "an ELF shared library", "a file that is not ELF")]
+    if got != host:
+        def say(ident: tuple[int, int]) -> str:
+            return (f"{_ELF_CLASS.get(ident[0], f'class {ident[0]}')} "
+                    f"{_ELF_MACHINE.get(ident[1], f'machine {ident[1]}')}")
+        return [Problem(where, entry, f"a {say(host)} ELF library (this process)",
+                        f"a {say(got)} one")]
+    return []
+
+
+def extract_fmu(fmu: FmuFile) -> str:
+    """Unpack a checked FMU into a new temporary folder and return its path."""
+    folder = tempfile.mkdtemp(prefix=f"tb_{fmu.model_identifier}_")
+    with zipfile.ZipFile(fmu.path) as z:
+        z.extractall(folder)  # entries were checked by open_fmu: none leaves the folder
+    return folder
+
+
+def resource_location(folder: str, version: int) -> bytes | None:
+    """What the FMU is told of its ``resources/`` folder. FMI 2 (fmuResourceLocation): a
+    file URI of the folder (RFC 3986, percent-encoded, as fmpy passes it). FMI 3
+    (resourcePath): the absolute path with a trailing separator, or NULL when the FMU has
+    no resources folder (FMI 3.0 §2.3.1)."""
+    res = Path(folder, "resources").resolve()
+    if version == 2:
+        return res.as_uri().encode()
+    if not res.is_dir():
+        return None
+    return (str(res) + ("\\" if sys.platform.startswith("win") else "/")).encode()
+
+
+__all__ = ["FmuFile", "Interface", "extract_fmu", "open_fmu", "resource_location",
+           "unsafe_entries"]
