@@ -26,6 +26,7 @@ is one fmi2SetReal, one fmi2DoStep and one fmi2GetReal, and no Python lists are 
 from __future__ import annotations
 
 import ctypes
+import logging
 import shutil
 import sys
 from collections.abc import Mapping, Sequence
@@ -44,6 +45,7 @@ from .errors import ComponentError, InputError, Problem
 from .fmu_archive import Interface, extract_fmu, open_fmu, resource_location
 from .fmu_vars import Signal, TypedIO, check_values, info, signal_index, signals, start_values
 
+log = logging.getLogger("testbench.fmu")
 _STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 _START_CAUSALITIES = ("input", "output", "local", "parameter")
 
@@ -61,7 +63,7 @@ class FmuComponent:
     def __init__(self, name: str, path: str | Path, parameters: Mapping[str, Any] | None = None,
                  inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None, *,
                  start: Mapping[str, Any] | None = None, interface: Interface | None = None,
-                 max_step: float | None = None, event_tol: float = 1e-10):
+                 max_step: float | None = None, event_tol: float = 1e-12):
         self.name = name
         self.path = Path(path)
         fmu = open_fmu(self.path, interface)
@@ -120,6 +122,7 @@ class FmuComponent:
         self._failed = False  # a call returned Error/Fatal: terminate is no longer allowed
         self._last_error = ""  # the FMU's last Error/Fatal log message, for the fault message
         self._me = None
+        self._held = False  # the FMU ended the simulation: outputs held (see _hold)
         # the step method is fixed now: the algorithm takes c.step before start()
         real2 = (fmu.version == 2 and all(s.var.type == "Real" for s in
                                           (*self._in_sigs, *self._out_sigs)))
@@ -274,6 +277,8 @@ class FmuComponent:
         self._flag_refs = (*(ctypes.byref(f) for f in self._flags), ctypes.byref(self._last_t))
 
     def _step_cs2_real(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+        if self._held:
+            return self._out_np
         comp = self._comp
         if self._n_in:
             self._in_np[:] = u
@@ -281,7 +286,7 @@ class FmuComponent:
             if st:
                 self._check("fmi2SetReal", st, t_ns)
         st = self._do(comp, t_ns * 1e-9, dt_ns * 1e-9, 1)
-        if st:
+        if st and not self._ended(st, t_ns + dt_ns):
             self._check("fmi2DoStep", st, t_ns)
         st = self._get(comp, self._out_vr, self._n_out, self._out_buf)
         if st:
@@ -289,6 +294,8 @@ class FmuComponent:
         return self._out_np
 
     def _step_cs(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+        if self._held:
+            return self._out_np
         comp = self._comp
         if self.inputs:
             st, fn = self._in.write(comp, u)
@@ -299,14 +306,35 @@ class FmuComponent:
         else:
             ev, term, early, last = self._flag_refs
             st = self._do(comp, t_ns * 1e-9, dt_ns * 1e-9, True, ev, term, early, last)
-            if self._flags[1].value:
-                raise ComponentError(self.name, f"the FMU ended the simulation (fmi3DoStep "
-                                     f"terminateSimulation) at t = {t_ns * 1e-9:.6f} s",
-                                     kind="fmu_terminated")
-        if st:
+            if self._flags[1].value and st < 2:
+                self._hold(self._last_t.value)
+        if st and not self._ended(st, t_ns + dt_ns):
             self._check("fmi2DoStep" if self.version == 2 else "fmi3DoStep", st, t_ns)
         self._read(t_ns)
         return self._out_np
+
+    def _ended(self, status: int, t_ns: int) -> bool:
+        """A Discard from doStep with the FMU's terminated status set (FMI 2.0 §4.2.3;
+        FMI 3 reports it as terminateSimulation): the FMU ended the simulation."""
+        if status != 2:
+            return False
+        if self.version == 2:
+            flag = ctypes.c_int()
+            if self._fmi.dll.fmi2GetBooleanStatus(self._comp, 3, ctypes.byref(flag)) or \
+                    not flag.value:  # 3 = fmi2Terminated
+                return False
+        elif not self._flags[1].value:
+            return False
+        self._hold(t_ns * 1e-9)
+        return True
+
+    def _hold(self, t: float) -> None:
+        """The FMU asked to end the simulation: its outputs are held from here on (the
+        rest of the system runs on; one warning)."""
+        if not self._held:
+            log.warning("%s: the FMU requested the end of the simulation at t = %.9f s; "
+                        "its outputs are held from there", self.name, t)
+        self._held = True
 
     # ------------------------------------------------------------ model exchange
     def _step_me(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
