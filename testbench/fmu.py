@@ -342,6 +342,12 @@ class FmuComponent:
         self._read(t_ns + dt_ns)
         return self._out_np
 
+    @property
+    def events(self) -> list[tuple[float, str]]:
+        """Model exchange: every event handled so far, (t in s, "state" | "time" | "step" |
+        "input" | "terminate"); empty in co-simulation (the FMU handles its own)."""
+        return list(self._me.events) if self._me is not None else []
+
     def _check(self, function: str, status: int, t_ns: int) -> None:
         if status > 1:  # Warning is not a failure
             self._failed = status > 2
