@@ -56,6 +56,7 @@ class Var:
     derivative_of: str | None = None
     depends: tuple[str, ...] | None = None
     init_depends: tuple[str, ...] | None = None
+    min: float | None = None  # FMI min (inclusive): the master refuses a value below it
 
     @property
     def variability(self) -> str:
@@ -190,6 +191,8 @@ def model_description_xml(spec: ModelSpec, guid: str, source_files: tuple[str, .
         real = {"unit": v.unit}
         if v.start is not None:
             real["start"] = repr(float(v.start))
+        if v.min is not None:
+            real["min"] = repr(float(v.min))
         if v.derivative_of:
             real["derivative"] = str(spec.index(v.derivative_of))
         ET.SubElement(sv, "Real", real)

@@ -101,9 +101,9 @@ class FmuComponent:
         self.parameters = dict(parameters or {})
         self.start_values = dict(start or {})
         p1, self._param_vals = check_values(where, md, fmu.version, self.parameters,
-                                            ("parameter",), "parameters")
+                                            ("parameter",), name)
         p2, self._start_vals = check_values(where, md, fmu.version, self.start_values,
-                                            _START_CAUSALITIES, "start")
+                                            _START_CAUSALITIES, f"{name}.start")
         problems += p1 + p2
         if max_step is not None and not (max_step > 0):
             problems.append(Problem(where, "max_step", "a positive step in s", repr(max_step)))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import struct
 import sys
 import tempfile
+import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
@@ -102,12 +103,13 @@ def open_fmu(path: str | Path, interface: Interface | None = None) -> FmuFile:
                 raise InputError(Problem(where, "modelDescription.xml",
                                          "an FMU (a zip with modelDescription.xml at its root)",
                                          "a zip without it"))
-            md = _read_md(path)
-            problems: list[Problem] = []
-            if md.fmiVersion not in SUPPORTED_VERSIONS:
+            declared = _declared_version(where, z.read("modelDescription.xml"))
+            if declared not in SUPPORTED_VERSIONS:
                 raise InputError(Problem(where, "fmiVersion",
                                          "FMI " + " or ".join(SUPPORTED_VERSIONS),
-                                         repr(md.fmiVersion)))
+                                         repr(declared)))
+            md = _read_md(path)
+            problems: list[Problem] = []
             version = 2 if md.fmiVersion == "2.0" else 3
             kinds = {"cs": md.coSimulation, "me": md.modelExchange}
             if interface is None:
@@ -136,6 +138,17 @@ def open_fmu(path: str | Path, interface: Interface | None = None) -> FmuFile:
     if problems:
         raise InputError(problems)
     return FmuFile(path, md, version, interface, ident, binary)
+
+
+def _declared_version(where: str, xml: bytes) -> str | None:
+    """The root's fmiVersion, read before fmpy parses the rest (which an FMI 1.0 or 4.0
+    description would fail in ways that do not say why)."""
+    try:
+        root = ET.fromstring(xml)
+    except ET.ParseError as e:
+        raise InputError(Problem(where, "modelDescription.xml", "well-formed XML",
+                                 str(e))) from None
+    return root.get("fmiVersion")
 
 
 def _read_md(path: Path) -> Any:

@@ -196,7 +196,7 @@ def check_values(where: str, md: Any, version: int, values: Mapping[str, Any],
                 problems.append(Problem(where, label, f"{why} ({v.type})", repr(raw)))
             elif isinstance(x, float) and ((lo is not None and x < lo) or
                                            (hi is not None and x > hi)):
-                rng = f"[{'-inf' if lo is None else lo:g}, {'inf' if hi is None else hi:g}]"
+                rng = f"[{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]"
                 problems.append(Problem(where, label, f"a value in {rng} (min/max in the "
                                         "model description)", f"{raw!r}"))
             else:

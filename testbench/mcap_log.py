@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -69,17 +69,40 @@ def _number(v: float) -> str:
     return "%.17g" % v if math.isfinite(v) else "null"
 
 
-def _signals_schema(title: str, names: Sequence[str]) -> dict[str, Any]:
-    return {"type": "object", "title": title, "properties": {n: _NUMBER for n in names},
+def _field(info: Mapping[str, Any] | None) -> dict[str, Any]:
+    """A number field; with the component's ``signal_info`` (an FMU's unit, description,
+    min, max) as ``unit``, ``description`` (unit in brackets, which Foxglove shows) and
+    ``x-min``/``x-max`` (annotations: a value out of range must not fail validation)."""
+    if not info:
+        return _NUMBER
+    field: dict[str, Any] = dict(_NUMBER)
+    unit, text = info.get("unit"), info.get("description")
+    if unit:
+        field["unit"] = unit
+    if unit or text:
+        field["description"] = " ".join(x for x in (f"[{unit}]" if unit else "", text or "") if x)
+    for key in ("min", "max"):
+        if info.get(key) is not None:
+            field[f"x-{key}"] = info[key]
+    return field
+
+
+def _signals_schema(title: str, names: Sequence[str],
+                    info: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, Any]:
+    info = info or {}
+    return {"type": "object", "title": title,
+            "properties": {n: _field(info.get(n)) for n in names},
             "required": list(names), "additionalProperties": False}
 
 
-def component_schema(name: str, inputs: Sequence[str], outputs: Sequence[str]) -> dict[str, Any]:
+def component_schema(name: str, inputs: Sequence[str], outputs: Sequence[str],
+                     info: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, Any]:
+    """The channel's JSON Schema; ``info`` is the component's ``signal_info``, if any."""
     return {
         "$schema": "http://json-schema.org/draft-07/schema#",
         "title": name, "type": "object",
-        "properties": {"inputs": _signals_schema("inputs", inputs),
-                       "outputs": _signals_schema("outputs", outputs)},
+        "properties": {"inputs": _signals_schema("inputs", inputs, info),
+                       "outputs": _signals_schema("outputs", outputs, info)},
         "required": ["inputs", "outputs"], "additionalProperties": False,
     }
 
@@ -150,7 +173,8 @@ class McapLogger:
             w.add_attachment(name, _media_type(name), data)
         channels, fast, slow, gather = [], [], [], []
         for c in system.components:
-            sid = w.add_schema(c.name, component_schema(c.name, c.inputs, c.outputs))
+            sid = w.add_schema(c.name, component_schema(c.name, c.inputs, c.outputs,
+                                                        getattr(c, "signal_info", None)))
             channels.append(w.add_channel(f"/{c.name}", sid))
             fast.append(_template(c.inputs, c.outputs, "%.17g"))
             slow.append(_template(c.inputs, c.outputs, "%s"))

@@ -25,6 +25,9 @@ THETA1_EQ = math.pi / 2
 THETA2_EQ, T_EQ = derive.equilibrium(THETA1_EQ)
 
 
+NON_NEGATIVE = ("M1", "M2", "I1", "I2", "L1", "n", "Im")
+
+
 def _variables() -> tuple[Var, ...]:
     inputs = (
         Var("tau_knee", "input", "N.m", "knee torque on link 2 (joint side of the transmission)", 0.0),
@@ -56,8 +59,11 @@ def _variables() -> tuple[Var, ...]:
         Var("der(omega2)", "local", "rad/s2", "time derivative of omega2", derivative_of="omega2",
             depends=everything),
     )
+    # model.c refuses M1, M2, I1, I2, L1, n <= 0 and Im < 0 at initialisation; FMI has no
+    # exclusive bound, so min = 0 lets the master refuse a negative value before the run
     physical = tuple(
-        Var(k, "parameter", derive.PARAM_UNITS[k], derive.PARAM_DESCRIPTIONS[k], derive.PARAMS[k])
+        Var(k, "parameter", derive.PARAM_UNITS[k], derive.PARAM_DESCRIPTIONS[k], derive.PARAMS[k],
+            min=0.0 if k in NON_NEGATIVE else None)
         for k in derive.PARAM_NAMES)
     initial = (
         Var("theta1_0", "parameter", "rad", "initial theta1 (default: upright, 90 deg)", THETA1_EQ),
