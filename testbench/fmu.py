@@ -43,7 +43,7 @@ from fmpy.fmi3 import FMU3Model, FMU3Slave, fmi3IntermediateUpdateCallback, \
 
 from .errors import ComponentError, InputError, Problem
 from .fmu_archive import Interface, extract_fmu, open_fmu, resource_location
-from .fmu_vars import Signal, TypedIO, check_values, info, signal_index, signals, start_values
+from .fmu_vars import Signal, TypedIO, check_values, info, select, start_values
 
 log = logging.getLogger("testbench.fmu")
 _STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
@@ -74,27 +74,12 @@ class FmuComponent:
         self.version = fmu.version
         self.interface = fmu.interface
         self.guid = md.guid if fmu.version == 2 else md.instantiationToken
-        ins = signals(md, "input", fmu.version, f"{where} ({name})")
-        outs = signals(md, "output", fmu.version, f"{where} ({name})")
-        index = signal_index(md, fmu.version)
         problems: list[Problem] = []
         picked = []
-        for kind, given, default in (("input", inputs, ins), ("output", outputs, outs)):
-            if given is None:
-                picked.append(default)
-                continue
-            chosen = []
-            for n in given:
-                s = index.get(n)
-                if s is None or s.var.causality != kind:
-                    names = [x.name for x in default]
-                    problems.append(Problem(where, n, f"a numeric {kind} of the FMU "
-                                            f"({', '.join(names) or 'it has none'})",
-                                            "no such variable" if s is None
-                                            else s.var.causality))
-                else:
-                    chosen.append(s)
-            picked.append(chosen)
+        for kind, given in (("input", inputs), ("output", outputs)):
+            sigs, bad = select(md, fmu.version, kind, given, where, f"{where} ({name})")
+            picked.append(sigs)
+            problems += bad
         self._in_sigs, self._out_sigs = picked
         self.inputs = tuple(s.name for s in self._in_sigs)
         self.outputs = tuple(s.name for s in self._out_sigs)
@@ -378,20 +363,14 @@ class FmuComponent:
             self._unzip = None
 
     def set_real(self, names: Sequence[str], values: Sequence[float]) -> None:
-        """Set Real variables between steps (tests, tunable inputs)."""
-        vr = (fmi2ValueReference * len(names))(
-            *[self.model_description_var(n).valueReference for n in names])
+        """Set Float64/Real variables between steps (tests, tunable inputs)."""
+        by_name = {v.name: v for v in self.model_description.modelVariables}
+        vr = (fmi2ValueReference * len(names))(*[by_name[n].valueReference for n in names])
         buf = (fmi2Real * len(names))(*values)
-        fn = self._fmi.dll.fmi2SetReal if self.version == 2 else None
-        st = fn(self._comp, vr, len(names), buf) if fn else \
-            self._fmi.dll.fmi3SetFloat64(self._comp, vr, len(names), buf, len(names))
-        self._check("set", st, 0)
-
-    def model_description_var(self, name: str) -> Any:
-        for v in self.model_description.modelVariables:
-            if v.name == name:
-                return v
-        raise KeyError(name)
+        dll, n = self._fmi.dll, len(names)
+        st = dll.fmi2SetReal(self._comp, vr, n, buf) if self.version == 2 else \
+            dll.fmi3SetFloat64(self._comp, vr, n, buf, n)
+        self._check("set_real", st, 0)
 
 
 def parameter_names(path: str | Path) -> tuple[str, ...]:

@@ -64,7 +64,30 @@ def element_names(var: Any) -> list[str]:
     return [f"{var.name}[{i}]" for i in range(size(var))]
 
 
-def signals(md: Any, causality: str, version: int, who: str) -> list[Signal]:
+def select(md: Any, version: int, causality: str, names: Sequence[str] | None, where: str,
+           who: str) -> tuple[list[Signal], list[Problem]]:
+    """The signals ``names`` (an array variable's name stands for all its elements), or
+    with None every numeric variable of ``causality`` (warning once of the rest)."""
+    default = signals(md, causality, version, who, warn=names is None)
+    if names is None:
+        return default, []
+    index = signal_index(md, version)
+    by_var: dict[str, list[Signal]] = {}
+    for s in index.values():
+        by_var.setdefault(s.var.name, []).append(s)
+    chosen, problems = [], []
+    for n in names:
+        found = [index[n]] if n in index else by_var.get(n, [])
+        if not found or found[0].var.causality != causality:
+            problems.append(Problem(where, n, f"a numeric {causality} of the FMU "
+                                    f"({', '.join(x.name for x in default) or 'it has none'})",
+                                    found[0].var.causality if found else "no such variable"))
+        chosen += found
+    return chosen, problems
+
+
+def signals(md: Any, causality: str, version: int, who: str, warn: bool = True
+            ) -> list[Signal]:
     """Every bus-typed variable of ``causality`` in model-description order, flattened.
     Variables of other types are skipped with one warning naming them all."""
     out, skipped = [], []
@@ -75,7 +98,7 @@ def signals(md: Any, causality: str, version: int, who: str) -> list[Signal]:
             skipped.append(f"{v.name} ({v.type})")
             continue
         out += [Signal(n, v, i) for i, n in enumerate(element_names(v))]
-    if skipped:
+    if skipped and warn:
         log.warning("%s: %s %s skipped: not numbers (the bus carries numbers only)", who,
                     causality + "s", ", ".join(skipped))
     return out
@@ -196,7 +219,8 @@ def check_values(where: str, md: Any, version: int, values: Mapping[str, Any],
                 problems.append(Problem(where, label, f"{why} ({v.type})", repr(raw)))
             elif isinstance(x, float) and ((lo is not None and x < lo) or
                                            (hi is not None and x > hi)):
-                rng = f"[{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]"
+                rng = "[{}, {}]".format("-inf" if lo is None else f"{lo:g}",
+                                        "inf" if hi is None else f"{hi:g}")
                 problems.append(Problem(where, label, f"a value in {rng} (min/max in the "
                                         "model description)", f"{raw!r}"))
             else:
@@ -297,4 +321,4 @@ def _slice(idx: np.ndarray, total: int | None) -> slice | np.ndarray:
 
 
 __all__ = ["Signal", "TypedIO", "bounds", "bus_type", "check_values", "element_names",
-           "info", "signal_index", "signals", "size", "start_values"]
+           "info", "select", "signal_index", "signals", "size", "start_values"]

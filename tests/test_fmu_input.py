@@ -173,6 +173,15 @@ def test_types_in_and_out_and_string_skipped(caplog) -> None:
     np.testing.assert_array_equal(got, table)
 
 
+def test_array_variables_flattened() -> None:
+    """FMI 3 StateSpace: u and y have 3 elements (m = r = 3 in its model description)."""
+    path = ref_fmu(3, "StateSpace")
+    fmu = FmuComponent("p", path, inputs=("u",), outputs=("y[2]", "y[0]"))
+    assert fmu.inputs == ("u[0]", "u[1]", "u[2]") and fmu.outputs == ("y[2]", "y[0]")
+    assert "m.A" in refused(path, parameters={"A": [1.0, 2.0]})  # 9 values expected
+    assert "u[3]" in refused(path, inputs=("u[3]",))
+
+
 def test_signal_info_and_mcap_schema_units(tmp_path: Path) -> None:
     path = ref_fmu(3, "BouncingBall")
     fmu = FmuComponent("ball", path)
