@@ -109,9 +109,12 @@ class MeIntegrator:
             self.owner._check(fn, st, round(self.t * 1e9))
 
     def _derivs(self, t: float, x: Any, out: Any) -> None:
-        self._ok("SetTime", self._set_time(self.comp, t))
-        self._ok("SetContinuousStates", self._set_x(self.comp, x, self.nx))
-        self._ok("GetDerivatives", self._get_dx(self.comp, out, self.nx))
+        c, nx = self.comp, self.nx
+        s1, s2, s3 = self._set_time(c, t), self._set_x(c, x, nx), self._get_dx(c, out, nx)
+        if s1 > 1 or s2 > 1 or s3 > 1:  # the first failing call names the fault
+            for fn, st in (("SetTime", s1), ("SetContinuousStates", s2),
+                           ("GetDerivatives", s3)):
+                self._ok(fn, st)
 
     def _indicators(self, out: Any) -> None:
         if self.nz:

@@ -106,3 +106,24 @@ def test_stair_time_events_are_handled_at_their_times(version: int) -> None:
     expected = np.minimum(np.floor(t + 1e-12) + 1, 10)
     np.testing.assert_array_equal(counter, expected)
     assert ("terminate" in [k for _, k in fmu.events])
+
+
+def test_leg_as_model_exchange_equals_its_co_simulation(fmu_path) -> None:
+    """Our Leg.fmu's co-simulation step is RK4 at internal_step = 1e-4 s (plant_models/fmi);
+    as model exchange at max_step = 1e-4 s the same method runs outside the FMU, so the two
+    agree to rounding (1e-12 rad after 2 s from theta2 = 0.3 rad, falling)."""
+    path = fmu_path("Leg")
+    outs = ("theta1", "theta2", "omega1", "omega2")
+    ext = ["plant.tau_knee", "plant.d1", "plant.d2"]
+    n = 2000
+    table = np.zeros((n, 3))
+    table[:, 0] = 0.5  # a constant knee torque, held by both
+    runs = []
+    for kw in ({}, {"interface": "me", "max_step": 1e-4}):
+        plant = FmuComponent("plant", path, {"theta2_0": 0.3}, outputs=outs, **kw)
+        res = run_system([plant], [], 1_000_000, n, ext, table)
+        assert res.outcome == "passed", res.fault
+        runs.append(np.column_stack([res.recorder[f"plant.{o}"] for o in outs]))
+    cs, me = runs
+    assert np.max(np.abs(cs[-1] - cs[0])) > 0.1  # it moved
+    assert np.max(np.abs(cs - me)) < 1e-12
