@@ -5,8 +5,8 @@ uses it. It reads the zip without extracting it and collects every problem as ba
 (:class:`~testbench.errors.InputError`, exit 2) naming the file: not a zip, no
 ``modelDescription.xml``, an FMI version other than 2.0 / 3.0, no interface of the kind asked
 for, a zip entry that would land outside the folder it is extracted to, no binary for this
-platform, a binary that is not a shared library this process can load (wrong ELF class or
-machine). :func:`extract_fmu` then unpacks a checked archive into a fresh temporary folder.
+platform, a binary that is not a shared library this process can load (not ELF, wrong ELF
+class or machine, not a shared object, truncated). :func:`extract_fmu` then unpacks a checked archive into a fresh temporary folder.
 
     info = open_fmu("Model.fmu", interface="cs")    # -> FmuFile (model description, paths)
     folder = extract_fmu(info)                      # caller removes it (shutil.rmtree)
@@ -130,7 +130,7 @@ def open_fmu(path: str | Path, interface: Interface | None = None) -> FmuFile:
                                         "binaries " + ", ".join(found) if found
                                         else "no binaries"))
             else:
-                problems += _check_binary(where, binary, z.read(binary)[:64])
+                problems += _check_binary(where, binary, z.read(binary))
     except zipfile.BadZipFile as e:
         raise InputError(Problem(where, "", "an FMU (a zip archive)", f"not a zip file ({e})"))
     except OSError as e:
@@ -159,12 +159,13 @@ def _read_md(path: Path) -> Any:
                                  "description", f"{type(e).__name__}: {e}")) from None
 
 
-def _check_binary(where: str, entry: str, head: bytes) -> list[Problem]:
-    """A shared library this process can load: on Linux an ELF of our class and machine."""
+def _check_binary(where: str, entry: str, data: bytes) -> list[Problem]:
+    """A shared library this process can load: on Linux a whole ELF shared object of our
+    class and machine (dlopen of a truncated one dies of SIGBUS, so it is checked here)."""
     host = _host_elf()
     if host is None:
         return []
-    got = _elf_id(head)
+    got = _elf_id(data[:20])
     if got is None:
         return [Problem(where, entry, "an ELF shared library", "a file that is not ELF")]
     if got != host:
@@ -173,7 +174,42 @@ def _check_binary(where: str, entry: str, head: bytes) -> list[Problem]:
                     f"{_ELF_MACHINE.get(ident[1], f'machine {ident[1]}')}")
         return [Problem(where, entry, f"a {say(host)} ELF library (this process)",
                         f"a {say(got)} one")]
-    return []
+    why = _elf_damage(data)
+    return [Problem(where, entry, "a whole ELF shared library", why)] if why else []
+
+
+def _elf_damage(data: bytes) -> str | None:
+    """What is wrong with an ELF file of a known class, or None: not a shared object, or
+    headers or loadable segments reaching past the end of the file (truncated)."""
+    e = "<" if data[5] == 1 else ">"
+    wide = data[4] == 2
+    try:
+        e_type = struct.unpack_from(e + "H", data, 16)[0]
+        if wide:
+            phoff, shoff = struct.unpack_from(e + "QQ", data, 32)
+            phentsize, phnum, shentsize, shnum = struct.unpack_from(e + "HHHH", data, 54)
+        else:
+            phoff, shoff = struct.unpack_from(e + "II", data, 28)
+            phentsize, phnum, shentsize, shnum = struct.unpack_from(e + "HHHH", data, 42)
+        if e_type != 3:  # ET_DYN
+            return f"an ELF file of type {e_type}, not a shared object (3)"
+        n = len(data)
+        if phoff + phentsize * phnum > n or shoff + shentsize * shnum > n:
+            return f"a truncated ELF file ({n} bytes, its headers reach further)"
+        for i in range(phnum):
+            at = phoff + i * phentsize
+            if wide:
+                p_type, offset, filesz = (struct.unpack_from(e + "I", data, at)[0],
+                                          *struct.unpack_from(e + "Q", data, at + 8),
+                                          *struct.unpack_from(e + "Q", data, at + 32))
+            else:
+                p_type, offset = struct.unpack_from(e + "II", data, at)
+                filesz = struct.unpack_from(e + "I", data, at + 16)[0]
+            if p_type == 1 and offset + filesz > n:  # PT_LOAD
+                return f"a truncated ELF file ({n} bytes, a segment ends at {offset + filesz})"
+    except struct.error:
+        return f"a truncated ELF file ({len(data)} bytes)"
+    return None
 
 
 def extract_fmu(fmu: FmuFile) -> str:

@@ -1,14 +1,16 @@
 """Bad FMU input is refused before the first step (exit 2, file and field named, no
 traceback), and what the model description declares reaches the bus and the log.
 
-Each broken FMU is built in tmp_path from a real one (a Reference FMU, or our Leg.fmu) by
-rewriting one thing: its model description, a zip entry, its binary.
+Each broken FMU is built in tmp_path from our Leg.fmu (FMI 2.0, CS + ME, always built, so
+these tests never skip) by rewriting one thing: its model description, a zip entry, its
+binary. The tests of types, units and arrays use the Reference FMUs that have them.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import re
 import subprocess
 import sys
 import urllib.parse
@@ -22,7 +24,7 @@ from mcap.reader import make_reader
 
 from testbench.errors import InputError
 from testbench.fmu import FmuComponent
-from testbench.fmu_archive import extract_fmu, open_fmu, resource_location
+from testbench.fmu_archive import _host_elf, extract_fmu, open_fmu, resource_location
 from testbench.mcap_log import McapLogger
 from testbench.observer import RunInfo
 from testbench.runner import run
@@ -63,28 +65,30 @@ def refused(path: Path, **kw) -> str:
     return text
 
 
-def test_unsupported_fmi_version(tmp_path: Path) -> None:
-    src = ref_fmu(2, "Dahlquist")
+@pytest.fixture
+def leg(fmu_path) -> Path:
+    return fmu_path("Leg")
+
+
+def test_unsupported_fmi_version(tmp_path: Path, leg: Path) -> None:
+    src = leg
     bad = rewrite(src, tmp_path / "v1.fmu", md_edit(b'fmiVersion="2.0"', b'fmiVersion="1.0"'))
     assert "fmiVersion" in refused(bad)
 
 
-def test_unsupported_kind(tmp_path: Path) -> None:
+def test_unsupported_kind(tmp_path: Path, leg: Path) -> None:
     """An ME-only FMU asked for co-simulation; by default it runs as ME."""
-    src = ref_fmu(3, "Dahlquist")
-    with zipfile.ZipFile(src) as z:
+    with zipfile.ZipFile(leg) as z:
         md = z.read("modelDescription.xml").decode()
-    start = md.index("<CoSimulation")
-    end = md.index("/>", start) + 2
-    bad = rewrite(src, tmp_path / "me_only.fmu",
-                  md_edit(md[start:end].encode(), b""))
+    cs = re.search(r"<CoSimulation\b[^>]*/>|<CoSimulation\b.*?</CoSimulation>", md, re.S)
+    bad = rewrite(leg, tmp_path / "me_only.fmu", md_edit(cs.group(0).encode(), b""))
     assert "co-simulation" in refused(bad, interface="cs")
     assert FmuComponent("m", bad).interface == "me"
-    assert "'cs' or 'me'" in refused(src, interface="se")
+    assert "'cs' or 'me'" in refused(leg, interface="se")
 
 
-def test_a_zip_that_is_not_an_fmu(tmp_path: Path) -> None:
-    src = ref_fmu(2, "Dahlquist")
+def test_a_zip_that_is_not_an_fmu(tmp_path: Path, leg: Path) -> None:
+    src = leg
     nomd = rewrite(src, tmp_path / "nomd.fmu", drop=("modelDescription.xml",))
     assert "modelDescription.xml" in refused(nomd)
     text = tmp_path / "text.fmu"
@@ -96,8 +100,8 @@ def test_a_zip_that_is_not_an_fmu(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("entry", ["../evil.txt", "resources/../../evil.txt", "/tmp/evil.txt"])
-def test_path_traversal_entry(tmp_path: Path, entry: str) -> None:
-    bad = rewrite(ref_fmu(2, "Dahlquist"), tmp_path / "evil.fmu", add=[(entry, b"x")])
+def test_path_traversal_entry(tmp_path: Path, leg: Path, entry: str) -> None:
+    bad = rewrite(leg, tmp_path / "evil.fmu", add=[(entry, b"x")])
     with zipfile.ZipFile(bad) as z:  # the entry is in the archive as written
         assert entry in z.namelist()
     text = refused(bad)
@@ -105,26 +109,41 @@ def test_path_traversal_entry(tmp_path: Path, entry: str) -> None:
     assert not (tmp_path.parent / "evil.txt").exists()
 
 
-def test_no_binary_for_this_platform(tmp_path: Path) -> None:
-    bad = rewrite(ref_fmu(3, "Dahlquist"), tmp_path / "nobin.fmu",
-                  drop=("binaries/x86_64-linux",))
-    assert "binaries/x86_64-linux/Dahlquist.so" in refused(bad)
+def test_no_binary_for_this_platform(tmp_path: Path, leg: Path) -> None:
+    bad = rewrite(leg, tmp_path / "nobin.fmu", drop=("binaries/linux64",),
+                  add=[("binaries/win64/Leg.dll", b"MZ")])
+    text = refused(bad)
+    assert "binaries/linux64/Leg.so" in text and "binaries/win64/Leg.dll" in text
 
 
-def test_binary_of_the_wrong_class(tmp_path: Path) -> None:
+def test_binary_of_the_wrong_class(tmp_path: Path, leg: Path) -> None:
     """A 32-bit ELF (EI_CLASS = 1: the real library with its class byte changed, as a
-    32-bit build's header reads) and a file that is not ELF at all."""
-    src = ref_fmu(2, "Dahlquist")
-    so = "binaries/linux64/Dahlquist.so"
+    32-bit build's header reads), an ELF for another machine (e_machine = 183, AArch64)
+    and a file that is not ELF at all."""
+    src = leg
+    so = "binaries/linux64/Leg.so"
 
     def to32(name: str, data: bytes) -> bytes:
         return data[:4] + b"\x01" + data[5:] if name == so else data
 
     text = refused(rewrite(src, tmp_path / "elf32.fmu", to32))
     assert so in text and "32-bit" in text
+    other, label = (b"\xb7\x00", "AArch64") if _host_elf() != (2, 183) else (b"\x3e\x00",
+                                                                           "x86-64")
+    text = refused(rewrite(src, tmp_path / "arm.fmu",
+                           lambda n, d: d[:18] + other + d[20:] if n == so else d))
+    assert so in text and label in text
     text = refused(rewrite(src, tmp_path / "text.fmu",
                            lambda n, d: b"#!/bin/sh\n" if n == so else d))
     assert so in text and "not ELF" in text
+
+
+def test_a_truncated_library(tmp_path: Path, leg: Path) -> None:
+    """A right ELF header on a truncated file: dlopen of it dies of SIGBUS, so the check
+    before the run reads the ELF headers against the file's length."""
+    so = "binaries/linux64/Leg.so"
+    text = refused(rewrite(leg, tmp_path / "cut.fmu", lambda n, d: d[:4096] if n == so else d))
+    assert so in text and "truncated" in text
 
 
 def test_parameter_outside_min_max_all_reported(tmp_path: Path) -> None:
