@@ -178,8 +178,8 @@ class FmuComponent:
         self._in = TypedIO(dll, fmu.version, self._in_sigs, get=False)
         self._outio = TypedIO(dll, fmu.version, self._out_sigs, get=True)
         g = self._outio.single
-        self._out_np = g.view if g is not None and g.suffix in ("Real", "Float64") else \
-            np.zeros(len(self.outputs))
+        self._outio.direct = g is not None and g.suffix in ("Real", "Float64")
+        self._out_np = g.view if self._outio.direct else np.zeros(len(self.outputs))
         if fmu.interface == "me":
             from .fmu_me import MeIntegrator
             self._me = MeIntegrator(self, s, t0)

@@ -263,6 +263,7 @@ class TypedIO:
             self.groups.append(_Group(getattr(dll, prefix + suffix), vr, len(variables), buf,
                                       off, view, _slice(buf_idx, off), _slice(io_idx, None),
                                       suffix))
+        self.direct = False
         self.single = (self.groups[0] if len(self.groups) == 1 and
                        isinstance(self.groups[0].buf_idx, slice) and
                        self.groups[0].buf_idx == slice(0, self.groups[0].n) else None)
@@ -273,24 +274,30 @@ class TypedIO:
         return g.fn(comp, g.vr, g.nvr, g.buf, g.n)
 
     def read(self, comp: Any, out: np.ndarray) -> tuple[int, str]:
-        """Get every group into ``out``; returns (worst status, function of it)."""
+        """Get every group into ``out``; returns (worst status, function of it). With
+        ``direct`` set, ``out`` is the single group's own buffer: nothing to copy."""
         worst, where = 0, ""
         for g in self.groups:
             st = self.call(comp, g)
             if st > worst:
                 worst, where = st, g.name
-            out[g.io_idx] = g.view[g.buf_idx]
+            if not self.direct:
+                out[g.io_idx] = g.view[g.buf_idx]
         return worst, where
 
     def write(self, comp: Any, u: np.ndarray) -> tuple[int, str]:
+        """Set every group from ``u``: floats as they are, Booleans as u != 0, integers
+        rounded to nearest. With slice indices no array is allocated."""
         worst, where = 0, ""
         for g in self.groups:
-            if g.suffix in ("Real", "Float64", "Float32"):
+            if g.kind == "float":
                 g.view[g.buf_idx] = u[g.io_idx]
-            elif g.suffix == "Boolean":
-                g.view[g.buf_idx] = u[g.io_idx] != 0.0
+            elif g.kind == "bool":
+                np.not_equal(u[g.io_idx], 0.0, out=g.scratch_bool)
+                g.view[g.buf_idx] = g.scratch_bool
             else:
-                g.view[g.buf_idx] = np.rint(u[g.io_idx])
+                np.rint(u[g.io_idx], out=g.scratch)
+                g.view[g.buf_idx] = g.scratch
             st = self.call(comp, g)
             if st > worst:
                 worst, where = st, g.name
@@ -308,6 +315,17 @@ class _Group:
     buf_idx: slice | np.ndarray
     io_idx: slice | np.ndarray
     suffix: str
+    kind: str = "float"
+    scratch: np.ndarray | None = None
+    scratch_bool: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        m = len(range(self.n)[self.buf_idx]) if isinstance(self.buf_idx, slice) else \
+            len(self.buf_idx)
+        self.kind = ("float" if self.suffix in ("Real", "Float64", "Float32") else
+                     "bool" if self.suffix == "Boolean" else "int")
+        self.scratch = np.zeros(m)
+        self.scratch_bool = np.zeros(m, dtype=bool)
 
     @property
     def name(self) -> str:
