@@ -111,10 +111,14 @@ class FmuComponent:
         # the step method is fixed now: the algorithm takes c.step before start()
         real2 = (fmu.version == 2 and all(s.var.type == "Real" for s in
                                           (*self._in_sigs, *self._out_sigs)))
+        f64 = (fmu.version == 3 and all(s.var.type == "Float64" for s in
+                                        (*self._in_sigs, *self._out_sigs)))
         if fmu.interface == "me":
             self.step = self._step_me
         elif real2:
             self.step = self._step_cs2_real
+        elif f64:
+            self.step = self._step_cs3_f64
         else:
             self.step = self._step_cs
 
@@ -276,6 +280,31 @@ class FmuComponent:
         st = self._get(comp, self._out_vr, self._n_out, self._out_buf)
         if st:
             self._check("fmi2GetReal", st, t_ns)
+        return self._out_np
+
+    def _step_cs3_f64(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+        """FMI 3, every signal Float64 (scalars or arrays): one fmi3SetFloat64, one
+        fmi3DoStep, one fmi3GetFloat64 on buffers made at start."""
+        if self._held or (self._in.single is None and self.inputs) or \
+                self._outio.single is None:
+            return self._step_cs(t_ns, dt_ns, u)  # a subset of an array: the general path
+        comp = self._comp
+        if self.inputs:
+            gi = self._in.single
+            gi.view[:] = u
+            st = gi.fn(comp, gi.vr, gi.nvr, gi.buf, gi.n)
+            if st:
+                self._check("fmi3SetFloat64", st, t_ns)
+        ev, term, early, last = self._flag_refs
+        st = self._do(comp, t_ns * 1e-9, dt_ns * 1e-9, True, ev, term, early, last)
+        if self._flags[1].value and st < 2:
+            self._hold(self._last_t.value)
+        if st and not self._ended(st, t_ns + dt_ns):
+            self._check("fmi3DoStep", st, t_ns)
+        go = self._outio.single
+        st = go.fn(comp, go.vr, go.nvr, go.buf, go.n)
+        if st:
+            self._check("fmi3GetFloat64", st, t_ns)
         return self._out_np
 
     def _step_cs(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
