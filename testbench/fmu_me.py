@@ -88,7 +88,7 @@ class MeIntegrator:
             self._new_discrete2 = dll.fmi2NewDiscreteStates
         self.next_event: float | None = None
         self.terminated = False
-        #: every handled event: (t, "state" | "time" | "step" | "input")
+        #: every handled event: (t, "state" | "time" | "step" | "input" | "terminate")
         self.events: list[tuple[float, str]] = []
         from .fmu_vars import TypedIO
         sigs = owner._in_sigs
@@ -165,8 +165,8 @@ class MeIntegrator:
                 self._u_disc = ud
         h_max = self.max_step or (t_end - t)
         n = max(1, math.ceil((t_end - t) / h_max - 1e-9))
-        grid = [t + (t_end - t) * i / n for i in range(1, n)] + [t_end]
-        for tb in grid:
+        for i in range(1, n + 1):
+            tb = t_end if i == n else t + (t_end - t) * i / n
             while self.t < tb and not self.terminated:
                 self._substep(tb)
         if not self.terminated:
