@@ -101,7 +101,7 @@ class FmuComponent:
         #: name -> unit, description, min, max, type, causality, variability (from the FMU)
         self.signal_info: dict[str, dict[str, Any]] = {
             s.name: info(s.var) for s in (*self._in_sigs, *self._out_sigs)}
-        self._fmi: Any = None
+        self._slave: Any = None  # fmpy FMU2Slave/FMU2Model/FMU3Slave/FMU3Model once started
         self._unzip: str | None = None
         self._instantiated = False
         self._failed = False  # a call returned Error/Fatal: terminate is no longer allowed
@@ -153,12 +153,12 @@ class FmuComponent:
         cls = {(2, "cs"): FMU2Slave, (2, "me"): FMU2Model, (3, "cs"): FMU3Slave,
                (3, "me"): FMU3Model}[fmu.version, fmu.interface]
         try:
-            self._fmi = cls(guid=self.guid, unzipDirectory=self._unzip,
+            self._slave = cls(guid=self.guid, unzipDirectory=self._unzip,
                             modelIdentifier=fmu.model_identifier, instanceName=self.name)
         except Exception as e:  # the library does not load (missing symbols, libraries)
             raise InputError(Problem(str(self.path), fmu.binary, "a shared library that "
                                      "loads", f"{type(e).__name__}: {e}")) from e
-        s = self._fmi
+        s = self._slave
         t0 = t0_ns * 1e-9
         try:
             self._instantiate(s)
@@ -334,7 +334,7 @@ class FmuComponent:
             return False
         if self.version == 2:
             flag = ctypes.c_int()
-            if self._fmi.dll.fmi2GetBooleanStatus(self._comp, 3, ctypes.byref(flag)) or \
+            if self._slave.dll.fmi2GetBooleanStatus(self._comp, 3, ctypes.byref(flag)) or \
                     not flag.value:  # 3 = fmi2Terminated
                 return False
         elif not self._flags[1].value:
@@ -373,7 +373,7 @@ class FmuComponent:
         """A simulated plant has no actuator to disable: nothing to do, never raises."""
 
     def close(self) -> None:
-        s, self._fmi = self._fmi, None
+        s, self._slave = self._slave, None
         if s is not None:
             try:
                 if self._instantiated and not self._failed:
@@ -396,7 +396,7 @@ class FmuComponent:
         by_name = {v.name: v for v in self.model_description.modelVariables}
         vr = (fmi2ValueReference * len(names))(*[by_name[n].valueReference for n in names])
         buf = (fmi2Real * len(names))(*values)
-        dll, n = self._fmi.dll, len(names)
+        dll, n = self._slave.dll, len(names)
         st = dll.fmi2SetReal(self._comp, vr, n, buf) if self.version == 2 else \
             dll.fmi3SetFloat64(self._comp, vr, n, buf, n)
         self._check("set_real", st, 0)
