@@ -154,7 +154,7 @@ class FmuComponent:
                (3, "me"): FMU3Model}[fmu.version, fmu.interface]
         try:
             self._slave = cls(guid=self.guid, unzipDirectory=self._unzip,
-                            modelIdentifier=fmu.model_identifier, instanceName=self.name)
+                              modelIdentifier=fmu.model_identifier, instanceName=self.name)
         except Exception as e:  # the library does not load (missing symbols, libraries)
             raise InputError(Problem(str(self.path), fmu.binary, "a shared library that "
                                      "loads", f"{type(e).__name__}: {e}")) from e

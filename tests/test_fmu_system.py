@@ -10,8 +10,7 @@
   1e-12 (the same FMU computes both; only the loop code differs); (2) physics: the closed
   loop x' = (A - B K) x + B K r is stable and settles at x_ss = -(A - BK)^-1 B K r; after
   20 s (closed-loop eigenvalues -1.5, -3 ± √2: slowest time constant 1/1.5 s, e^-30 of
-  the start) the FMU's y is there
-  to 1e-6 (its internal integration error on a constant state is zero).
+  the start) the FMU's y is there to 1e-6 (at rest its integrator adds no error).
 """
 
 from __future__ import annotations
