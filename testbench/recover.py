@@ -35,9 +35,11 @@ from mcap.writer import CompressionType, Writer
 
 from . import __version__
 from .errors import EXIT_PASSED, InputError
+from .mcap_scan import Losses, Resync, Summary, describe, footer_state, message_index, \
+    read_summary
 from .review_read import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,
-                          OP_MESSAGE, OP_METADATA, OP_SCHEMA, Torn, chunk_header,
-                          decompress_chunk, open_log)
+                          OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Torn,
+                          chunk_header, decompress_chunk, open_log)
 
 _U64 = struct.Struct("<Q")
 _MSG = struct.Struct("<HIQQ")
@@ -60,6 +62,10 @@ class Recovered:
     stopped: str = ""  # why the readable part ended
     kept_bytes: int = 0  # source bytes up to the last whole record
     source_bytes: int = 0
+    skipped_bytes: int = 0  # source bytes skipped (damaged spans and the tear)
+    damaged: list[dict[str, Any]] = field(default_factory=list)  # Losses.report()
+    lost: dict[str, int] | None = None  # per topic, when the source's statistics survive
+    orphans: int = 0  # messages on a channel no surviving Channel record defines
 
     def to_json(self) -> dict[str, Any]:
         return {"source": self.source, "target": self.target, "complete": self.complete,
@@ -69,7 +75,15 @@ class Recovered:
                 "per_topic": self.per_topic, "schemas": self.schemas,
                 "channels": self.channels, "metadata": self.metadata,
                 "attachments": self.attachments, "stopped": self.stopped,
-                "kept_bytes": self.kept_bytes, "source_bytes": self.source_bytes}
+                "kept_bytes": self.kept_bytes, "source_bytes": self.source_bytes,
+                "skipped_bytes": self.skipped_bytes, "intact": self.intact,
+                "damaged": self.damaged, "lost_per_topic": self.lost,
+                "orphan_messages": self.orphans}
+
+    @property
+    def intact(self) -> bool:
+        """The source was complete and nothing in it had to be skipped."""
+        return self.complete and not self.damaged and not self.orphans
 
 
 class _Copier:
@@ -77,14 +91,20 @@ class _Copier:
         self.w, self.rec = writer, rec
         self.schema_ids: dict[int, int] = {0: 0}  # source id -> target id
         self.channels: dict[int, tuple[int, str]] = {}  # source id -> (target id, topic)
+        self.summary: Summary | None = None  # the source's, when intact: lost records
+        self.losses = Losses()
+        self.kept: dict[int, int] = {}  # source channel id -> messages kept
 
     def record(self, op: int, body: memoryview | bytes, verified: bool = True) -> None:
         rec = self.rec
         if op == OP_MESSAGE:
             cid, seq, log_t, pub_t = _MSG.unpack_from(body, 0)
-            if cid not in self.channels:
-                raise Torn(f"a message on channel {cid}, which no Channel record defines")
+            if cid not in self.channels and not self._from_summary(cid):
+                rec.orphans += 1
+                return
             target, topic = self.channels[cid]
+            self.losses.kept(cid, log_t, log_t)
+            self.kept[cid] = self.kept.get(cid, 0) + 1
             self.w.add_message(target, log_t, bytes(body[_MSG.size:]), pub_t, seq)
             rec.messages += 1
             rec.unverified += not verified
@@ -101,7 +121,8 @@ class _Copier:
         elif op == OP_CHANNEL:
             c = Channel.read(stream)
             if c.id not in self.channels:
-                if c.schema_id not in self.schema_ids:
+                if c.schema_id not in self.schema_ids and not self._schema_from_summary(
+                        c.schema_id):
                     raise Torn(f"channel {c.topic!r} names schema {c.schema_id}, never defined")
                 self.channels[c.id] = (self.w.register_channel(
                     c.topic, c.message_encoding, self.schema_ids[c.schema_id],
@@ -115,6 +136,44 @@ class _Copier:
             a = Attachment.read(stream)
             self.w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
             rec.attachments += 1
+
+    def _from_summary(self, cid: int) -> bool:
+        """Register a channel (and its schema) the data section lost, from the summary."""
+        s = self.summary
+        if s is None or cid not in s.channels:
+            return False
+        c = s.channels[cid]
+        if c.schema_id not in self.schema_ids and not self._schema_from_summary(c.schema_id):
+            return False
+        self.channels[cid] = (self.w.register_channel(
+            c.topic, c.message_encoding, self.schema_ids[c.schema_id], dict(c.metadata)),
+            c.topic)
+        self.rec.channels += 1
+        return True
+
+    def _schema_from_summary(self, sid: int) -> bool:
+        s = self.summary
+        if s is None or sid not in s.schemas:
+            return False
+        sc = s.schemas[sid]
+        self.schema_ids[sid] = self.w.register_schema(sc.name, sc.encoding, sc.data)
+        self.rec.schemas += 1
+        return True
+
+    def conclude(self) -> None:
+        """Fill in what the walk lost: per span, and per topic from the statistics."""
+        topics = {cid: t for cid, (_, t) in self.channels.items()}
+        if self.summary is not None:
+            for cid, c in self.summary.channels.items():
+                topics.setdefault(cid, c.topic)
+        stats = self.summary.statistics if self.summary is not None else None
+        totals = None
+        if stats is not None:
+            totals = {cid: n - self.kept.get(cid, 0)
+                      for cid, n in sorted(stats.channel_message_counts.items())}
+            self.rec.lost = {topics.get(cid, f"channel {cid}"): n
+                             for cid, n in totals.items() if n}
+        self.rec.damaged = self.losses.report(topics, totals)
 
     def records(self, data: bytes, verified: bool) -> int:
         """The records inside a chunk; returns how many bytes were whole records."""
@@ -131,48 +190,84 @@ class _Copier:
 
 
 def recover(source: str | Path, target: str | Path) -> Recovered:
+    """Rewrite ``source`` into ``target``; bad input (either path) raises InputError, and a
+    failed write removes the half-written target (a regular file only)."""
     src, dst = Path(source), Path(target)
-    if dst.exists() and src.exists() and os.path.samefile(src, dst):
-        raise InputError(f"{dst}: the target is the source; write the recovered log elsewhere")
-    if not dst.parent.exists():
-        raise InputError(f"{dst}: the directory {dst.parent} does not exist")
-    with open_log(src) as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-        view = memoryview(mm)
-        size = len(mm)
-        library = ""
-        if size >= len(MAGIC) + 9 and mm[len(MAGIC)] == OP_HEADER:
-            n = _U64.unpack_from(mm, len(MAGIC) + 1)[0]
-            try:
-                library = Header.read(ReadDataStream(io.BytesIO(
-                    view[len(MAGIC) + 9:len(MAGIC) + 9 + n]))).library
-            except Exception:  # noqa: BLE001 - a torn header: no library name to keep
-                library = ""
-        rec = Recovered(str(src), str(dst), complete=False, source_bytes=size)
+    with open_log(src) as f:
+        existed = _check_target(src, dst)
         try:
             out = open(dst, "wb")
         except OSError as e:
             raise InputError(f"{dst}: cannot write: {e.strerror or e}") from None
         try:
-            with out:
-                w = Writer(out, compression=CompressionType.LZ4)
-                w.start(library=library or f"testbench/{__version__} recover")
-                copier = _Copier(w, rec)
-                _walk(view, size, copier, rec)
-                w.add_metadata("recovered", {
-                    "source": str(src), "by": f"testbench/{__version__} recover",
-                    "complete": json.dumps(rec.complete), "messages": str(rec.messages),
-                    "unverified_messages": str(rec.unverified),
-                    "last_ns": str(rec.last_ns), "stopped": rec.stopped})
-                w.finish()
-        except BaseException:
-            dst.unlink(missing_ok=True)
+            with out, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+                view = memoryview(mm)
+                try:
+                    rec = _rewrite(src, dst, view, out)
+                finally:
+                    view.release()
+        except BaseException as e:
+            try:
+                if not existed and dst.is_file():  # never a device, a fifo or a directory
+                    dst.unlink()
+            except OSError:
+                pass
+            if isinstance(e, OSError):
+                raise InputError(f"{dst}: cannot write: {e.strerror or e}") from None
             raise
-        del view
+    return rec
+
+
+def _check_target(src: Path, dst: Path) -> bool:
+    """Bad-input checks of the target; returns whether it exists already."""
+    try:
+        existed = dst.exists()
+        if existed and os.path.samefile(src, dst):
+            raise InputError(f"{dst}: the target is the source; write the recovered log "
+                             f"elsewhere")
+        if existed and dst.is_dir():
+            raise InputError(f"{dst}: is a directory; name the file to write")
+        if not dst.parent.exists():
+            raise InputError(f"{dst}: the directory {dst.parent} does not exist")
+    except OSError as e:  # a name too long, a loop of links...
+        raise InputError(f"{dst}: cannot write: {e.strerror or e}") from None
+    return existed
+
+
+def _rewrite(src: Path, dst: Path, view: memoryview, out) -> Recovered:
+    size = len(view)
+    library = ""
+    if size >= len(MAGIC) + 9 and view[len(MAGIC)] == OP_HEADER:
+        n = _U64.unpack_from(view, len(MAGIC) + 1)[0]
+        try:
+            library = Header.read(ReadDataStream(io.BytesIO(
+                view[len(MAGIC) + 9:len(MAGIC) + 9 + n]))).library
+        except Exception:  # noqa: BLE001 - a torn header: no library name to keep
+            library = ""
+    rec = Recovered(str(src), str(dst), complete=False, source_bytes=size)
+    w = Writer(out, compression=CompressionType.LZ4)
+    w.start(library=library or f"testbench/{__version__} recover")
+    copier = _Copier(w, rec)
+    _walk(view, size, copier, rec)
+    copier.conclude()
+    w.add_metadata("recovered", {
+        "source": str(src), "by": f"testbench/{__version__} recover",
+        "complete": json.dumps(rec.complete), "messages": str(rec.messages),
+        "unverified_messages": str(rec.unverified),
+        "last_ns": str(rec.last_ns), "stopped": rec.stopped,
+        "damaged": json.dumps(rec.damaged), "lost": json.dumps(rec.lost)})
+    w.finish()
+    out.flush()
     return rec
 
 
 def _walk(view: memoryview, size: int, copier: _Copier, rec: Recovered) -> None:
+    summary = read_summary(view, size)
+    copier.summary = summary
+    sync = Resync(view, size, summary)
+    losses = copier.losses
     pos = len(MAGIC)
+    lost_chunk = False  # the record before was a chunk we could not read
     while True:
         if pos + 9 > size:
             rec.stopped = (f"no footer: the file ends at byte {size}" if pos == size else
@@ -181,32 +276,55 @@ def _walk(view: memoryview, size: int, copier: _Copier, rec: Recovered) -> None:
         op = view[pos]
         length = _U64.unpack_from(view, pos + 1)[0]
         end = pos + 9 + length
-        if end > size:
-            rec.stopped = (f"record at byte {pos} (opcode {op}) needs {length} bytes, "
-                           f"the file ends after {size - pos - 9}")
-            if op == OP_CHUNK:
+        why = ""
+        if not 1 <= op <= 15:
+            why = f"byte {pos} holds opcode {op}, which starts no MCAP record"
+        elif end > size:
+            why = (f"record at byte {pos} (opcode {op}) needs {length} bytes, "
+                   f"the file ends after {size - pos - 9}")
+        else:
+            body = view[pos + 9:end]
+            try:
+                if op == OP_CHUNK:
+                    copier.records(decompress_chunk(body, pos), verified=True)
+                elif op == OP_MESSAGE_INDEX:
+                    if lost_chunk:  # what the chunk before held, for the report
+                        found = message_index(body)
+                        if found is not None:
+                            losses.indexed(*found, pos)
+                elif op == OP_FOOTER:
+                    ok, why = footer_state(view, size)
+                    if ok and end == size - len(MAGIC):
+                        rec.complete = True
+                        rec.stopped = "the footer: the source was complete"
+                        rec.kept_bytes = size
+                        break
+                    why = why or f"a footer at byte {pos} that does not end the file"
+                else:
+                    copier.record(op, body)
+            except Torn as e:
+                why = str(e)
+            except Exception as e:  # noqa: BLE001 - a malformed record: skip it
+                why = f"record at byte {pos} (opcode {op}) is malformed: " \
+                      f"{type(e).__name__}: {e}"
+        if not why:
+            lost_chunk = lost_chunk and op == OP_MESSAGE_INDEX
+            pos = end
+            rec.kept_bytes = end
+            continue
+        nxt = sync.next(pos, end if end <= size else None)
+        if nxt is None:  # nothing readable follows: the tear of a cut file
+            rec.stopped = why
+            rec.skipped_bytes += size - pos
+            if op == OP_CHUNK and end > size:
                 _torn_chunk(view[pos + 9:size], copier)
             break
-        body = view[pos + 9:end]
-        try:
-            if op == OP_CHUNK:
-                copier.records(decompress_chunk(body, pos), verified=True)
-            elif op == OP_FOOTER:
-                rec.complete = True
-                rec.stopped = "the footer: the source was complete"
-                rec.kept_bytes = size
-                break
-            else:
-                copier.record(op, body)
-        except Torn as e:
-            rec.stopped = str(e)
-            break
-        except Exception as e:  # noqa: BLE001 - a malformed record ends the readable part
-            rec.stopped = f"record at byte {pos} (opcode {op}) is malformed: " \
-                          f"{type(e).__name__}: {e}"
-            break
-        pos = end
-        rec.kept_bytes = end
+        losses.skip(pos, nxt, why, chunk=op == OP_CHUNK)
+        for found in sync.indexed_in(pos, nxt):
+            losses.indexed(*found)
+        rec.skipped_bytes += nxt - pos
+        lost_chunk = op == OP_CHUNK and nxt == end
+        pos = nxt
 
 
 def _torn_chunk(body: memoryview, copier: _Copier) -> None:
@@ -239,13 +357,22 @@ def run_recover(args: argparse.Namespace) -> int:
         sys.stdout.write(json.dumps(rec.to_json()) + "\n")
         return EXIT_PASSED
     last = "no message" if rec.last_ns is None else f"t = {rec.last_ns * 1e-9:.3f} s"
-    state = "was complete" if rec.complete else f"ended: {rec.stopped}"
+    state = ("was complete" if rec.intact else
+             f"was complete but damaged in {len(rec.damaged)} places" if rec.complete else
+             f"ended: {rec.stopped}")
     print(f"{rec.source}: {state}")
     extra = f" ({rec.unverified} from the torn last chunk, no CRC)" if rec.unverified else ""
     print(f"kept {rec.messages} messages{extra} up to {last}, {rec.schemas} schemas, "
           f"{rec.channels} channels, {rec.metadata} metadata, {rec.attachments} attachments; "
-          f"{rec.source_bytes - rec.kept_bytes} bytes of the source dropped")
+          f"{rec.skipped_bytes} bytes of the source dropped")
     for topic, n in sorted(rec.per_topic.items()):
         print(f"  {topic}: {n}")
+    for gap in rec.damaged:
+        print(f"damaged: {describe(gap)}")
+    if rec.lost:
+        print("lost (against the source's statistics): " + ", ".join(
+            f"{t}: {n}" for t, n in rec.lost.items()))
+    if rec.orphans:
+        print(f"dropped {rec.orphans} messages on channels no surviving record defines")
     print(f"wrote {rec.target}")
     return EXIT_PASSED

@@ -1,0 +1,334 @@
+"""Find the readable records of a damaged MCAP file: the summary, resynchronisation, losses.
+
+Used by the two readers that walk a file front to back (:mod:`testbench.review_read` and
+:mod:`testbench.recover`). A record that fails its check (a chunk whose CRC or decompression
+fails, a record that cannot be parsed, a length that runs past the end of the file) no
+longer ends the walk:
+
+* :func:`read_summary` reads the summary section when the file ends with an intact footer
+  and magic (and the footer's CRC holds): its schemas, channels, statistics and the offset
+  of every chunk, metadata and attachment record;
+* :meth:`Resync.next` finds where the next whole record starts after a bad one: right after
+  the bad record when its framing is intact (a flipped byte inside a chunk), else the first
+  offset past it that is a plausible record (opcode, a length that fits the file, the
+  record's own structure, a plausible record after it) or, with a summary, the next
+  indexed record, whichever comes first;
+* :class:`Losses` says what each skipped span held, per channel: exactly (count and time
+  range) when the message index records of a lost chunk are readable, otherwise the times
+  of the last message kept before the span and the first one kept after it.
+
+A span the walker skips is *damage*; what follows the last readable record with nothing
+plausible after it is the *tear* of a file that was cut (kill -9, power cut).
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+import zlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.records import (AttachmentIndex, Channel, ChunkIndex, MetadataIndex, Schema,
+                          Statistics)
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX = 2, 3, 4, 5, 6, 7
+OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX, OP_STATISTICS = 8, 9, 10, 11
+OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 12, 13, 14, 15
+_VALID = frozenset(range(1, 16))
+# where the walk may pick up again (not a Header: there is one, at the start)
+_RESYNC = np.zeros(256, bool)
+_RESYNC[list(range(2, 16))] = True
+_U64 = struct.Struct("<Q")
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length (20), summary start, offsets start, crc
+_WINDOW = 1 << 20
+
+
+@dataclass
+class Summary:
+    """What an intact summary section says about the data section."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    statistics: Statistics | None = None
+    chunks: list[ChunkIndex] = field(default_factory=list)
+    offsets: list[int] = field(default_factory=list)  # sorted: chunk, metadata, attachment
+    data_end: int = 0  # where the summary section starts
+
+
+def footer_state(view: memoryview, size: int) -> tuple[bool, str]:
+    """(the file ends with a Footer record and the magic, why not)."""
+    if size < 2 * len(MAGIC) + _FOOTER.size:
+        return False, f"the file is too short ({size} bytes) to end with a footer"
+    if bytes(view[size - len(MAGIC):size]) != MAGIC:
+        return False, "the file does not end with the MCAP magic"
+    op, length, _, _, _ = _FOOTER.unpack_from(view, size - len(MAGIC) - _FOOTER.size)
+    if op != OP_FOOTER or length != 20:
+        return False, "no footer record before the closing magic"
+    return True, ""
+
+
+def read_summary(view: memoryview, size: int) -> Summary | None:
+    """The summary section, or None when the file has none or it fails its CRC."""
+    ok, _ = footer_state(view, size)
+    if not ok:
+        return None
+    at = size - len(MAGIC) - _FOOTER.size
+    _, _, start, offsets_start, crc = _FOOTER.unpack_from(view, at)
+    if not (len(MAGIC) < start < at) or (offsets_start and not start <= offsets_start <= at):
+        return None
+    if crc and zlib.crc32(view[start:at + _FOOTER.size - 4]) != crc:
+        return None
+    out = Summary(data_end=start)
+    stop = offsets_start or at
+    pos = start
+    try:
+        while pos + 9 <= stop:
+            op = view[pos]
+            end = pos + 9 + _U64.unpack_from(view, pos + 1)[0]
+            if end > stop:
+                return None
+            stream = ReadDataStream(io.BytesIO(view[pos + 9:end]))
+            if op == OP_SCHEMA:
+                s = Schema.read(stream)
+                out.schemas[s.id] = s
+            elif op == OP_CHANNEL:
+                c = Channel.read(stream)
+                out.channels[c.id] = c
+            elif op == OP_STATISTICS:
+                out.statistics = Statistics.read(stream)
+            elif op == OP_CHUNK_INDEX:
+                ci = ChunkIndex.read(stream)
+                out.chunks.append(ci)
+                out.offsets.append(ci.chunk_start_offset)
+            elif op == OP_METADATA_INDEX:
+                out.offsets.append(MetadataIndex.read(stream).offset)
+            elif op == OP_ATTACHMENT_INDEX:
+                out.offsets.append(AttachmentIndex.read(stream).offset)
+            pos = end
+    except Exception:  # noqa: BLE001 - a summary we cannot parse is no summary
+        return None
+    out.offsets.sort()
+    return out
+
+
+class Resync:
+    """Finds the next whole record after a bad one (see the module docstring)."""
+
+    def __init__(self, view: memoryview, size: int, summary: Summary | None):
+        self.view, self.size, self.summary = view, size, summary
+        self.limit = summary.data_end if summary else size
+
+    def next(self, pos: int, after: int | None = None) -> int | None:
+        """The offset of the first plausible record after ``pos`` (``after``: where the
+        bad record claims to end, tried first), or None: nothing readable follows."""
+        if after is not None and pos < after < self.limit and self.plausible(after):
+            return after
+        known = None
+        if self.summary is not None:
+            i = int(np.searchsorted(np.array(self.summary.offsets, np.int64), pos, "right"))
+            known = self.summary.offsets[i] if i < len(self.summary.offsets) else \
+                self.summary.data_end
+        hit = self._scan(pos + 1, known if known is not None else self.limit)
+        return hit if hit is not None else known
+
+    def indexed_in(self, start: int, end: int) -> list[tuple[int, np.ndarray, int]]:
+        """(channel, log times, record offset) of the messages of every chunk the summary places in
+        [start, end), from their Message Index records where those are readable."""
+        out = []
+        for ci in self.summary.chunks if self.summary is not None else ():
+            if not start <= ci.chunk_start_offset < end:
+                continue
+            for at in ci.message_index_offsets.values():
+                if at + 9 <= self.size and self.view[at] == OP_MESSAGE_INDEX:
+                    stop = at + 9 + _U64.unpack_from(self.view, at + 1)[0]
+                    found = message_index(self.view[at + 9:stop]) if stop <= self.size \
+                        else None
+                    if found is not None:
+                        out.append((*found, at))
+        return out
+
+    def _scan(self, start: int, stop: int) -> int | None:
+        arr = np.frombuffer(self.view, np.uint8)
+        at = start
+        while at < stop:
+            hi = min(stop, at + _WINDOW)
+            w = arr[at:min(self.size, hi + 9)]
+            n = hi - at
+            if len(w) < 9:
+                return None
+            n = min(n, len(w) - 8)
+            # an opcode, then a length below 2**40 (its top three bytes are zero)
+            mask = _RESYNC[w[:n]] & (w[6:6 + n] == 0) & (w[7:7 + n] == 0) & (w[8:8 + n] == 0)
+            for i in np.flatnonzero(mask).tolist():
+                if self.plausible(at + i):
+                    return at + i
+            at = hi
+        return None
+
+    def plausible(self, pos: int) -> bool:
+        """Whether a whole record of a kind the walker can resume on starts at ``pos``, and
+        a record (or the end of the file) follows it."""
+        view, size = self.view, self.size
+        if pos + 9 > size or view[pos] not in _VALID or view[pos] == 1:
+            return False
+        op = view[pos]
+        length = _U64.unpack_from(view, pos + 1)[0]
+        end = pos + 9 + length
+        if end > size:
+            return False
+        body = view[pos + 9:end]
+        if not _structure(op, body):
+            return False
+        if end == size or end + 9 > size:
+            return True
+        return view[end] in _VALID and _U64.unpack_from(view, end + 1)[0] < 1 << 40
+
+
+def _structure(op: int, body: memoryview) -> bool:
+    n = len(body)
+    try:
+        if op == OP_CHUNK:
+            if n < 40:
+                return False
+            clen = struct.unpack_from("<I", body, 28)[0]
+            if 40 + clen > n or bytes(body[32:32 + clen]) not in (b"", b"lz4", b"zstd"):
+                return False
+            return 40 + clen + _U64.unpack_from(body, 32 + clen)[0] == n
+        if op == OP_MESSAGE_INDEX:
+            return n >= 6 and struct.unpack_from("<I", body, 2)[0] == n - 6 and (n - 6) % 16 == 0
+        if op == OP_DATA_END:
+            return n == 4
+        if op == OP_FOOTER:
+            return n == 20
+        if op == OP_MESSAGE:
+            return n >= 22
+        stream = ReadDataStream(io.BytesIO(body))
+        reader = {OP_SCHEMA: Schema, OP_CHANNEL: Channel, OP_CHUNK_INDEX: ChunkIndex,
+                  OP_STATISTICS: Statistics, OP_METADATA_INDEX: MetadataIndex,
+                  OP_ATTACHMENT_INDEX: AttachmentIndex}.get(op)
+        if reader is not None:
+            reader.read(stream)
+            return stream.count == n
+        return True  # attachment, metadata, summary offset: checked when read
+    except Exception:  # noqa: BLE001 - does not parse: not a record
+        return False
+
+
+def message_index(body: memoryview | bytes) -> tuple[int, np.ndarray] | None:
+    """(channel id, the log times) of a Message Index record body, or None."""
+    if not _structure(OP_MESSAGE_INDEX, memoryview(body)):
+        return None
+    cid, n = struct.unpack_from("<HI", body)
+    pairs = np.frombuffer(body, "<u8", n // 8, 6).reshape(-1, 2)
+    return cid, pairs[:, 0].astype(np.int64)
+
+
+@dataclass
+class _Gap:
+    offset: int
+    end: int
+    why: str
+    before: dict[int, int]
+    after: dict[int, int] = field(default_factory=dict)
+    # file offset of a lost chunk's Message Index record -> (channel, log times)
+    lost: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict)
+    chunks: int = 0
+
+
+class Losses:
+    """The spans a walk skipped and what they held. The walker calls :meth:`kept` for the
+    messages it keeps (per channel, in file order, first and last time), :meth:`skip` for a
+    span it skips, :meth:`indexed` for the message index of a chunk it could not read."""
+
+    def __init__(self) -> None:
+        self.gaps: list[_Gap] = []
+        self._last: dict[int, int] = {}
+        self._waiting: list[_Gap] = []  # gaps that do not know every channel's next time
+
+    def kept(self, cid: int, first_ns: int, last_ns: int) -> None:
+        if self._waiting:
+            for g in self._waiting:
+                g.after.setdefault(cid, first_ns)
+        self._last[cid] = last_ns
+
+    def skip(self, offset: int, end: int, why: str, chunk: bool = False) -> None:
+        g = _Gap(offset, end, why, dict(self._last), chunks=int(chunk))
+        if self.gaps and self.gaps[-1].end == offset and not self.gaps[-1].after:
+            prev = self.gaps[-1]  # the same damage, seen record by record
+            prev.end, prev.chunks = end, prev.chunks + int(chunk)
+            return
+        self.gaps.append(g)
+        self._waiting.append(g)
+        if len(self._waiting) > 64:
+            self._waiting.pop(0)
+
+    def indexed(self, cid: int, times: np.ndarray, key: int) -> None:
+        """The log times of a lost chunk's messages on ``cid``, from the Message Index
+        record at file offset ``key`` (each record counts once)."""
+        if self.gaps:
+            self.gaps[-1].lost[key] = (cid, times)
+
+    def report(self, topics: dict[int, str],
+               totals: dict[int, int] | None = None) -> list[dict[str, Any]]:
+        """One entry per skipped span: where, why, and per topic what was lost.
+
+        Counts and time ranges come from the lost chunks' Message Index records where they
+        survive. ``totals`` (messages lost per channel over the file, from the statistics)
+        confirm them, or give the count of a lone span whose indexes are gone; then the
+        time range is the one between the messages kept around the span (exclusive)."""
+        per_gap = []
+        for g in self.gaps:
+            idx: dict[int, list[np.ndarray]] = {}
+            for cid, t in g.lost.values():
+                idx.setdefault(cid, []).append(t)
+            per_gap.append({cid: np.concatenate(v) for cid, v in idx.items()})
+        confirmed = totals is not None and all(
+            sum(len(p.get(cid, ())) for p in per_gap) == n for cid, n in totals.items())
+        out = []
+        for g, idx in zip(self.gaps, per_gap):
+            chans: dict[str, Any] = {}
+            lone = totals is not None and len(self.gaps) == 1
+            vague = not confirmed and (not idx or lone)
+            cids = set(idx) | (set(g.before) | set(g.after) if vague else set())
+            for cid in sorted(cids):
+                t = idx.get(cid)
+                n = None if t is None else len(t)
+                exact = t is not None and (confirmed or totals is None)
+                if lone and not confirmed:
+                    n = totals.get(cid, 0)
+                    if n == 0:
+                        continue
+                if exact:
+                    lo, hi = float(t.min()) * 1e-9, float(t.max()) * 1e-9
+                else:
+                    b, a = g.before.get(cid), g.after.get(cid)
+                    lo, hi = (None if b is None else b * 1e-9), (None if a is None else a * 1e-9)
+                chans[topics.get(cid, f"channel {cid}")] = {
+                    "messages": n, "exact": exact, "from_s": lo, "to_s": hi}
+            out.append({"offset": g.offset, "bytes": g.end - g.offset, "why": g.why,
+                        "chunks": g.chunks, "lost": chans})
+        return out
+
+
+def describe(gap: dict[str, Any]) -> str:
+    """One line for a :meth:`Losses.report` entry."""
+    parts = []
+    for topic, x in gap["lost"].items():
+        span = f"{_s(x['from_s'])}..{_s(x['to_s'])} s"
+        if x["exact"]:
+            parts.append(f"{topic} {x['messages']} messages at {span}")
+        elif x["messages"] is not None:
+            parts.append(f"{topic} {x['messages']} messages between {span} (exclusive)")
+        else:
+            parts.append(f"{topic} between {span} (exclusive)")
+    what = "; ".join(parts) or "no message of a known channel"
+    return (f"bytes {gap['offset']}..{gap['offset'] + gap['bytes']} skipped "
+            f"({gap['why']}): {what}")
+
+
+def _s(v: float | None) -> str:
+    return "?" if v is None else f"{v:.3f}"
