@@ -138,7 +138,7 @@ class McapLogger:
         self._pending.clear()
         return w
 
-    def on_start(self, system: System, info: RunInfo, bus: np.ndarray) -> None:
+    def on_start(self, system: System, info: RunInfo, bus: np.ndarray | None) -> None:
         if self._w is not None:
             raise RuntimeError(f"{self.path}: on_start called twice")
         w = self._open()
@@ -163,7 +163,13 @@ class McapLogger:
         self._fast = "\0".join(fast)
         self._slow = "\0".join(slow)
         self._gather = np.concatenate(gather).astype(np.intp) if gather else np.zeros(0, np.intp)
-        self.on_step(-1, 0, bus)  # the t0 sample: sequence number 0
+        if bus is not None:
+            self.on_step(-1, 0, bus)  # the t0 sample: sequence number 0
+
+    def on_start_failed(self, system: System, info: RunInfo) -> None:
+        """The run faulted before its first sample: write its metadata, attachments and
+        channels (which hold no message), so the log says what was run."""
+        self.on_start(system, info, None)
 
     def on_step(self, k: int, t_ns: int, bus: np.ndarray) -> None:
         vals = bus[self._gather].tolist()

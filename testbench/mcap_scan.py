@@ -121,12 +121,21 @@ class Resync:
     def __init__(self, view: memoryview, size: int, summary: Summary | None):
         self.view, self.size, self.summary = view, size, summary
         self.limit = summary.data_end if summary else size
+        # resume on a top-level Message record only in a file that has shown no chunk: in
+        # a chunked file one is more likely the inside of an uncompressed chunk
+        self.messages = True
 
     def next(self, pos: int, after: int | None = None) -> int | None:
         """The offset of the first plausible record after ``pos`` (``after``: where the
         bad record claims to end, tried first), or None: nothing readable follows."""
         if after is not None and pos < after < self.limit and self.plausible(after):
             return after
+        if self.whole_chunk_header(pos):
+            # a chunk whose own lengths agree: its data is not records to resume on (an
+            # uncompressed chunk holds real message records, one of them maybe the bad one)
+            pos = max(pos, (after or self.size) - 1)
+            if pos + 1 >= self.limit:
+                return None
         known = None
         if self.summary is not None:
             i = int(np.searchsorted(np.array(self.summary.offsets, np.int64), pos, "right"))
@@ -134,6 +143,20 @@ class Resync:
                 self.summary.data_end
         hit = self._scan(pos + 1, known if known is not None else self.limit)
         return hit if hit is not None else known
+
+    def whole_chunk_header(self, pos: int) -> bool:
+        """A Chunk record header at ``pos`` whose fields agree with its length (its data may
+        run past the end of the file: a torn chunk)."""
+        view, size = self.view, self.size
+        if pos + 9 + 40 > size or view[pos] != OP_CHUNK:
+            return False
+        length = _U64.unpack_from(view, pos + 1)[0]
+        clen = struct.unpack_from("<I", view, pos + 9 + 28)[0]
+        if clen > 4 or pos + 9 + 40 + clen > size:
+            return False
+        if bytes(view[pos + 9 + 32:pos + 9 + 32 + clen]) not in (b"", b"lz4", b"zstd"):
+            return False
+        return 40 + clen + _U64.unpack_from(view, pos + 9 + 32 + clen)[0] == length
 
     def indexed_in(self, start: int, end: int) -> list[tuple[int, np.ndarray, int]]:
         """(channel, log times, record offset) of the messages of every chunk the summary places in
@@ -176,6 +199,8 @@ class Resync:
         if pos + 9 > size or view[pos] not in _VALID or view[pos] == 1:
             return False
         op = view[pos]
+        if op == OP_MESSAGE and not self.messages:
+            return False
         length = _U64.unpack_from(view, pos + 1)[0]
         end = pos + 9 + length
         if end > size:

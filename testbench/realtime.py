@@ -406,6 +406,11 @@ class QueuedObserver:
     def on_step(self, k: int, t_ns: int, bus: np.ndarray) -> None:
         self._q.put((self.inner.on_step, (k, t_ns, bus.copy())))
 
+    def on_start_failed(self, system, info) -> None:
+        fn = getattr(self.inner, "on_start_failed", None)
+        if fn is not None:
+            self._q.put((fn, (system, info)))
+
     def on_event(self, event) -> None:
         self._q.put((self.inner.on_event, (event,)))
 

@@ -277,6 +277,8 @@ def _walk(view: memoryview, size: int, copier: _Copier, rec: Recovered) -> None:
         length = _U64.unpack_from(view, pos + 1)[0]
         end = pos + 9 + length
         why = ""
+        if op == OP_CHUNK:
+            sync.messages = False
         if not 1 <= op <= 15:
             why = f"byte {pos} holds opcode {op}, which starts no MCAP record"
         elif end > size:

@@ -34,6 +34,7 @@ import numpy as np
 from .criteria import Recovery, evaluate
 from .errors import EXIT_PASSED, InputError
 from .logread import ChannelData
+from .mcap_scan import describe
 from .review_hil import ANGLES, CLOCK, TORQUES, compare, realtime_stats, torque_names
 from .review_hil import num as _num
 from .review_read import ReadLog, read
@@ -65,18 +66,39 @@ def is_plant(channel, schema: dict[str, Any] | None) -> set[str] | bool:
     return wanted
 
 
-def load(path: str | Path) -> tuple[ReadLog, ChannelData]:
-    """Read the plant channel and the events of ``path`` (bad input: InputError)."""
-    log = read(path, is_plant)
+def load(path: str | Path, signals: list | None = None,
+         need_plant: bool = True) -> tuple[ReadLog, ChannelData | None]:
+    """Read the plant channel (and the ``signals``, see :mod:`testbench.review_signals`) and
+    the events of ``path`` (bad input: InputError). Without ``need_plant`` the plant is
+    None when the log has none, or none with a readable sample (a run that faulted at
+    step 0, a log of another system)."""
+    from . import review_signals
+
+    want = review_signals.fields(signals or [])
+
+    def select(channel, schema):
+        got = is_plant(channel, schema)
+        extra = want.get(channel.topic)
+        if not extra:
+            return got
+        return extra | (got if isinstance(got, set) else set())
+
+    log = read(path, select)
+    if signals:
+        review_signals.check(log, signals)
     plants = {n: c for n, c in log.data.channels.items()
               if all(a in c.outputs for a in ANGLES)}
     if not plants:
+        if not need_plant:
+            return log, None
         topics = ", ".join(sorted(c.topic for c in log.channels.values()))
         raise InputError(f"{path}: no plant channel (a component with outputs theta1 and "
                          f"theta2 and a torque input {'/'.join(TORQUES)}); topics: {topics}")
     name = "plant" if "plant" in plants else sorted(plants)[0]
     plant = plants[name]
     if len(plant.t_ns) == 0:
+        if not need_plant:
+            return log, None
         raise InputError(f"{path}: the plant channel /{name} holds no readable message"
                          + (f" ({log.data.error})" if log.data.error else ""))
     return log, plant
@@ -220,7 +242,7 @@ def summarize(log: ReadLog, plant: ChannelData, band_deg: float | None = None,
         return _summarize(log, plant, band_deg, settle_s)
 
 
-def _summarize(log: ReadLog, plant: ChannelData, band_deg: float | None,
+def _summarize(log: ReadLog, plant: ChannelData | None, band_deg: float | None,
                settle_s: float) -> dict[str, Any]:
     md = log.data.metadata
     run = md.get("run", {})
@@ -229,41 +251,59 @@ def _summarize(log: ReadLog, plant: ChannelData, band_deg: float | None,
         ends = [e for e in log.data.events if e.kind == "run_end"]
         result = dict(ends[-1].data) if ends else None
     band = band_deg if band_deg is not None else (_band_from_scenario(run) or DEFAULT_BAND_DEG)
-    eq, eq_source = _equilibrium(run, plant)
     dist = disturbances(log.data.events)
     faults = [{"t_s": _num(e.t_ns * 1e-9, 9), "kind": e.data.get("kind", e.kind),
                "component": e.data.get("component", e.source), "message": e.message}
               for e in log.data.events if e.kind == "fault"]
-    t = plant.t_ns
     warnings = []
     if not log.data.complete:
         warnings.append(f"the log is truncated ({log.data.error}); reviewed the "
                         f"{log.data.message_count} messages up to t={log.last_ns * 1e-9:.3f} s "
                         f"that could be read; `testbench recover` rewrites it as a valid file")
+    for gap in log.damaged:
+        warnings.append(f"the log is damaged: {describe(gap)}; reviewed the rest")
+    if log.orphans:
+        warnings.append(f"{log.orphans} messages on channels no surviving record defines "
+                        f"were skipped")
     if result is None:
         warnings.append("no run result in the log (the run did not finish writing it)")
     for topic in log.unordered:
         warnings.append(f"{topic}: message log times decrease somewhere (sorted for review)")
     counts = {c.topic: log.counts.get(cid, 0) for cid, c in sorted(log.channels.items())}
-    return {
+    report: dict[str, Any] = {
         "log": str(log.path), "complete": log.data.complete, "warnings": warnings,
+        "damaged": log.damaged,
         "library": log.library, "scenario": run.get("scenario"),
         "scenario_name": run.get("scenario.name"), "plant": run.get("plant"),
         "controller": run.get("controller"), "git_revision": run.get("git_revision"),
-        "plant_channel": plant.topic,
-        "duration_s": _num((t[-1] - t[0]) * 1e-9, 9), "samples": int(len(t)),
+        "plant_channel": None if plant is None else plant.topic,
+        "duration_s": None, "samples": 0,
         "outcome": result.get("outcome") if result else "unknown",
         "exit_code": result.get("exit_code") if result else None,
         "faults": faults,
         "criteria": (result or {}).get("criteria") or [],
-        "equilibrium_deg": {a: _num(math.degrees(v)) for a, v in eq.items()},
-        "equilibrium_source": eq_source,
-        "band_deg": band,
-        "disturbances": disturbance_metrics(plant, dist, eq, band),
-        "settle": settle(plant, settle_s),
+        "equilibrium_deg": None, "equilibrium_source": None,
+        "band_deg": band, "disturbances": [], "settle": None,
         "realtime": realtime_stats(log, run, result),
         "channels": counts,
+        "run_metadata": dict(run),
     }
+    if plant is None:
+        if not any(log.data.channels[n].t_ns.size for n in log.data.channels):
+            warnings.append("no component sample in the log (the run stopped before its "
+                            "first step"
+                            + (f": {faults[0]['message']})" if faults else ")"))
+        return report
+    eq, eq_source = _equilibrium(run, plant)
+    t = plant.t_ns
+    report.update({
+        "duration_s": _num((t[-1] - t[0]) * 1e-9, 9), "samples": int(len(t)),
+        "equilibrium_deg": {a: _num(math.degrees(v)) for a, v in eq.items()},
+        "equilibrium_source": eq_source,
+        "disturbances": disturbance_metrics(plant, dist, eq, band),
+        "settle": settle(plant, settle_s),
+    })
+    return report
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -282,7 +322,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("log", metavar="RUN.mcap")
     p.add_argument("--against", metavar="OTHER.mcap",
                    help="a second run to compare with, aligned on scenario time")
-    p.add_argument("--plot", metavar="PNG", help="write θ1, θ2 and the torque against time")
+    p.add_argument("--plot", metavar="PNG", help="write θ1, θ2 and the torque against time "
+                   "(with --signals: those signals, one panel per unit)")
+    p.add_argument("--signals", metavar="A.X,B.Y",
+                   help="signals to report, plot (with --plot, units from the log) or write "
+                        "(--csv), as COMPONENT.VARIABLE; works on any testbench log")
+    p.add_argument("--csv", metavar="OUT.csv",
+                   help="write the --signals as CSV: t_s, then one column per signal")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--band-deg", type=float, metavar="DEG",
                    help="recovery band (default: the scenario's, else 0.1°)")
@@ -295,13 +341,22 @@ def add_parser(subparsers) -> None:
 
 
 def run_review(args: argparse.Namespace) -> int:
+    from . import review_signals
+
     for flag, v in (("--band-deg", args.band_deg), ("--settle-s", args.settle_s)):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(f"{flag}: expected a number > 0, got {v:g}")
-    log, plant = load(args.log)
+    signals = review_signals.parse(args.signals) if args.signals is not None else None
+    if args.csv and not signals:
+        raise InputError("--csv: name the signals to write with --signals a.x,b.y")
+    log, plant = load(args.log, signals, need_plant=False)
     report = summarize(log, plant, args.band_deg, args.settle_s)
+    if signals:
+        report["signals"] = review_signals.stats(log, signals)
     other = None
     if args.against:
+        if plant is None:
+            raise InputError(f"--against: {args.log} has no plant sample to compare")
         olog, other = load(args.against)
         theirs = summarize(olog, other, report["band_deg"], args.settle_s)
         report["against"] = {"log": str(olog.path), "complete": olog.data.complete,
@@ -312,14 +367,23 @@ def run_review(args: argparse.Namespace) -> int:
             report["warnings"].append(f"{args.against}: truncated ({olog.data.error})")
     from . import review_biped
 
-    biped = review_biped.analyze(plant)
+    biped = review_biped.analyze(plant) if plant is not None else None
     if biped is not None:
         report["biped"] = biped
+    if args.csv:
+        rows = review_signals.write_csv(args.csv, log, signals)
+        report["csv"] = {"path": str(args.csv), "rows": rows}
     if args.plot:
-        from . import review_plot
+        if signals:
+            report["plot"] = review_signals.plot(args.plot, log, signals)
+        elif plant is None:
+            report["warnings"].append(f"--plot: no plant sample to draw; {args.plot} not "
+                                      f"written (name signals with --signals)")
+        else:
+            from . import review_plot
 
-        report["plot"] = review_plot.plot(args.plot, report, plant, log, other,
-                                          args.against)
+            report["plot"] = review_plot.plot(args.plot, report, plant, log, other,
+                                              args.against)
     for w in report["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     if args.json:

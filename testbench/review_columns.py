@@ -76,6 +76,7 @@ class Columns:
         between one number's end and the next colon are the same in each (``_layout``):
         the colons alone locate every number. Only the wanted numbers reach np.fromstring.
         """
+        self._close_slow()  # keep file order between the slow and the fast pieces
         starts = offs + MSG_FIXED
         lengths = u64(buf, offs + 1) - _MSG.size
         first = bytes(buf[starts[0]:starts[0] + lengths[0]])
@@ -119,17 +120,24 @@ class Columns:
         for s, n, t in zip(starts.tolist(), lengths.tolist(), times.tolist()):
             self.add_one(t, bytes(buf[s:s + n]))
 
+    def _close_slow(self) -> None:
+        """Move the messages parsed one by one into the pieces, after those before them."""
+        if self.slow_t:
+            self.rows.append(np.array(self.slow_rows, float).reshape(len(self.slow_t),
+                                                                     len(self.columns)))
+            self.times.append(np.array(self.slow_t, np.int64))
+            self.slow_rows, self.slow_t = [], []
+
     def result(self) -> tuple[ChannelData | None, bool]:
+        """The channel, in time order, and whether its log times decreased in file order."""
         if self.names is None:
             return None, False
+        self._close_slow()
         width = len(self.columns)
-        rows = self.rows + ([np.array(self.slow_rows, float).reshape(-1, width)]
-                            if self.slow_rows else [])
-        times = self.times + ([np.array(self.slow_t, np.int64)] if self.slow_t else [])
-        t = np.concatenate(times) if times else np.zeros(0, np.int64)
-        m = np.concatenate(rows) if rows else np.zeros((0, width))
+        t = np.concatenate(self.times) if self.times else np.zeros(0, np.int64)
+        m = np.concatenate(self.rows) if self.rows else np.zeros((0, width))
         unordered = bool(len(t) > 1 and (np.diff(t) < 0).any())
-        if unordered or (self.slow_t and self.times):
+        if unordered:
             order = np.argsort(t, kind="stable")
             t, m = t[order], m[order]
         parts: dict[str, dict[str, np.ndarray]] = {"inputs": {}, "outputs": {}}

@@ -35,6 +35,7 @@ from mcap.records import Attachment, Channel, Header, Metadata, Schema
 
 from .errors import InputError
 from .logread import LogData
+from .mcap_scan import Losses, Resync, Summary, footer_state, message_index, read_summary
 from .observer import Event
 from .review_columns import MSG_FIXED as _MSG_FIXED
 from .review_columns import Columns as _Columns
@@ -66,6 +67,8 @@ class ReadLog:
     last_ns: int = 0  # largest log time read
     file_size: int = 0
     unordered: list[str] = field(default_factory=list)  # topics whose log_time decreased
+    damaged: list[dict[str, Any]] = field(default_factory=list)  # mcap_scan.Losses.report()
+    orphans: int = 0  # messages on a channel no surviving Channel record defines
 
 
 def bad(path: Path, what: str) -> InputError:
@@ -152,12 +155,23 @@ def read(path: str | Path, select: Select | None = None) -> ReadLog:
                 mm.close()
             except BufferError:  # an exception's frames still view the map: let GC close it
                 pass
-    if not any(component_schema(log.schemas.get(c.schema_id)) for c in log.channels.values()):
+    if not any(component_schema(log.schemas.get(c.schema_id)) for c in log.channels.values()) \
+            and not _testbench_events(log):
         topics = ", ".join(sorted({c.topic for c in log.channels.values()})) or "none"
         raise bad(path, f"not a testbench run log: no component channel (/<component> with "
                   f"a JSON schema of inputs and outputs); written by "
                   f"{log.library or 'an unnamed writer'!r}, topics: {topics}")
     return log
+
+
+def _testbench_events(log: ReadLog) -> bool:
+    """A testbench log without a component channel (the run faulted before its first
+    sample): its /events channel has the testbench event schema and holds events."""
+    for c in log.channels.values():
+        s = log.schemas.get(c.schema_id)
+        if c.topic == "/events" and s is not None and s.name == "testbench.Event":
+            return bool(log.data.events) or "result" in log.data.metadata
+    return False
 
 
 class _Walker:
@@ -169,14 +183,21 @@ class _Walker:
         self.events_id: int | None = None
         self.batch: list[bytes] = []  # decompressed chunks waiting for a numpy pass
         self.batch_size = 0
+        self.losses = Losses()
+        self.summary: Summary | None = None
 
     # ------------------------------------------------------------------ top level
     def run(self) -> ReadLog:
         mm, log = self.mm, self.log
+        view = self.view
         pos, size = len(MAGIC), len(mm)
+        summary = read_summary(view, size)
+        self.summary = summary
+        sync = Resync(view, size, summary)
         pending: tuple[bytes, dict[int, tuple[np.ndarray, np.ndarray]]] | None = None
         error = ""
         torn_index = True  # the readable part may end inside the pending chunk's indexes
+        lost_chunk = False  # the record before was a chunk we could not read
         while True:
             if pos + 9 > size:
                 error = (f"no footer: the file ends at byte {size}" if pos == size else
@@ -185,43 +206,65 @@ class _Walker:
             op = mm[pos]
             length = _U64.unpack_from(mm, pos + 1)[0]
             end = pos + 9 + length
-            if end > size:
+            why = ""
+            if op == OP_CHUNK:
+                sync.messages = False
+            if not 1 <= op <= 15:
+                why = f"byte {pos} holds opcode {op}, which starts no MCAP record"
+            elif end > size:
                 torn_index = op == OP_MESSAGE_INDEX
-                error = (f"record at byte {pos} (opcode {op}) needs {length} bytes, "
-                         f"the file ends after {size - pos - 9}")
-                break
-            body = self.view[pos + 9:end]
-            try:
-                if op != OP_MESSAGE_INDEX and pending is not None:
-                    self._chunk(*pending)
-                    pending = None
-                if op == OP_CHUNK:
-                    pending = (decompress_chunk(body, pos), {})
-                elif op == OP_MESSAGE_INDEX:
-                    if pending is not None:
-                        cid, n = struct.unpack_from("<HI", body)
-                        # a copy: nothing may point into the map once it closes
-                        pairs = np.frombuffer(body, "<u8", n // 8, 6).reshape(-1, 2).copy()
-                        pending[1][cid] = (pairs[:, 0], pairs[:, 1])
-                elif op == OP_FOOTER:
-                    log.end_offset = end
-                    if bytes(mm[end:end + len(MAGIC)]) != MAGIC:
-                        error = f"the footer at byte {pos} is not followed by the MCAP magic"
-                    else:
-                        log.data.complete = True
-                    break
-                else:
-                    self._record(op, body)
-            except Torn as e:
-                error, pending = str(e), None
-                break
-            except Exception as e:  # noqa: BLE001 - a malformed record ends the readable part
-                error = (f"record at byte {pos} (opcode {op}) is malformed: "
-                         f"{type(e).__name__}: {e}")
+                why = (f"record at byte {pos} (opcode {op}) needs {length} bytes, "
+                       f"the file ends after {size - pos - 9}")
+            if op != OP_MESSAGE_INDEX and pending is not None:
+                self._pending(pending)
                 pending = None
+            if not why:
+                body = view[pos + 9:end]
+                try:
+                    if op == OP_CHUNK:
+                        pending = (decompress_chunk(body, pos), {}, pos, end)
+                    elif op == OP_MESSAGE_INDEX:
+                        if pending is not None:
+                            cid, n = struct.unpack_from("<HI", body)
+                            # a copy: nothing may point into the map once it closes
+                            pairs = np.frombuffer(body, "<u8", n // 8, 6).reshape(-1, 2).copy()
+                            pending[1][cid] = (pairs[:, 0], pairs[:, 1])
+                        elif lost_chunk:
+                            found = message_index(body)
+                            if found is not None:
+                                self.losses.indexed(found[0], found[1].copy(), pos)
+                    elif op == OP_FOOTER:
+                        ok, why = footer_state(view, size)
+                        if ok and end == size - len(MAGIC):
+                            log.end_offset = end
+                            log.data.complete = True
+                            break
+                        why = why or f"a footer at byte {pos} that does not end the file"
+                    else:
+                        self._record(op, body)
+                except Torn as e:
+                    why = str(e)
+                except Exception as e:  # noqa: BLE001 - a malformed record: skip it
+                    why = (f"record at byte {pos} (opcode {op}) is malformed: "
+                           f"{type(e).__name__}: {e}")
+            if not why:
+                lost_chunk = lost_chunk and op == OP_MESSAGE_INDEX
+                pos = end
+                log.end_offset = end
+                continue
+            nxt = sync.next(pos, end if end <= size else None)
+            if nxt is None:  # nothing readable follows: the tear of a cut file
+                error = why
                 break
-            pos = end
-            log.end_offset = end
+            if pending is not None:  # its indexes are damaged: walk the chunk itself
+                self._pending((pending[0], {}, *pending[2:]))
+                pending = None
+            self._flush()
+            self.losses.skip(pos, nxt, why, chunk=op == OP_CHUNK)
+            for cid, t, at in sync.indexed_in(pos, nxt):
+                self.losses.indexed(cid, t.copy(), at)
+            lost_chunk = op == OP_CHUNK and nxt == end
+            pos = nxt
         if pending is not None:
             # the file ended among this chunk's indexes, which the kill may have torn: walk it
             try:
@@ -230,8 +273,28 @@ class _Walker:
                 error = f"{error}; {e}"
         self._flush()
         log.data.error = error
+        log.damaged = self.losses.report(
+            {cid: c.topic for cid, c in {**(summary.channels if summary else {}),
+                                          **log.channels}.items()}, self._totals())
         self._finish()
         return log
+
+    def _pending(self, pending) -> None:
+        """The chunk read before its indexes; a chunk that fails is a skipped span."""
+        data, index, at, end = pending
+        try:
+            self._chunk(data, index)
+        except Torn as e:
+            self._flush()
+            self.losses.skip(at, end, str(e), chunk=True)
+
+    def _totals(self) -> dict[int, int] | None:
+        """Messages lost per channel, from the summary's statistics."""
+        stats = self.summary.statistics if self.summary is not None else None
+        if stats is None:
+            return None
+        return {cid: n - self.log.counts.get(cid, 0)
+                for cid, n in stats.channel_message_counts.items()}
 
     def _record(self, op: int, body: memoryview) -> None:
         log = self.log
@@ -306,6 +369,7 @@ class _Walker:
             log.counts[cid] += len(o)
             if len(t):
                 log.last_ns = max(log.last_ns, int(t.max()))
+                self.losses.kept(cid, int(t[0]), int(t[-1]))
             if cid in self.parse and len(o):
                 self.parse[cid].add_fast(buf, o, t)
             elif cid == self.events_id:
@@ -334,9 +398,16 @@ class _Walker:
     def _message(self, data: bytes, start: int, end: int) -> None:
         cid, _, t_ns, _ = _MSG.unpack_from(data, start)
         ch = self.log.channels.get(cid)
+        if ch is None and self.summary is not None and cid in self.summary.channels:
+            ch = self.summary.channels[cid]  # its Channel record was lost: the summary's
+            if ch.schema_id not in self.log.schemas and ch.schema_id in self.summary.schemas:
+                self.log.schemas[ch.schema_id] = self.summary.schemas[ch.schema_id]
+            self._channel(ch)
         if ch is None:
-            raise Torn(f"a message on channel {cid}, which no Channel record defines")
+            self.log.orphans += 1
+            return
         self.log.counts[cid] += 1
+        self.losses.kept(cid, t_ns, t_ns)
         self.log.last_ns = max(self.log.last_ns, t_ns)
         body = data[start + _MSG.size:end]
         if cid == self.events_id:

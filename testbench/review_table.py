@@ -23,30 +23,39 @@ def _peak(p: dict[str, Any] | None, fmt: str, unit: str) -> str:
 
 
 def render(report: dict[str, Any], console: Console | None = None) -> None:
-    con = console or Console()
+    con = console or Console(emoji=False, markup=False, highlight=False)
     if not con.is_terminal:
         con.width = max(con.width, 132)  # a pipe or file gets the whole table, unwrapped
     head = Table(title=f"review: {report['log']}", show_header=False, box=None)
     head.add_column(style="bold")
     head.add_column()
+    plant = report["plant_channel"] is not None
+    duration = (f"{report['duration_s']:.3f} s, {report['samples']} samples" if plant
+                else "no plant sample")
     rows = [
         ("scenario", f"{report['scenario'] or '—'} ({report['scenario_name'] or '—'})"),
-        ("plant", f"{report['plant'] or '—'} (channel {report['plant_channel']})"),
+        ("plant", f"{report['plant'] or '—'} (channel {report['plant_channel'] or '—'})"),
         ("controller", report["controller"] or "—"),
-        ("duration", f"{report['duration_s']:.3f} s, {report['samples']} samples"
-                     + ("" if report["complete"] else " (truncated log)")),
+        ("duration", duration + ("" if report["complete"] else " (truncated log)")),
         ("outcome", f"{report['outcome']}"
                     + (f" (exit {report['exit_code']})" if report["exit_code"] is not None
                        else "")),
         ("faults", "; ".join(f"{f['kind']} in {f['component']} at t={f['t_s']} s: "
                              f"{f['message']}" for f in report["faults"]) or "none"),
-        ("equilibrium", f"θ1 {_f(report['equilibrium_deg']['theta1'], '.4f', '°')}, "
-                        f"θ2 {_f(report['equilibrium_deg']['theta2'], '.4f', '°')} "
-                        f"({report['equilibrium_source']})"),
     ]
+    if plant:
+        rows.append(("equilibrium", f"θ1 {_f(report['equilibrium_deg']['theta1'], '.4f', '°')}, "
+                                    f"θ2 {_f(report['equilibrium_deg']['theta2'], '.4f', '°')} "
+                                    f"({report['equilibrium_source']})"))
+    else:
+        run = report.get("run_metadata") or {}
+        for key in ("git_revision", "version.testbench", "sets", "step_ns", "stop_ns"):
+            if run.get(key):
+                rows.append((key, str(run[key])))
+        rows.append(("channels", ", ".join(f"{t} {n}" for t, n in report["channels"].items())))
     s = report["settle"]
-    if report.get("biped"):  # a walking robot has no equilibrium to settle to
-        rows = rows[:-1]
+    if report.get("biped") or not plant:  # a walking robot has no equilibrium to settle to
+        pass
     else:
         rows.append(("settle", f"θ1 {_f(s['deg']['theta1'], '.2f', '°')}, θ2 "
                                f"{_f(s['deg']['theta2'], '.2f', '°')} (mean of the last "
@@ -71,7 +80,21 @@ def render(report: dict[str, Any], console: Console | None = None) -> None:
         head.add_row(k, v)
     con.print(head)
 
-    if report["disturbances"]:
+    sig = report.get("signals")
+    if sig:
+        t = Table(title="signals")
+        for col in ("signal", "unit", "samples", "from (s)", "to (s)", "min", "max", "final"):
+            t.add_column(col, justify="left" if col in ("signal", "unit") else "right")
+        for name, v in sig.items():
+            t.add_row(name, v["unit"] or "—", str(v["samples"]), _f(v["from_s"]),
+                      _f(v["to_s"]), _f(v["min"], ".6g"), _f(v["max"], ".6g"),
+                      _f(v["final"], ".6g"))
+        con.print(t)
+    if report.get("csv"):
+        con.print(f"csv: {report['csv']['path']} ({report['csv']['rows']} rows)")
+    if not plant:
+        pass
+    elif report["disturbances"]:
         t = Table(title=f"disturbances (recovery to ±{report['band_deg']:g}°)")
         for col in ("label", "input", "N·m", "on (s)", "peak Δθ1 (at)", "peak Δθ2 (at)",
                     "recovery", "peak torque (at)"):

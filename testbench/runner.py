@@ -140,6 +140,13 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
                 "t": step_k * dt_ns * 1e-9,
                 "message": str(fault),
             }
+            for obs in observers:  # a fault before the first sample: the run's description
+                describe = getattr(obs, "on_start_failed", None)
+                if obs not in started and describe is not None:
+                    try:
+                        describe(system, info)
+                    except BaseException as e:  # noqa: BLE001 - must not lose the fault
+                        print(f"observer {type(obs).__name__}: {e}", file=sys.stderr)
             # every observer, started or not: a fault in start() still gets its log file
             _emit(observers, Event(step_k * dt_ns, "fault",
                                    fault_info["component"] or "master", str(fault),
