@@ -154,6 +154,7 @@ class Board:
         self.linked = True
         self.commands = 0
         self.sent = 0
+        self.corrupted = 0  # frames sent with a flipped bit (--fault corrupt)
         self.service = np.zeros(1 << 16, dtype=np.int64)
         self.n_service = 0
 
@@ -223,9 +224,13 @@ class Board:
         if self.corrupt_rate and self.rng.random() < self.corrupt_rate:
             i = self.rng.randrange(1, len(frame) - 1)
             frame[i] ^= 1 << self.rng.randrange(8)
+            corrupt = 1
+        else:
+            corrupt = 0
         try:
             os.write(self.fd, frame)
             self.sent += 1
+            self.corrupted += corrupt
         except BlockingIOError:
             pass  # nobody reads the port: the frame is lost, as on a wire
         except OSError:
@@ -333,9 +338,11 @@ class Board:
         service = ({"p50": round(float(np.percentile(sv, 50)), 1),
                     "p99": round(float(np.percentile(sv, 99)), 1),
                     "max": round(float(sv.max()), 1)} if len(sv) else None)
+        # bad_frames: frames received from the host that failed their check; corrupted:
+        # frames this board sent with a bit flipped on purpose (the host counts those)
         self.emit("summary", service_us=service, commands=self.commands, sent=self.sent,
-                  bad_frames=self.frames.bad_frames, world_t=round(self.world.k *
-                                                                   self.world.tick_ns * 1e-9, 6),
+                  bad_frames=self.frames.bad_frames, corrupted=self.corrupted,
+                  world_t=round(self.world.k * self.world.tick_ns * 1e-9, 6),
                   watchdog=self.status_wd, enabled=self.enabled)
 
 
