@@ -115,11 +115,15 @@ class _Copier:
         stream = ReadDataStream(io.BytesIO(body))
         if op == OP_SCHEMA:
             s = Schema.read(stream)
+            if self.summary is not None and s.id in self.summary.schemas:
+                s = self.summary.schemas[s.id]  # CRC-checked there; no CRC here
             if s.id not in self.schema_ids:
                 self.schema_ids[s.id] = self.w.register_schema(s.name, s.encoding, s.data)
                 rec.schemas += 1
         elif op == OP_CHANNEL:
             c = Channel.read(stream)
+            if self.summary is not None and c.id in self.summary.channels:
+                c = self.summary.channels[c.id]
             if c.id not in self.channels:
                 if c.schema_id not in self.schema_ids and not self._schema_from_summary(
                         c.schema_id):
@@ -226,7 +230,7 @@ def _check_target(src: Path, dst: Path) -> bool:
             raise InputError(f"{dst}: the target is the source; write the recovered log "
                              f"elsewhere")
         if existed and dst.is_dir():
-            raise InputError(f"{dst}: is a directory; name the file to write")
+            raise InputError(f"{dst}: cannot write: it is a directory; name the file to write")
         if not dst.parent.exists():
             raise InputError(f"{dst}: the directory {dst.parent} does not exist")
     except OSError as e:  # a name too long, a loop of links...

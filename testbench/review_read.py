@@ -303,9 +303,14 @@ class _Walker:
             log.library = Header.read(stream).library
         elif op == OP_SCHEMA:
             s = Schema.read(stream)
+            if self.summary is not None:  # an intact summary is CRC-checked; this is not
+                s = self.summary.schemas.get(s.id, s)
             log.schemas[s.id] = s
         elif op == OP_CHANNEL:
-            self._channel(Channel.read(stream))
+            c = Channel.read(stream)
+            if self.summary is not None:
+                c = self.summary.channels.get(c.id, c)
+            self._channel(c)
         elif op == OP_MESSAGE:
             self._slow_messages(bytes(body), 0, len(body), top_level=True)
         elif op == OP_METADATA:

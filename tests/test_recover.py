@@ -19,6 +19,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import jsonschema
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
@@ -281,3 +282,166 @@ def test_kill_9_then_review_warns_and_recover_restores(fmu_path, tmp_path):
     again = review.summarize(*review.load(fixed))
     assert again["complete"] and again["duration_s"] == rep["duration_s"]
     assert again["settle"] == rep["settle"] and again["disturbances"] == rep["disturbances"]
+
+
+# ------------------------------------------------------------------ damage, not only a tear
+def chunk_records(path: Path) -> list[tuple[int, int, int]]:
+    """(offset, end, messages) of every chunk record, from the intact file's summary (chunk
+    index) and message indexes: the oracle for what a damaged byte range takes with it."""
+    return [(start, start + length, len(offs)) for start, length, offs in chunk_spans(path)]
+
+
+def _damage(data: bytearray, case: str, chunks: list[tuple[int, int, int]]) -> tuple[
+        bytearray, list[tuple[int, int]]]:
+    """The damaged bytes and the byte ranges that were damaged (or cut)."""
+    if case == "flip_in_first_chunk":
+        at = chunks[0][0] + 9 + 40 + 3 + 100  # inside its lz4 data
+        data[at] ^= 0xFF
+        return data, [(at, at + 1)]
+    if case == "zero_20kB_in_the_middle":
+        at = len(data) // 2
+        data[at:at + 20_000] = bytes(20_000)
+        return data, [(at, at + 20_000)]
+    if case == "chunk_length_field":
+        start = chunks[len(chunks) // 3][0]
+        data[start + 1:start + 9] = (123456789).to_bytes(8, "little")  # a length that lies
+        return data, [(start, start + 9)]
+    if case == "flip_then_cut":  # no summary to help: the walk resynchronises by itself
+        at = chunks[2][0] + 9 + 40 + 3 + 50
+        data[at] ^= 0x55
+        cut = chunks[-5][0] + 100
+        return data[:cut], [(at, at + 1), (cut, len(data))]
+    if case == "channel_records_zeroed":  # the data section lost its channels: the summary
+        start, end = chunks[0][0] - 400, chunks[0][0]   # has them
+        data[start:end] = bytes(end - start)
+        return data, [(start, end)]
+    raise AssertionError(case)
+
+
+DAMAGE = ["flip_in_first_chunk", "zero_20kB_in_the_middle", "chunk_length_field",
+          "flip_then_cut", "channel_records_zeroed"]
+
+
+@pytest.mark.parametrize("case", DAMAGE)
+def test_recover_skips_damage_and_keeps_everything_else(tmp_path, case):
+    """A damaged chunk costs its own messages only: recover keeps every message of every
+    chunk the damage does not touch (byte for byte, in order), says per channel what it
+    lost and when, and review's reader reads the damaged file as recover does."""
+    full = tmp_path / "full.mcap"
+    write_steps(full, edge_system(), 3000, chunk_size=4096)
+    chunks = chunk_records(full)
+    data, hit = _damage(bytearray(full.read_bytes()), case, chunks)
+    broken, fixed = tmp_path / "broken.mcap", tmp_path / "fixed.mcap"
+    broken.write_bytes(bytes(data))
+    rec = recover(broken, fixed)
+    everything, got = all_messages(full), all_messages(fixed)
+    # oracle: the messages of the chunks that overlap a damaged (or cut) range
+    lost_bound = sum(n for a, b, n in chunks if any(a < y and x < b for x, y in hit))
+    kept_bound = sum(len(v) for v in everything.values()) - lost_bound
+    assert rec.messages >= kept_bound, (rec.stopped, rec.damaged)
+    assert rec.damaged, "the damage must be reported"
+    missing = {}
+    for topic, msgs in everything.items():
+        mine = got.get(topic, [])
+        it = iter(msgs)
+        assert all(m in it for m in mine), topic  # a subsequence of the original, in order
+        have = set(mine)
+        missing[topic] = [m[0] for m in msgs if m not in have]
+    # every lost message lies inside a reported span of its channel
+    for topic, times in missing.items():
+        spans = [g["lost"][topic] for g in rec.damaged if topic in g["lost"]]
+        for t in times:
+            if case == "flip_then_cut" and t > (rec.last_ns or 0):
+                continue  # after the tear: the stopped reason says so
+            assert any((x["from_s"] is None or x["from_s"] <= t * 1e-9 + 1e-12) and
+                       (x["to_s"] is None or t * 1e-9 <= x["to_s"] + 1e-12) for x in spans), \
+                (topic, t, spans)
+        exact = [x for x in spans if x["exact"]]
+        if exact and len(exact) == len(spans) and case != "flip_then_cut":
+            assert sum(x["messages"] for x in exact) == len(times), topic
+    if rec.lost is not None:  # the summary survived: per-topic totals against it
+        assert rec.lost == {t: len(v) for t, v in missing.items() if v}
+    assert foxglove_problems(fixed, stride=25) == []
+    log = review_read.read(broken)
+    assert log.data.message_count == rec.messages and log.damaged
+    report = review.summarize(*review.load(broken))
+    assert any("the log is damaged" in w for w in report["warnings"])
+    assert not any("decrease" in w for w in report["warnings"])
+
+
+def test_a_flipped_byte_in_the_first_chunk_of_a_real_run(sim, tmp_path, capsys):
+    """The issue's case: one byte of the first chunk of a real run's log. Recover keeps
+    all but that chunk (the real reader's count of the intact file, minus the chunk's
+    messages from its message indexes) and says so, in text and in --json."""
+    data = bytearray(sim.read_bytes())
+    chunks = chunk_records(sim)
+    data[chunks[0][0] + 9 + 40 + 3 + 200] ^= 0x01
+    broken = tmp_path / "flip.mcap"
+    broken.write_bytes(bytes(data))
+    total = sum(len(v) for v in all_messages(sim).values())
+    assert main(["recover", str(broken), str(tmp_path / "a.mcap"), "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["messages"] == total - chunks[0][2]
+    assert rec["complete"] and not rec["intact"] and len(rec["damaged"]) == 1
+    lost = rec["damaged"][0]["lost"]
+    assert sum(x["messages"] for x in lost.values()) == chunks[0][2]
+    assert all(x["exact"] and x["from_s"] == 0.0 for x in lost.values())
+    assert main(["recover", str(broken), str(tmp_path / "b.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "damaged: bytes" in out and "fails its size or CRC check" in out
+    code, rep, err = review_json(capsys, str(broken))
+    assert code == 0 and "the log is damaged" in err and rep["damaged"]
+
+
+def review_json(capsys, *argv: str):
+    code = main(["review", *argv, "--json"])
+    cap = capsys.readouterr()
+    return code, json.loads(cap.out), cap.err
+
+
+# ------------------------------------------------------------------ the footer, the order
+def test_a_file_missing_its_last_magic_byte_is_not_complete(sim, tmp_path):
+    broken = tmp_path / "short.mcap"
+    broken.write_bytes(sim.read_bytes()[:-1])
+    rec = recover(broken, tmp_path / "fixed.mcap")
+    assert not rec.complete and "magic" in rec.stopped
+    assert all_messages(tmp_path / "fixed.mcap") == all_messages(sim)
+    assert not review_read.read(broken).data.complete
+
+
+def test_a_recovered_log_reviews_without_an_order_warning(sim, tmp_path):
+    """mcap's Writer puts channel records inside its first chunk, so that chunk takes the
+    record-by-record path and the others the fast one: the pieces must join in file order
+    (they used to be joined fast-first, which read as 'log times decrease')."""
+    for cut in (None, sim.stat().st_size // 3):
+        src = sim
+        if cut:
+            src = tmp_path / "cut.mcap"
+            src.write_bytes(sim.read_bytes()[:cut])
+        fixed = tmp_path / f"fixed{cut}.mcap"
+        recover(src, fixed)
+        log = review_read.read(fixed)
+        assert log.unordered == []
+        t = log.data.channels["plant"].t_ns
+        assert (np.diff(t) > 0).all()
+
+
+# ------------------------------------------------------------------ targets it cannot write
+@pytest.mark.parametrize("target", ["/proc/x.mcap", "DIR", "/dev/full", "LONG"])
+def test_recover_to_an_unwritable_target_is_bad_input(sim, tmp_path, target):
+    if target == "DIR":
+        target = str(tmp_path)
+    elif target == "LONG":
+        target = str(tmp_path / ("x" * 300 + ".mcap"))
+    elif not Path(target).parent.exists():
+        pytest.skip(f"{target}: no such directory on this system")
+    for json_flag in ([], ["--json"]):
+        r = subprocess.run([sys.executable, "-m", "testbench.cli", "recover", str(sim), target,
+                            *json_flag], cwd=ROOT, capture_output=True, text=True)
+        assert r.returncode == 2, r.stderr
+        assert "Traceback" not in r.stderr and "cannot write" in r.stderr + r.stdout
+        if json_flag:
+            out = json.loads(r.stdout)
+            assert out["exit_code"] == 2 and out["outcome"] == "bad_input"
+    if target == "/dev/full":
+        assert Path("/dev/full").exists() and not Path("/dev/full").is_file()
