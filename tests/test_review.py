@@ -567,3 +567,142 @@ def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
     from test_recover import foxglove_problems
 
     assert foxglove_problems(hil, stride=10) == []  # the HIL log, /clock included
+
+
+# ------------------------------------------------------------------ runs that never stepped
+def _bad_fmu(tmp_path: Path, leg: Path) -> Path:
+    import zipfile
+
+    bad = tmp_path / "bad.fmu"
+    with zipfile.ZipFile(leg) as src, zipfile.ZipFile(bad, "w") as dst:
+        for n in src.namelist():  # the same FMU, with a binary that is not one
+            dst.writestr(n, b"not a shared library" if n.startswith("binaries/")
+                         else src.read(n))
+    return bad
+
+
+@pytest.mark.parametrize("case", ["bad_fmu_binary", "no_such_port", "loop_without_board",
+                                  "controller_start_raises"])
+def test_a_run_that_faults_before_its_first_sample_is_reviewed(fmu_path, tmp_path, case):
+    """The log of a run that stopped at step 0 holds no component sample, only /events, the
+    run metadata and empty channels: review shows the fault, the outcome and the metadata
+    (it used to refuse: 'no component channel')."""
+    leg = fmu_path("Leg")
+    log = tmp_path / "run.mcap"
+    args = {"bad_fmu_binary": ["--plant", f"fmu:{_bad_fmu(tmp_path, leg)}"],
+            "no_such_port": ["--plant", "serial:/dev/nonexistent"],
+            "loop_without_board": ["--plant", "serial:loop://"],
+            "controller_start_raises": ["--set",
+                                        'controller.type="tests.failing_controller:make"']}[case]
+    r = subprocess.run([sys.executable, "-m", "testbench.cli", "run", "scenarios/leg_settle.toml",
+                        "--out", str(log), "--json", "--quiet", *args], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    run = json.loads(r.stdout)
+    assert "Traceback" not in r.stderr
+    if r.returncode == 2 and not log.exists():
+        return  # refused as bad input before the run: no log to review
+    assert r.returncode in (3, 4) and run["fault"], r.stderr
+    rv = subprocess.run([sys.executable, "-m", "testbench.cli", "review", str(log), "--json"],
+                        cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert rv.returncode == 0, rv.stderr
+    rep = json.loads(rv.stdout)
+    assert rep["outcome"] == run["outcome"] and rep["exit_code"] == r.returncode
+    assert [f["message"] for f in rep["faults"]] == [run["fault"]["message"]]
+    assert rep["scenario"] == "scenarios/leg_settle.toml" and rep["plant_channel"] is None
+    assert rep["run_metadata"]["git_revision"] and rep["samples"] == 0
+    assert "no component sample" in rv.stderr
+    text = subprocess.run([sys.executable, "-m", "testbench.cli", "review", str(log)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert text.returncode == 0 and run["fault"]["message"][:40] in " ".join(text.stdout.split())
+
+
+# ------------------------------------------------------------------ --signals, --csv, --plot
+def test_signals_csv_and_plot_of_a_leg_run(sim, tmp_path, capsys):
+    """The CSV read back equals the log as read_log (json.loads per message) reads it, bit
+    for bit (%.17g round-trips a float64), with times in seconds to the nanosecond."""
+    import csv
+
+    path, _ = sim
+    out_csv, png = tmp_path / "s.csv", tmp_path / "s.png"
+    code, rep, _ = review_json(capsys, str(path), "--signals",
+                               "plant.theta1,controller.tau,plant.tau_knee",
+                               "--csv", str(out_csv), "--plot", str(png))
+    assert code == 0
+    ref = read_log(path)
+    with open(out_csv, newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["t_s", "plant.theta1", "controller.tau", "plant.tau_knee"]
+    body = rows[1:]
+    t_ns = np.array([int(r[0].replace(".", "")) for r in body])
+    assert np.array_equal(t_ns, ref.channels["plant"].t_ns)  # same rate: one time base
+    for j, sig in enumerate(["plant.theta1", "controller.tau", "plant.tau_knee"], start=1):
+        got = np.array([float(r[j]) for r in body])
+        assert np.array_equal(got, ref[sig], equal_nan=True), sig
+        st = rep["signals"][sig]
+        assert st["samples"] == len(got) and st["max"] == float(np.nanmax(ref[sig]))
+        assert st["final"] == float(ref[sig][-1])
+    assert rep["csv"] == {"path": str(out_csv), "rows": len(body)}
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # no unit in this log's schemas: each signal gets its own panel
+    assert [p["signals"] for p in rep["plot"]["panels"]] == [[s] for s in rep["signals"]]
+
+
+def _general_log(path: Path) -> None:
+    """A log of a system with no leg: a component 'vdp' (x0, x1 with units), 'gain' (y
+    without one) at half the rate, written with mcap's own Writer."""
+    def schema(ins: dict, outs: dict) -> bytes:
+        def part(d):
+            return {"type": "object", "properties": {
+                k: {"type": ["number", "null"], **({"unit": u} if u else {})}
+                for k, u in d.items()}}
+        return json.dumps({"type": "object", "properties": {
+            "inputs": part(ins), "outputs": part(outs)}}).encode()
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(library="testbench/0.1.0")
+        a = w.register_channel("/vdp", "json", w.register_schema(
+            "vdp", "jsonschema", schema({}, {"x0": "m", "x1": "m/s"})))
+        b = w.register_channel("/gain", "json", w.register_schema(
+            "gain", "jsonschema", schema({"u": "m"}, {"y": None})))
+        for k in range(200):
+            t = k * 10_000_000
+            w.add_message(a, t, json.dumps({"inputs": {}, "outputs": {
+                "x0": math.sin(k / 10), "x1": None if k == 7 else math.cos(k / 10)}}).encode(), t)
+            if k % 2 == 0:
+                w.add_message(b, t, json.dumps({"inputs": {"u": k * 0.5},
+                                                "outputs": {"y": -k}}).encode(), t)
+        w.finish()
+
+
+def test_signals_on_a_log_of_any_system_with_units(tmp_path, capsys):
+    import csv
+
+    log, out_csv, png = tmp_path / "g.mcap", tmp_path / "g.csv", tmp_path / "g.png"
+    _general_log(log)
+    code, rep, err = review_json(capsys, str(log), "--signals", "vdp.x0,vdp.x1,gain.y,gain.u",
+                                 "--csv", str(out_csv), "--plot", str(png))
+    assert code == 0, err
+    assert {k: v["unit"] for k, v in rep["signals"].items()} == {
+        "vdp.x0": "m", "vdp.x1": "m/s", "gain.y": None, "gain.u": "m"}
+    assert rep["signals"]["vdp.x1"]["non_finite"] == 1 and rep["signals"]["gain.y"]["samples"] == 100
+    panels = {p["unit"]: p["signals"] for p in rep["plot"]["panels"]}
+    assert panels["m"] == ["vdp.x0", "gain.u"] and panels["m/s"] == ["vdp.x1"]
+    assert [None, ["gain.y"]] in [[p["unit"], p["signals"]] for p in rep["plot"]["panels"]]
+    with open(out_csv, newline="") as f:
+        rows = list(csv.reader(f))[1:]
+    assert len(rows) == 200  # the union of both channels' times
+    assert rows[7][2] == "nan" and rows[1][3] == "" and rows[2][3] == "-2"
+    assert float(rows[5][1]) == math.sin(0.5) and rows[5][0] == "0.050000000"
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--signals", "plant.nope,x.y"], "plant has no variable 'nope'"),
+    (["--signals", "theta1"], "expected COMPONENT.VARIABLE"),
+    (["--csv", "out.csv"], "--csv: name the signals"),
+    (["--signals", "plant.theta1", "--csv", "/proc/x.csv"], "--csv: cannot write")])
+def test_bad_signals_and_targets_are_bad_input(sim, capsys, argv, message):
+    code, rep, err = review_json(capsys, str(sim[0]), *argv)
+    assert code == 2 and rep["exit_code"] == 2 and message in err
+    if "x.y" in argv[1]:
+        assert "no component 'x'" in err and "components: controller, encoder, plant" in err
