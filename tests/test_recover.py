@@ -9,6 +9,7 @@ meta-schema for the schemas. The kill -9 test kills a real ``testbench run`` sub
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import struct
@@ -445,3 +446,61 @@ def test_recover_to_an_unwritable_target_is_bad_input(sim, tmp_path, target):
             assert out["exit_code"] == 2 and out["outcome"] == "bad_input"
     if target == "/dev/full":
         assert Path("/dev/full").exists() and not Path("/dev/full").is_file()
+
+
+# ------------------------------------------------------------------ kill -9 of a HIL run
+def test_kill_9_of_a_hil_run_loses_at_most_the_open_chunk(fmu_path, tmp_path):
+    """A HIL run against ``testbench emulate --pty``, killed with SIGKILL mid-chunk: the
+    emulator counted every command the host sent (one per executed step), the recovered
+    log has one plant message per logged step (plus t0). What is lost is the chunk that
+    was open (testbench.mcap_log: at most DEFAULT_CHUNK_SIZE bytes of records, or
+    DEFAULT_MAX_CHUNK_NS of log time, whichever closes it first) and whatever the log
+    writer thread (realtime.QueuedObserver) had not taken yet; the test allows two
+    chunks' worth of steps for both. Measured here: 20-63 steps of a ~200-step chunk."""
+    from testbench.mcap_log import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_NS
+
+    from tests.hil_compare import CLI, SCEN, Emulator
+
+    fmu_path("Leg")
+    hil = tmp_path / "leg.toml"
+    text = (ROOT / "hil/leg.toml").read_text()
+    for a, b in (("overrun_limit = 10", "overrun_limit = 100000"),  # as tests/test_hil_run
+                 ("host_watchdog_ms = 10", "host_watchdog_ms = 200"),
+                 ("board_watchdog_ms = 20", "board_watchdog_ms = 300")):
+        text = text.replace(a, b)
+    hil.write_text(text)
+    log, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
+    emu = Emulator()
+    try:
+        proc = subprocess.Popen([*CLI, "run", SCEN, "--plant", f"serial:{emu.port}", "--hil",
+                                 str(hil), "--out", str(log), "--quiet", "--set",
+                                 "run.stop_time=120"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.exists() and log.stat().st_size > 300_000:  # ~2000 steps written
+                break
+            time.sleep(0.01)
+        time.sleep(0.1)  # into the next chunk
+        assert proc.poll() is None, "the run ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        events = emu.stop()
+    assert proc.returncode == -signal.SIGKILL
+    commands = [e for e in events if e["event"] == "summary"][-1]["commands"]
+    rec = recover(log, fixed)
+    assert not rec.complete and not rec.damaged
+    steps = rec.per_topic["/plant"] - 1  # the t0 sample is not a step
+    lost = commands - steps
+    # the chunk bound in steps: the record bytes of one step of this log, measured on it
+    with open(fixed, "rb") as f:
+        summary = make_reader(f).get_summary()
+    per_step = sum(ci.uncompressed_size for ci in summary.chunk_indexes) / steps
+    chunk_steps = min(math.ceil(DEFAULT_CHUNK_SIZE / per_step), DEFAULT_MAX_CHUNK_NS // 1_000_000)
+    print(f"HIL kill -9: {commands} commands, {steps} steps logged, {lost} lost "
+          f"(one chunk = {chunk_steps} steps)")
+    assert 0 <= lost <= 2 * chunk_steps + 1
+    assert foxglove_problems(fixed, stride=50) == []
+    rep = review.summarize(*review.load(log))
+    assert not rep["complete"] and rep["samples"] == steps + 1
