@@ -186,8 +186,10 @@ def test_fault_in_start_still_writes_a_finished_log(tmp_path):
     assert trace == ["safe_stop:controller", "safe_stop:plant", "close:controller",
                      "close:plant"]
     footer, counts = summary_counts(path)
-    assert footer and counts == {"/events": 2}
+    # the run's channels are described (McapLogger.on_start_failed) but hold no sample
+    assert footer and counts == {"/events": 2, "/controller": 0, "/plant": 0}
     log = read_log(path)
+    assert "run" in log.metadata and "result" in log.metadata
     assert [e.kind for e in log.events] == ["fault", "run_end"]
     assert log.events[0].message == "plant: initialisation failed: no license"
 
