@@ -83,9 +83,13 @@ class OdriveBoard(Board):
         if self.corrupt_rate and self.rng.random() < self.corrupt_rate:
             i = self.rng.randrange(0, len(frame) - 1)
             frame[i] ^= 1 << self.rng.randrange(8)
+            corrupt = 1
+        else:
+            corrupt = 0
         try:
             os.write(self.fd, frame)
             self.sent += 1
+            self.corrupted += corrupt  # the summary's count of what it spoiled on purpose
         except OSError:
             pass  # nobody reads the port: the reply is lost, as on a wire
 
