@@ -6,10 +6,13 @@ cut the file is a sequence of whole records, then a torn one, and no summary or 
 Recovery walks the records front to back and rewrites, through ``mcap.writer.Writer`` (which
 builds the chunk, message, attachment and metadata indexes, the statistics and the footer):
 every schema and channel, every message of every chunk that passes its size and CRC check,
-every message outside chunks, the metadata and the attachments. It stops at the first record
-that is incomplete or fails its check. From an uncompressed torn chunk it also keeps the
-complete message records before the tear, and counts them apart: no CRC vouches for them.
-A chunk compressed as a whole (lz4, zstd) cannot be opened torn.
+every message outside chunks, the metadata and the attachments. A record that fails its
+check (damage, not a tear) is skipped: the walk picks up at the next plausible record
+(:mod:`testbench.mcap_scan`; the intact summary's chunk index, schemas and channels help),
+and ``damaged`` says per skipped span what it held, by channel and time range. The walk
+ends where nothing readable follows (the tear). From an uncompressed torn chunk it also
+keeps the complete message records before the tear, and counts them apart: no CRC vouches
+for them. A chunk compressed as a whole (lz4, zstd) cannot be opened torn.
 
 A ``recovered`` metadata record says what was kept and why the source ended.
 Works on any MCAP file (it is a repair, nothing in it is testbench-specific); a complete

@@ -9,12 +9,14 @@ batches of ~4 MB of chunks, once their indexes are checked against the data, go 
 :class:`testbench.review_columns.Columns`, which parses the numbers of a channel with numpy.
 Only the channels (and fields) asked for are parsed; the others are counted.
 
-The walk also reads files without a footer (killed runs): it stops at the first record that
-is incomplete or fails its CRC, and says where. A chunk without a complete set of message
+The walk also reads files without a footer (killed runs) and damaged files: a record that
+fails its CRC or its parse is skipped and the walk resumes at the next plausible record
+(:mod:`testbench.mcap_scan`, which also says what the skipped span held: ``ReadLog.damaged``);
+it stops where nothing readable follows (the tear), and says where. A chunk without a complete set of message
 indexes (the kill tore them, or another writer left them out) is walked record by record.
 
-Bad input (not MCAP, empty, unreadable, an MCAP file with no testbench component channel)
-raises :class:`~testbench.errors.InputError`.
+Bad input (not MCAP, empty, unreadable, an MCAP file with neither a testbench component
+channel nor testbench events) raises :class:`~testbench.errors.InputError`.
 """
 
 from __future__ import annotations
