@@ -1,4 +1,4 @@
-"""Find the readable records of a damaged MCAP file: the summary, resynchronisation, losses.
+"""Find the readable records of a damaged MCAP file: the summary and resynchronisation.
 
 Used by the two readers that walk a file front to back (:mod:`testbench.review_read` and
 :mod:`testbench.recover`). A record that fails its check (a chunk whose CRC or decompression
@@ -12,13 +12,13 @@ longer ends the walk:
   the bad record when its framing is intact (a flipped byte inside a chunk), else the first
   offset past it that is a plausible record (opcode, a length that fits the file, the
   record's own structure, a plausible record after it) or, with a summary, the next
-  indexed record, whichever comes first;
-* :class:`Losses` says what each skipped span held, per channel: exactly (count and time
-  range) when the message index records of a lost chunk are readable, otherwise the times
-  of the last message kept before the span and the first one kept after it.
+  indexed record, whichever comes first.
 
-A span the walker skips is *damage*; what follows the last readable record with nothing
-plausible after it is the *tear* of a file that was cut (kill -9, power cut).
+Also the record helpers both walkers share (:func:`open_log` with its bad-input checks,
+:func:`chunk_header`, :func:`decompress_chunk`); :mod:`testbench.mcap_losses` keeps the
+account of what was skipped. A span the walker skips is *damage*; what follows the last
+readable record with nothing plausible after it is the *tear* of a file that was cut
+(kill -9, power cut).
 """
 
 from __future__ import annotations
@@ -27,15 +27,17 @@ import io
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.records import (AttachmentIndex, Channel, ChunkIndex, MetadataIndex, Schema,
                           Statistics)
 
+from .errors import InputError
+
 MAGIC = b"\x89MCAP0\r\n"
-OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX = 2, 3, 4, 5, 6, 7
+OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX = range(1, 8)
 OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX, OP_STATISTICS = 8, 9, 10, 11
 OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 12, 13, 14, 15
 _VALID = frozenset(range(1, 16))
@@ -45,6 +47,68 @@ _RESYNC[list(range(2, 16))] = True
 _U64 = struct.Struct("<Q")
 _FOOTER = struct.Struct("<BQQQI")  # opcode, length (20), summary start, offsets start, crc
 _WINDOW = 1 << 20
+
+
+class Torn(Exception):
+    """A record fails its check: the walker skips it (damage) or stops (the tear)."""
+
+
+def bad(path: Path, what: str) -> InputError:
+    return InputError(f"{path}: {what}")
+
+
+def chunk_header(body: memoryview) -> tuple[int, int, str, int, int]:
+    """(uncompressed size, uncompressed CRC, compression, data offset, data length) of a
+    Chunk record's body; the data may run past the end of a torn ``body``."""
+    usize = _U64.unpack_from(body, 16)[0]
+    crc, clen = struct.unpack_from("<II", body, 24)
+    compression = bytes(body[32:32 + clen]).decode()
+    dlen = _U64.unpack_from(body, 32 + clen)[0]
+    return usize, crc, compression, 40 + clen, dlen
+
+
+def decompress_chunk(body: memoryview, pos: int) -> bytes:
+    """The records of a whole Chunk record's body, checked against its size and CRC."""
+    usize, crc, compression, at, dlen = chunk_header(body)
+    packed = body[at:at + dlen]
+    if compression == "":
+        data = bytes(packed)
+    elif compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(packed)
+    elif compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(packed, max_output_size=usize)
+    else:
+        raise Torn(f"chunk at byte {pos}: unknown compression {compression!r}")
+    if len(data) != usize or (crc and zlib.crc32(data) != crc):
+        raise Torn(f"chunk at byte {pos} fails its size or CRC check")
+    return data
+
+
+def open_log(path: Path):
+    """``path`` opened for reading, after the checks every command makes (bad input)."""
+    try:
+        f = open(path, "rb")
+    except FileNotFoundError:
+        raise bad(path, "no such file") from None
+    except IsADirectoryError:
+        raise bad(path, "is a directory, not an MCAP log") from None
+    except OSError as e:
+        raise bad(path, f"cannot open: {e.strerror or e}") from None
+    size = f.seek(0, io.SEEK_END)
+    f.seek(0)
+    head = f.read(len(MAGIC))
+    if size == 0:
+        f.close()
+        raise bad(path, "empty file (0 bytes), not an MCAP log")
+    if head != MAGIC:
+        f.close()
+        raise bad(path, f"not an MCAP file (it starts with {head[:8]!r}, not the MCAP "
+                  f"magic {MAGIC!r})")
+    return f
 
 
 @dataclass
@@ -250,110 +314,3 @@ def message_index(body: memoryview | bytes) -> tuple[int, np.ndarray] | None:
     cid, n = struct.unpack_from("<HI", body)
     pairs = np.frombuffer(body, "<u8", n // 8, 6).reshape(-1, 2)
     return cid, pairs[:, 0].astype(np.int64)
-
-
-@dataclass
-class _Gap:
-    offset: int
-    end: int
-    why: str
-    before: dict[int, int]
-    after: dict[int, int] = field(default_factory=dict)
-    # file offset of a lost chunk's Message Index record -> (channel, log times)
-    lost: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict)
-    chunks: int = 0
-
-
-class Losses:
-    """The spans a walk skipped and what they held. The walker calls :meth:`kept` for the
-    messages it keeps (per channel, in file order, first and last time), :meth:`skip` for a
-    span it skips, :meth:`indexed` for the message index of a chunk it could not read."""
-
-    def __init__(self) -> None:
-        self.gaps: list[_Gap] = []
-        self._last: dict[int, int] = {}
-        self._waiting: list[_Gap] = []  # gaps that do not know every channel's next time
-
-    def kept(self, cid: int, first_ns: int, last_ns: int) -> None:
-        if self._waiting:
-            for g in self._waiting:
-                g.after.setdefault(cid, first_ns)
-        self._last[cid] = last_ns
-
-    def skip(self, offset: int, end: int, why: str, chunk: bool = False) -> None:
-        g = _Gap(offset, end, why, dict(self._last), chunks=int(chunk))
-        if self.gaps and self.gaps[-1].end == offset and not self.gaps[-1].after:
-            prev = self.gaps[-1]  # the same damage, seen record by record
-            prev.end, prev.chunks = end, prev.chunks + int(chunk)
-            return
-        self.gaps.append(g)
-        self._waiting.append(g)
-        if len(self._waiting) > 64:
-            self._waiting.pop(0)
-
-    def indexed(self, cid: int, times: np.ndarray, key: int) -> None:
-        """The log times of a lost chunk's messages on ``cid``, from the Message Index
-        record at file offset ``key`` (each record counts once)."""
-        if self.gaps:
-            self.gaps[-1].lost[key] = (cid, times)
-
-    def report(self, topics: dict[int, str],
-               totals: dict[int, int] | None = None) -> list[dict[str, Any]]:
-        """One entry per skipped span: where, why, and per topic what was lost.
-
-        Counts and time ranges come from the lost chunks' Message Index records where they
-        survive. ``totals`` (messages lost per channel over the file, from the statistics)
-        confirm them, or give the count of a lone span whose indexes are gone; then the
-        time range is the one between the messages kept around the span (exclusive)."""
-        per_gap = []
-        for g in self.gaps:
-            idx: dict[int, list[np.ndarray]] = {}
-            for cid, t in g.lost.values():
-                idx.setdefault(cid, []).append(t)
-            per_gap.append({cid: np.concatenate(v) for cid, v in idx.items()})
-        confirmed = totals is not None and all(
-            sum(len(p.get(cid, ())) for p in per_gap) == n for cid, n in totals.items())
-        out = []
-        for g, idx in zip(self.gaps, per_gap):
-            chans: dict[str, Any] = {}
-            lone = totals is not None and len(self.gaps) == 1
-            vague = not confirmed and (not idx or lone)
-            cids = set(idx) | (set(g.before) | set(g.after) if vague else set())
-            for cid in sorted(cids):
-                t = idx.get(cid)
-                n = None if t is None else len(t)
-                exact = t is not None and (confirmed or totals is None)
-                if lone and not confirmed:
-                    n = totals.get(cid, 0)
-                    if n == 0:
-                        continue
-                if exact:
-                    lo, hi = float(t.min()) * 1e-9, float(t.max()) * 1e-9
-                else:
-                    b, a = g.before.get(cid), g.after.get(cid)
-                    lo, hi = (None if b is None else b * 1e-9), (None if a is None else a * 1e-9)
-                chans[topics.get(cid, f"channel {cid}")] = {
-                    "messages": n, "exact": exact, "from_s": lo, "to_s": hi}
-            out.append({"offset": g.offset, "bytes": g.end - g.offset, "why": g.why,
-                        "chunks": g.chunks, "lost": chans})
-        return out
-
-
-def describe(gap: dict[str, Any]) -> str:
-    """One line for a :meth:`Losses.report` entry."""
-    parts = []
-    for topic, x in gap["lost"].items():
-        span = f"{_s(x['from_s'])}..{_s(x['to_s'])} s"
-        if x["exact"]:
-            parts.append(f"{topic} {x['messages']} messages at {span}")
-        elif x["messages"] is not None:
-            parts.append(f"{topic} {x['messages']} messages between {span} (exclusive)")
-        else:
-            parts.append(f"{topic} between {span} (exclusive)")
-    what = "; ".join(parts) or "no message of a known channel"
-    return (f"bytes {gap['offset']}..{gap['offset'] + gap['bytes']} skipped "
-            f"({gap['why']}): {what}")
-
-
-def _s(v: float | None) -> str:
-    return "?" if v is None else f"{v:.3f}"

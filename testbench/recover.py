@@ -38,11 +38,11 @@ from mcap.writer import CompressionType, Writer
 
 from . import __version__
 from .errors import EXIT_PASSED, InputError
-from .mcap_scan import Losses, Resync, Summary, describe, footer_state, message_index, \
-    read_summary
-from .review_read import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,
-                          OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Torn,
-                          chunk_header, decompress_chunk, open_log)
+from .mcap_losses import Losses, describe
+from .mcap_scan import Resync, Summary, footer_state, message_index, read_summary
+from .mcap_scan import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,
+                        OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Torn,
+                        chunk_header, decompress_chunk, open_log)
 
 _U64 = struct.Struct("<Q")
 _MSG = struct.Struct("<HIQQ")

@@ -34,7 +34,7 @@ import numpy as np
 from .criteria import Recovery, evaluate
 from .errors import EXIT_PASSED, InputError
 from .logread import ChannelData
-from .mcap_scan import describe
+from .mcap_losses import describe
 from .review_hil import ANGLES, CLOCK, TORQUES, compare, realtime_stats, torque_names
 from .review_hil import num as _num
 from .review_read import ReadLog, read

@@ -25,7 +25,6 @@ import io
 import json
 import mmap
 import struct
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,18 +34,18 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.records import Attachment, Channel, Header, Metadata, Schema
 
-from .errors import InputError
 from .logread import LogData
-from .mcap_scan import Losses, Resync, Summary, footer_state, message_index, read_summary
+from .mcap_losses import Losses
+from .mcap_scan import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,
+                        OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Resync, Summary,
+                        Torn, bad, decompress_chunk, footer_state, message_index, open_log,
+                        read_summary)
 from .observer import Event
 from .review_columns import MSG_FIXED as _MSG_FIXED
 from .review_columns import Columns as _Columns
 from .review_columns import u16 as _u16
 from .review_columns import u64 as _u64
 
-MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX = range(1, 8)
-OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 9, 12, 15
 _U64 = struct.Struct("<Q")
 _MSG = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _BATCH_BYTES = 4 << 20  # decompressed bytes parsed per numpy pass: amortises ~20 calls
@@ -73,10 +72,6 @@ class ReadLog:
     orphans: int = 0  # messages on a channel no surviving Channel record defines
 
 
-def bad(path: Path, what: str) -> InputError:
-    return InputError(f"{path}: {what}")
-
-
 def component_schema(schema: Schema | None) -> dict[str, Any] | None:
     """The JSON schema of a testbench component channel, or None if it is not one."""
     if schema is None or schema.encoding != "jsonschema":
@@ -89,60 +84,6 @@ def component_schema(schema: Schema | None) -> dict[str, Any] | None:
     except (ValueError, KeyError, TypeError, UnicodeDecodeError):
         pass
     return None
-
-
-def chunk_header(body: memoryview) -> tuple[int, int, str, int, int]:
-    """(uncompressed size, uncompressed CRC, compression, data offset, data length) of a
-    Chunk record's body; the data may run past the end of a torn ``body``."""
-    usize = _U64.unpack_from(body, 16)[0]
-    crc, clen = struct.unpack_from("<II", body, 24)
-    compression = bytes(body[32:32 + clen]).decode()
-    dlen = _U64.unpack_from(body, 32 + clen)[0]
-    return usize, crc, compression, 40 + clen, dlen
-
-
-def decompress_chunk(body: memoryview, pos: int) -> bytes:
-    """The records of a whole Chunk record's body, checked against its size and CRC."""
-    usize, crc, compression, at, dlen = chunk_header(body)
-    packed = body[at:at + dlen]
-    if compression == "":
-        data = bytes(packed)
-    elif compression == "lz4":
-        import lz4.frame
-
-        data = lz4.frame.decompress(packed)
-    elif compression == "zstd":
-        import zstandard
-
-        data = zstandard.ZstdDecompressor().decompress(packed, max_output_size=usize)
-    else:
-        raise Torn(f"chunk at byte {pos}: unknown compression {compression!r}")
-    if len(data) != usize or (crc and zlib.crc32(data) != crc):
-        raise Torn(f"chunk at byte {pos} fails its size or CRC check")
-    return data
-
-
-def open_log(path: Path):
-    """``path`` opened for reading, after the checks every command makes (bad input)."""
-    try:
-        f = open(path, "rb")
-    except FileNotFoundError:
-        raise bad(path, "no such file") from None
-    except IsADirectoryError:
-        raise bad(path, "is a directory, not an MCAP log") from None
-    except OSError as e:
-        raise bad(path, f"cannot open: {e.strerror or e}") from None
-    size = f.seek(0, io.SEEK_END)
-    f.seek(0)
-    head = f.read(len(MAGIC))
-    if size == 0:
-        f.close()
-        raise bad(path, "empty file (0 bytes), not an MCAP log")
-    if head != MAGIC:
-        f.close()
-        raise bad(path, f"not an MCAP file (it starts with {head[:8]!r}, not the MCAP "
-                  f"magic {MAGIC!r})")
-    return f
 
 
 def read(path: str | Path, select: Select | None = None) -> ReadLog:
@@ -446,10 +387,6 @@ class _Walker:
                 log.unordered.append(cols.topic)
         log.data.events.sort(key=lambda e: e.t_ns)
         log.data.message_count = sum(log.counts.values())
-
-
-class Torn(Exception):
-    """The readable part of the file ends here."""
 
 
 def _indexes_tile(buf: np.ndarray, offs: dict[int, np.ndarray]) -> bool:
