@@ -9,12 +9,14 @@ batches of ~4 MB of chunks, once their indexes are checked against the data, go 
 :class:`testbench.review_columns.Columns`, which parses the numbers of a channel with numpy.
 Only the channels (and fields) asked for are parsed; the others are counted.
 
-The walk also reads files without a footer (killed runs): it stops at the first record that
-is incomplete or fails its CRC, and says where. A chunk without a complete set of message
+The walk also reads files without a footer (killed runs) and damaged files: a record that
+fails its CRC or its parse is skipped and the walk resumes at the next plausible record
+(:mod:`testbench.mcap_scan`, which also says what the skipped span held: ``ReadLog.damaged``);
+it stops where nothing readable follows (the tear), and says where. A chunk without a complete set of message
 indexes (the kill tore them, or another writer left them out) is walked record by record.
 
-Bad input (not MCAP, empty, unreadable, an MCAP file with no testbench component channel)
-raises :class:`~testbench.errors.InputError`.
+Bad input (not MCAP, empty, unreadable, an MCAP file with neither a testbench component
+channel nor testbench events) raises :class:`~testbench.errors.InputError`.
 """
 
 from __future__ import annotations
@@ -23,7 +25,6 @@ import io
 import json
 import mmap
 import struct
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,17 +34,18 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.records import Attachment, Channel, Header, Metadata, Schema
 
-from .errors import InputError
 from .logread import LogData
+from .mcap_losses import Losses
+from .mcap_scan import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,
+                        OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Resync, Summary,
+                        Torn, bad, decompress_chunk, footer_state, message_index, open_log,
+                        read_summary)
 from .observer import Event
 from .review_columns import MSG_FIXED as _MSG_FIXED
 from .review_columns import Columns as _Columns
 from .review_columns import u16 as _u16
 from .review_columns import u64 as _u64
 
-MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX = range(1, 8)
-OP_ATTACHMENT, OP_METADATA, OP_DATA_END = 9, 12, 15
 _U64 = struct.Struct("<Q")
 _MSG = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _BATCH_BYTES = 4 << 20  # decompressed bytes parsed per numpy pass: amortises ~20 calls
@@ -66,10 +68,8 @@ class ReadLog:
     last_ns: int = 0  # largest log time read
     file_size: int = 0
     unordered: list[str] = field(default_factory=list)  # topics whose log_time decreased
-
-
-def bad(path: Path, what: str) -> InputError:
-    return InputError(f"{path}: {what}")
+    damaged: list[dict[str, Any]] = field(default_factory=list)  # mcap_scan.Losses.report()
+    orphans: int = 0  # messages on a channel no surviving Channel record defines
 
 
 def component_schema(schema: Schema | None) -> dict[str, Any] | None:
@@ -86,60 +86,6 @@ def component_schema(schema: Schema | None) -> dict[str, Any] | None:
     return None
 
 
-def chunk_header(body: memoryview) -> tuple[int, int, str, int, int]:
-    """(uncompressed size, uncompressed CRC, compression, data offset, data length) of a
-    Chunk record's body; the data may run past the end of a torn ``body``."""
-    usize = _U64.unpack_from(body, 16)[0]
-    crc, clen = struct.unpack_from("<II", body, 24)
-    compression = bytes(body[32:32 + clen]).decode()
-    dlen = _U64.unpack_from(body, 32 + clen)[0]
-    return usize, crc, compression, 40 + clen, dlen
-
-
-def decompress_chunk(body: memoryview, pos: int) -> bytes:
-    """The records of a whole Chunk record's body, checked against its size and CRC."""
-    usize, crc, compression, at, dlen = chunk_header(body)
-    packed = body[at:at + dlen]
-    if compression == "":
-        data = bytes(packed)
-    elif compression == "lz4":
-        import lz4.frame
-
-        data = lz4.frame.decompress(packed)
-    elif compression == "zstd":
-        import zstandard
-
-        data = zstandard.ZstdDecompressor().decompress(packed, max_output_size=usize)
-    else:
-        raise Torn(f"chunk at byte {pos}: unknown compression {compression!r}")
-    if len(data) != usize or (crc and zlib.crc32(data) != crc):
-        raise Torn(f"chunk at byte {pos} fails its size or CRC check")
-    return data
-
-
-def open_log(path: Path):
-    """``path`` opened for reading, after the checks every command makes (bad input)."""
-    try:
-        f = open(path, "rb")
-    except FileNotFoundError:
-        raise bad(path, "no such file") from None
-    except IsADirectoryError:
-        raise bad(path, "is a directory, not an MCAP log") from None
-    except OSError as e:
-        raise bad(path, f"cannot open: {e.strerror or e}") from None
-    size = f.seek(0, io.SEEK_END)
-    f.seek(0)
-    head = f.read(len(MAGIC))
-    if size == 0:
-        f.close()
-        raise bad(path, "empty file (0 bytes), not an MCAP log")
-    if head != MAGIC:
-        f.close()
-        raise bad(path, f"not an MCAP file (it starts with {head[:8]!r}, not the MCAP "
-                  f"magic {MAGIC!r})")
-    return f
-
-
 def read(path: str | Path, select: Select | None = None) -> ReadLog:
     """Walk ``path``; parse the component channels ``select`` accepts (default: all)."""
     path = Path(path)
@@ -152,12 +98,23 @@ def read(path: str | Path, select: Select | None = None) -> ReadLog:
                 mm.close()
             except BufferError:  # an exception's frames still view the map: let GC close it
                 pass
-    if not any(component_schema(log.schemas.get(c.schema_id)) for c in log.channels.values()):
+    if not any(component_schema(log.schemas.get(c.schema_id)) for c in log.channels.values()) \
+            and not _testbench_events(log):
         topics = ", ".join(sorted({c.topic for c in log.channels.values()})) or "none"
         raise bad(path, f"not a testbench run log: no component channel (/<component> with "
                   f"a JSON schema of inputs and outputs); written by "
                   f"{log.library or 'an unnamed writer'!r}, topics: {topics}")
     return log
+
+
+def _testbench_events(log: ReadLog) -> bool:
+    """A testbench log without a component channel (the run faulted before its first
+    sample): its /events channel has the testbench event schema and holds events."""
+    for c in log.channels.values():
+        s = log.schemas.get(c.schema_id)
+        if c.topic == "/events" and s is not None and s.name == "testbench.Event":
+            return bool(log.data.events) or "result" in log.data.metadata
+    return False
 
 
 class _Walker:
@@ -169,14 +126,21 @@ class _Walker:
         self.events_id: int | None = None
         self.batch: list[bytes] = []  # decompressed chunks waiting for a numpy pass
         self.batch_size = 0
+        self.losses = Losses()
+        self.summary: Summary | None = None
 
     # ------------------------------------------------------------------ top level
     def run(self) -> ReadLog:
         mm, log = self.mm, self.log
+        view = self.view
         pos, size = len(MAGIC), len(mm)
+        summary = read_summary(view, size)
+        self.summary = summary
+        sync = Resync(view, size, summary)
         pending: tuple[bytes, dict[int, tuple[np.ndarray, np.ndarray]]] | None = None
         error = ""
         torn_index = True  # the readable part may end inside the pending chunk's indexes
+        lost_chunk = False  # the record before was a chunk we could not read
         while True:
             if pos + 9 > size:
                 error = (f"no footer: the file ends at byte {size}" if pos == size else
@@ -185,43 +149,65 @@ class _Walker:
             op = mm[pos]
             length = _U64.unpack_from(mm, pos + 1)[0]
             end = pos + 9 + length
-            if end > size:
+            why = ""
+            if op == OP_CHUNK:
+                sync.messages = False
+            if not 1 <= op <= 15:
+                why = f"byte {pos} holds opcode {op}, which starts no MCAP record"
+            elif end > size:
                 torn_index = op == OP_MESSAGE_INDEX
-                error = (f"record at byte {pos} (opcode {op}) needs {length} bytes, "
-                         f"the file ends after {size - pos - 9}")
-                break
-            body = self.view[pos + 9:end]
-            try:
-                if op != OP_MESSAGE_INDEX and pending is not None:
-                    self._chunk(*pending)
-                    pending = None
-                if op == OP_CHUNK:
-                    pending = (decompress_chunk(body, pos), {})
-                elif op == OP_MESSAGE_INDEX:
-                    if pending is not None:
-                        cid, n = struct.unpack_from("<HI", body)
-                        # a copy: nothing may point into the map once it closes
-                        pairs = np.frombuffer(body, "<u8", n // 8, 6).reshape(-1, 2).copy()
-                        pending[1][cid] = (pairs[:, 0], pairs[:, 1])
-                elif op == OP_FOOTER:
-                    log.end_offset = end
-                    if bytes(mm[end:end + len(MAGIC)]) != MAGIC:
-                        error = f"the footer at byte {pos} is not followed by the MCAP magic"
-                    else:
-                        log.data.complete = True
-                    break
-                else:
-                    self._record(op, body)
-            except Torn as e:
-                error, pending = str(e), None
-                break
-            except Exception as e:  # noqa: BLE001 - a malformed record ends the readable part
-                error = (f"record at byte {pos} (opcode {op}) is malformed: "
-                         f"{type(e).__name__}: {e}")
+                why = (f"record at byte {pos} (opcode {op}) needs {length} bytes, "
+                       f"the file ends after {size - pos - 9}")
+            if op != OP_MESSAGE_INDEX and pending is not None:
+                self._pending(pending)
                 pending = None
+            if not why:
+                body = view[pos + 9:end]
+                try:
+                    if op == OP_CHUNK:
+                        pending = (decompress_chunk(body, pos), {}, pos, end)
+                    elif op == OP_MESSAGE_INDEX:
+                        if pending is not None:
+                            cid, n = struct.unpack_from("<HI", body)
+                            # a copy: nothing may point into the map once it closes
+                            pairs = np.frombuffer(body, "<u8", n // 8, 6).reshape(-1, 2).copy()
+                            pending[1][cid] = (pairs[:, 0], pairs[:, 1])
+                        elif lost_chunk:
+                            found = message_index(body)
+                            if found is not None:
+                                self.losses.indexed(found[0], found[1].copy(), pos)
+                    elif op == OP_FOOTER:
+                        ok, why = footer_state(view, size)
+                        if ok and end == size - len(MAGIC):
+                            log.end_offset = end
+                            log.data.complete = True
+                            break
+                        why = why or f"a footer at byte {pos} that does not end the file"
+                    else:
+                        self._record(op, body)
+                except Torn as e:
+                    why = str(e)
+                except Exception as e:  # noqa: BLE001 - a malformed record: skip it
+                    why = (f"record at byte {pos} (opcode {op}) is malformed: "
+                           f"{type(e).__name__}: {e}")
+            if not why:
+                lost_chunk = lost_chunk and op == OP_MESSAGE_INDEX
+                pos = end
+                log.end_offset = end
+                continue
+            nxt = sync.next(pos, end if end <= size else None)
+            if nxt is None:  # nothing readable follows: the tear of a cut file
+                error = why
                 break
-            pos = end
-            log.end_offset = end
+            if pending is not None:  # its indexes are damaged: walk the chunk itself
+                self._pending((pending[0], {}, *pending[2:]))
+                pending = None
+            self._flush()
+            self.losses.skip(pos, nxt, why, chunk=op == OP_CHUNK)
+            for cid, t, at in sync.indexed_in(pos, nxt):
+                self.losses.indexed(cid, t.copy(), at)
+            lost_chunk = op == OP_CHUNK and nxt == end
+            pos = nxt
         if pending is not None:
             # the file ended among this chunk's indexes, which the kill may have torn: walk it
             try:
@@ -230,8 +216,28 @@ class _Walker:
                 error = f"{error}; {e}"
         self._flush()
         log.data.error = error
+        log.damaged = self.losses.report(
+            {cid: c.topic for cid, c in {**(summary.channels if summary else {}),
+                                          **log.channels}.items()}, self._totals())
         self._finish()
         return log
+
+    def _pending(self, pending) -> None:
+        """The chunk read before its indexes; a chunk that fails is a skipped span."""
+        data, index, at, end = pending
+        try:
+            self._chunk(data, index)
+        except Torn as e:
+            self._flush()
+            self.losses.skip(at, end, str(e), chunk=True)
+
+    def _totals(self) -> dict[int, int] | None:
+        """Messages lost per channel, from the summary's statistics."""
+        stats = self.summary.statistics if self.summary is not None else None
+        if stats is None:
+            return None
+        return {cid: n - self.log.counts.get(cid, 0)
+                for cid, n in stats.channel_message_counts.items()}
 
     def _record(self, op: int, body: memoryview) -> None:
         log = self.log
@@ -240,9 +246,14 @@ class _Walker:
             log.library = Header.read(stream).library
         elif op == OP_SCHEMA:
             s = Schema.read(stream)
+            if self.summary is not None:  # an intact summary is CRC-checked; this is not
+                s = self.summary.schemas.get(s.id, s)
             log.schemas[s.id] = s
         elif op == OP_CHANNEL:
-            self._channel(Channel.read(stream))
+            c = Channel.read(stream)
+            if self.summary is not None:
+                c = self.summary.channels.get(c.id, c)
+            self._channel(c)
         elif op == OP_MESSAGE:
             self._slow_messages(bytes(body), 0, len(body), top_level=True)
         elif op == OP_METADATA:
@@ -306,6 +317,7 @@ class _Walker:
             log.counts[cid] += len(o)
             if len(t):
                 log.last_ns = max(log.last_ns, int(t.max()))
+                self.losses.kept(cid, int(t[0]), int(t[-1]))
             if cid in self.parse and len(o):
                 self.parse[cid].add_fast(buf, o, t)
             elif cid == self.events_id:
@@ -334,9 +346,16 @@ class _Walker:
     def _message(self, data: bytes, start: int, end: int) -> None:
         cid, _, t_ns, _ = _MSG.unpack_from(data, start)
         ch = self.log.channels.get(cid)
+        if ch is None and self.summary is not None and cid in self.summary.channels:
+            ch = self.summary.channels[cid]  # its Channel record was lost: the summary's
+            if ch.schema_id not in self.log.schemas and ch.schema_id in self.summary.schemas:
+                self.log.schemas[ch.schema_id] = self.summary.schemas[ch.schema_id]
+            self._channel(ch)
         if ch is None:
-            raise Torn(f"a message on channel {cid}, which no Channel record defines")
+            self.log.orphans += 1
+            return
         self.log.counts[cid] += 1
+        self.losses.kept(cid, t_ns, t_ns)
         self.log.last_ns = max(self.log.last_ns, t_ns)
         body = data[start + _MSG.size:end]
         if cid == self.events_id:
@@ -368,10 +387,6 @@ class _Walker:
                 log.unordered.append(cols.topic)
         log.data.events.sort(key=lambda e: e.t_ns)
         log.data.message_count = sum(log.counts.values())
-
-
-class Torn(Exception):
-    """The readable part of the file ends here."""
 
 
 def _indexes_tile(buf: np.ndarray, offs: dict[int, np.ndarray]) -> bool:

@@ -9,6 +9,7 @@ meta-schema for the schemas. The kill -9 test kills a real ``testbench run`` sub
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import struct
@@ -19,6 +20,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import jsonschema
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
@@ -281,3 +283,224 @@ def test_kill_9_then_review_warns_and_recover_restores(fmu_path, tmp_path):
     again = review.summarize(*review.load(fixed))
     assert again["complete"] and again["duration_s"] == rep["duration_s"]
     assert again["settle"] == rep["settle"] and again["disturbances"] == rep["disturbances"]
+
+
+# ------------------------------------------------------------------ damage, not only a tear
+def chunk_records(path: Path) -> list[tuple[int, int, int]]:
+    """(offset, end, messages) of every chunk record, from the intact file's summary (chunk
+    index) and message indexes: the oracle for what a damaged byte range takes with it."""
+    return [(start, start + length, len(offs)) for start, length, offs in chunk_spans(path)]
+
+
+def _damage(data: bytearray, case: str, chunks: list[tuple[int, int, int]]) -> tuple[
+        bytearray, list[tuple[int, int]]]:
+    """The damaged bytes and the byte ranges that were damaged (or cut)."""
+    if case == "flip_in_first_chunk":
+        at = chunks[0][0] + 9 + 40 + 3 + 100  # inside its lz4 data
+        data[at] ^= 0xFF
+        return data, [(at, at + 1)]
+    if case == "zero_20kB_in_the_middle":
+        at = len(data) // 2
+        data[at:at + 20_000] = bytes(20_000)
+        return data, [(at, at + 20_000)]
+    if case == "chunk_length_field":
+        start = chunks[len(chunks) // 3][0]
+        data[start + 1:start + 9] = (123456789).to_bytes(8, "little")  # a length that lies
+        return data, [(start, start + 9)]
+    if case == "flip_then_cut":  # no summary to help: the walk resynchronises by itself
+        at = chunks[2][0] + 9 + 40 + 3 + 50
+        data[at] ^= 0x55
+        cut = chunks[-5][0] + 100
+        return data[:cut], [(at, at + 1), (cut, len(data))]
+    if case == "channel_records_zeroed":  # the data section lost its channels: the summary
+        start, end = chunks[0][0] - 400, chunks[0][0]   # has them
+        data[start:end] = bytes(end - start)
+        return data, [(start, end)]
+    raise AssertionError(case)
+
+
+DAMAGE = ["flip_in_first_chunk", "zero_20kB_in_the_middle", "chunk_length_field",
+          "flip_then_cut", "channel_records_zeroed"]
+
+
+@pytest.mark.parametrize("case", DAMAGE)
+def test_recover_skips_damage_and_keeps_everything_else(tmp_path, case):
+    """A damaged chunk costs its own messages only: recover keeps every message of every
+    chunk the damage does not touch (byte for byte, in order), says per channel what it
+    lost and when, and review's reader reads the damaged file as recover does."""
+    full = tmp_path / "full.mcap"
+    write_steps(full, edge_system(), 3000, chunk_size=4096)
+    chunks = chunk_records(full)
+    data, hit = _damage(bytearray(full.read_bytes()), case, chunks)
+    broken, fixed = tmp_path / "broken.mcap", tmp_path / "fixed.mcap"
+    broken.write_bytes(bytes(data))
+    rec = recover(broken, fixed)
+    everything, got = all_messages(full), all_messages(fixed)
+    # oracle: the messages of the chunks that overlap a damaged (or cut) range
+    lost_bound = sum(n for a, b, n in chunks if any(a < y and x < b for x, y in hit))
+    kept_bound = sum(len(v) for v in everything.values()) - lost_bound
+    assert rec.messages >= kept_bound, (rec.stopped, rec.damaged)
+    assert rec.damaged, "the damage must be reported"
+    missing = {}
+    for topic, msgs in everything.items():
+        mine = got.get(topic, [])
+        it = iter(msgs)
+        assert all(m in it for m in mine), topic  # a subsequence of the original, in order
+        have = set(mine)
+        missing[topic] = [m[0] for m in msgs if m not in have]
+    # every lost message lies inside a reported span of its channel
+    for topic, times in missing.items():
+        spans = [g["lost"][topic] for g in rec.damaged if topic in g["lost"]]
+        for t in times:
+            if case == "flip_then_cut" and t > (rec.last_ns or 0):
+                continue  # after the tear: the stopped reason says so
+            assert any((x["from_s"] is None or x["from_s"] <= t * 1e-9 + 1e-12) and
+                       (x["to_s"] is None or t * 1e-9 <= x["to_s"] + 1e-12) for x in spans), \
+                (topic, t, spans)
+        exact = [x for x in spans if x["exact"]]
+        if exact and len(exact) == len(spans) and case != "flip_then_cut":
+            assert sum(x["messages"] for x in exact) == len(times), topic
+    if rec.lost is not None:  # the summary survived: per-topic totals against it
+        assert rec.lost == {t: len(v) for t, v in missing.items() if v}
+    assert foxglove_problems(fixed, stride=25) == []
+    log = review_read.read(broken)
+    assert log.data.message_count == rec.messages and log.damaged
+    report = review.summarize(*review.load(broken))
+    assert any("the log is damaged" in w for w in report["warnings"])
+    assert not any("decrease" in w for w in report["warnings"])
+
+
+def test_a_flipped_byte_in_the_first_chunk_of_a_real_run(sim, tmp_path, capsys):
+    """The issue's case: one byte of the first chunk of a real run's log. Recover keeps
+    all but that chunk (the real reader's count of the intact file, minus the chunk's
+    messages from its message indexes) and says so, in text and in --json."""
+    data = bytearray(sim.read_bytes())
+    chunks = chunk_records(sim)
+    data[chunks[0][0] + 9 + 40 + 3 + 200] ^= 0x01
+    broken = tmp_path / "flip.mcap"
+    broken.write_bytes(bytes(data))
+    total = sum(len(v) for v in all_messages(sim).values())
+    assert main(["recover", str(broken), str(tmp_path / "a.mcap"), "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["messages"] == total - chunks[0][2]
+    assert rec["complete"] and not rec["intact"] and len(rec["damaged"]) == 1
+    lost = rec["damaged"][0]["lost"]
+    assert sum(x["messages"] for x in lost.values()) == chunks[0][2]
+    assert all(x["exact"] and x["from_s"] == 0.0 for x in lost.values())
+    assert main(["recover", str(broken), str(tmp_path / "b.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "damaged: bytes" in out and "fails its size or CRC check" in out
+    code, rep, err = review_json(capsys, str(broken))
+    assert code == 0 and "the log is damaged" in err and rep["damaged"]
+
+
+def review_json(capsys, *argv: str):
+    code = main(["review", *argv, "--json"])
+    cap = capsys.readouterr()
+    return code, json.loads(cap.out), cap.err
+
+
+# ------------------------------------------------------------------ the footer, the order
+def test_a_file_missing_its_last_magic_byte_is_not_complete(sim, tmp_path):
+    broken = tmp_path / "short.mcap"
+    broken.write_bytes(sim.read_bytes()[:-1])
+    rec = recover(broken, tmp_path / "fixed.mcap")
+    assert not rec.complete and "magic" in rec.stopped
+    assert all_messages(tmp_path / "fixed.mcap") == all_messages(sim)
+    assert not review_read.read(broken).data.complete
+
+
+def test_a_recovered_log_reviews_without_an_order_warning(sim, tmp_path):
+    """mcap's Writer puts channel records inside its first chunk, so that chunk takes the
+    record-by-record path and the others the fast one: the pieces must join in file order
+    (they used to be joined fast-first, which read as 'log times decrease')."""
+    for cut in (None, sim.stat().st_size // 3):
+        src = sim
+        if cut:
+            src = tmp_path / "cut.mcap"
+            src.write_bytes(sim.read_bytes()[:cut])
+        fixed = tmp_path / f"fixed{cut}.mcap"
+        recover(src, fixed)
+        log = review_read.read(fixed)
+        assert log.unordered == []
+        t = log.data.channels["plant"].t_ns
+        assert (np.diff(t) > 0).all()
+
+
+# ------------------------------------------------------------------ targets it cannot write
+@pytest.mark.parametrize("target", ["/proc/x.mcap", "DIR", "/dev/full", "LONG"])
+def test_recover_to_an_unwritable_target_is_bad_input(sim, tmp_path, target):
+    if target == "DIR":
+        target = str(tmp_path)
+    elif target == "LONG":
+        target = str(tmp_path / ("x" * 300 + ".mcap"))
+    elif not Path(target).parent.exists():
+        pytest.skip(f"{target}: no such directory on this system")
+    for json_flag in ([], ["--json"]):
+        r = subprocess.run([sys.executable, "-m", "testbench.cli", "recover", str(sim), target,
+                            *json_flag], cwd=ROOT, capture_output=True, text=True)
+        assert r.returncode == 2, r.stderr
+        assert "Traceback" not in r.stderr and "cannot write" in r.stderr + r.stdout
+        if json_flag:
+            out = json.loads(r.stdout)
+            assert out["exit_code"] == 2 and out["outcome"] == "bad_input"
+    if target == "/dev/full":
+        assert Path("/dev/full").exists() and not Path("/dev/full").is_file()
+
+
+# ------------------------------------------------------------------ kill -9 of a HIL run
+def test_kill_9_of_a_hil_run_loses_at_most_the_open_chunk(fmu_path, tmp_path):
+    """A HIL run against ``testbench emulate --pty``, killed with SIGKILL mid-chunk: the
+    emulator counted every command the host sent (one per executed step), the recovered
+    log has one plant message per logged step (plus t0). What is lost is the chunk that
+    was open (testbench.mcap_log: at most DEFAULT_CHUNK_SIZE bytes of records, or
+    DEFAULT_MAX_CHUNK_NS of log time, whichever closes it first) and whatever the log
+    writer thread (realtime.QueuedObserver) had not taken yet; the test allows two
+    chunks' worth of steps for both. Measured here: 20-63 steps of a ~200-step chunk."""
+    from testbench.mcap_log import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_NS
+
+    from tests.hil_compare import CLI, SCEN, Emulator
+
+    fmu_path("Leg")
+    hil = tmp_path / "leg.toml"
+    text = (ROOT / "hil/leg.toml").read_text()
+    for a, b in (("overrun_limit = 10", "overrun_limit = 100000"),  # as tests/test_hil_run
+                 ("host_watchdog_ms = 10", "host_watchdog_ms = 200"),
+                 ("board_watchdog_ms = 20", "board_watchdog_ms = 300")):
+        text = text.replace(a, b)
+    hil.write_text(text)
+    log, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
+    emu = Emulator()
+    try:
+        proc = subprocess.Popen([*CLI, "run", SCEN, "--plant", f"serial:{emu.port}", "--hil",
+                                 str(hil), "--out", str(log), "--quiet", "--set",
+                                 "run.stop_time=120"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.exists() and log.stat().st_size > 300_000:  # ~2000 steps written
+                break
+            time.sleep(0.01)
+        time.sleep(0.1)  # into the next chunk
+        assert proc.poll() is None, "the run ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        events = emu.stop()
+    assert proc.returncode == -signal.SIGKILL
+    commands = [e for e in events if e["event"] == "summary"][-1]["commands"]
+    rec = recover(log, fixed)
+    assert not rec.complete and not rec.damaged
+    steps = rec.per_topic["/plant"] - 1  # the t0 sample is not a step
+    lost = commands - steps
+    # the chunk bound in steps: the record bytes of one step of this log, measured on it
+    with open(fixed, "rb") as f:
+        summary = make_reader(f).get_summary()
+    per_step = sum(ci.uncompressed_size for ci in summary.chunk_indexes) / steps
+    chunk_steps = min(math.ceil(DEFAULT_CHUNK_SIZE / per_step), DEFAULT_MAX_CHUNK_NS // 1_000_000)
+    print(f"HIL kill -9: {commands} commands, {steps} steps logged, {lost} lost "
+          f"(one chunk = {chunk_steps} steps)")
+    assert 0 <= lost <= 2 * chunk_steps + 1
+    assert foxglove_problems(fixed, stride=50) == []
+    rep = review.summarize(*review.load(log))
+    assert not rep["complete"] and rep["samples"] == steps + 1
