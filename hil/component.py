@@ -102,7 +102,9 @@ class HilPlant:
         self._seq = 0
         self._last_tau = 0.0
         self._last_theta: tuple[float, float] | None = None
-        self._t_theta_ns = 0  # when _last_theta was read (monotonic)
+        self._t_theta_ns = 0  # when the command _last_theta answers was sent (monotonic)
+        self._t_sent_ns = 0  # when the command the newest reading answers was sent
+        self._last_sample_us: int | None = None  # the board's timestamp of _last_theta
         self._y = np.zeros(len(OUTPUTS))
         self.stopped = False
         self.stop_acknowledged = False  # the board answered the zero-torque disable frame
@@ -178,6 +180,7 @@ class HilPlant:
             self._send(frame)
             r = self._await(p.Reading, seq, t_sent + wait_ns)
             if r is not None:
+                self._t_sent_ns = t_sent
                 if timed:
                     self._round_trip(t_sent)
                 return r
@@ -242,22 +245,37 @@ class HilPlant:
         r = self._exchange(0.0, False, c.open_timeout_s)
         return self._convert(r, check_speed=False).copy()
 
-    def _checked_angles(self, th, check_speed: bool):
-        """An apparent motion faster than max_speed_rad_s between two readings is an encoder
-        glitch (ComponentError); otherwise th becomes the last angles. The time between the
-        readings is the step, or longer when the host stalled in between (a machine that
-        froze the run for 49 ms, the leg moving on meanwhile, was not a glitch)."""
+    def _checked_angles(self, th, check_speed: bool, sample_us: int | None = None):
+        """An apparent motion faster than max_speed_rad_s between two encoder samples is an
+        encoder glitch (ComponentError); otherwise th becomes the last angles.
+
+        The span is the time between the two *samples*, not between the readings' arrivals:
+        a reading held up on its way (a stalled pty worker or USB poll, an emulator that was
+        descheduled before answering with its last sample) arrives late, the next one on
+        time, and the arrival times then squeeze the motion of the stall into one period
+        (seen: 0.39 rad "in 1.11 ms", a 50 ms move). With the board's sample timestamps
+        (``sample_us``, binary protocol) the span is exact; without (ODrive) it is bounded
+        from above by the time from the previous reading's command being sent (its sample
+        came after that) to now (this one's came before): never shorter than the truth.
+        At least one control period either way."""
         now = time.monotonic_ns()
         if check_speed and self._last_theta is not None:
             jump = max(abs(th[0] - self._last_theta[0]), abs(th[1] - self._last_theta[1]))
-            span = max(self._dt_s, (now - self._t_theta_ns) * 1e-9)
+            if sample_us is not None and self._last_sample_us is not None:
+                span = ((sample_us - self._last_sample_us) % (1 << 32)) * 1e-6
+                clock = "board clock"
+            else:
+                span = (now - self._t_theta_ns) * 1e-9
+                clock = "at most, host clock"
+            span = max(self._dt_s, span)
             if jump > self.cfg.max_speed_rad_s * span:
                 raise ComponentError(self.name, f"encoder glitch: {jump:.4f} rad in "
-                                     f"{span * 1e3:.3g} ms (more than "
+                                     f"{span * 1e3:.3g} ms ({clock}; more than "
                                      f"{self.cfg.max_speed_rad_s:g} rad/s)",
                                      kind="encoder_glitch")
         self._last_theta = th
-        self._t_theta_ns = now
+        self._last_sample_us = sample_us
+        self._t_theta_ns = self._t_sent_ns  # this sample came after its command was sent
         return th
 
     def _convert(self, r: p.Reading, check_speed: bool = True) -> np.ndarray:
@@ -267,7 +285,8 @@ class HilPlant:
         if r.faults & p.Fault.ENCODER:
             raise ComponentError(self.name, f"encoder fault (faults 0x{r.faults:04x})",
                                  kind="encoder_fault")
-        th = self._checked_angles(self.cfg.radians(r.count1, r.count2), check_speed)
+        th = self._checked_angles(self.cfg.radians(r.count1, r.count2), check_speed,
+                                  r.timestamp_us)
         y = self._y
         y[0], y[1], y[2], y[3], y[4] = th[0], th[1], r.current, r.status, r.faults
         return y

@@ -12,12 +12,13 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
+from testbench.criteria_realtime import RealtimeLimits
 from testbench.errors import InputError, Problem
-from testbench.realtime import OVERRUN_POLICIES, OverrunPolicy
+from testbench.realtime import HOST_SETTINGS, OVERRUN_POLICIES, HostPolicy, OverrunPolicy
 
 DEFAULT_PATH = Path(__file__).resolve().parent / "leg.toml"
 
@@ -37,7 +38,15 @@ class HilConfig:
     max_speed_rad_s: float = 50.0
     torque_limit_nm: float = 13.3
     slew_nm_per_s: float = 5000.0
-    overrun_limit: int = 10
+    # the limits of a real-time host, and of one that is not ([realtime.strict] / [.shared]:
+    # safe stops and real-time criteria, testbench/criteria_realtime.py), and which applies:
+    # "auto" (a calibration of sleep jitter before the run decides), "realtime" or "shared"
+    strict: RealtimeLimits = RealtimeLimits()
+    shared: RealtimeLimits = RealtimeLimits(overrun_limit=200, skip_limit=100,
+                                            max_lost_steps=0, max_lateness_us=1000.0,
+                                            max_overruns=None)
+    host: str = "auto"
+    calibration_s: float = 0.3
     # what the run loop does with the slots a late step ran over (testbench/realtime.py):
     # "skip" them (counted as lost steps) or "burst" (run them back to back to catch up)
     overrun_policy: OverrunPolicy = "skip"
@@ -70,6 +79,9 @@ class HilConfig:
         return ((theta1 - z[0]) / (2 * math.pi) * d[0] + off[0],
                 (theta2 - z[1]) * self.gear_ratio / (2 * math.pi) * d[1] + off[1])
 
+    def host_policy(self) -> HostPolicy:
+        return HostPolicy(self.strict, self.shared, self.host, self.calibration_s)
+
     @property
     def resolution_rad(self) -> tuple[float, float]:
         if self.protocol == "odrive":
@@ -89,7 +101,8 @@ _KEYS = {
     ("encoders", "max_speed_rad_s"): ("max_speed_rad_s", 1.0),
     ("limits", "torque_nm"): ("torque_limit_nm", 1.0),
     ("limits", "slew_nm_per_s"): ("slew_nm_per_s", 1.0),
-    ("realtime", "overrun_limit"): ("overrun_limit", int),
+    ("realtime", "host"): ("host", "host"),
+    ("realtime", "calibration_s"): ("calibration_s", 1.0),
     ("realtime", "overrun_policy"): ("overrun_policy", "policy"),
     ("realtime", "spin_us"): ("spin_us", 1.0),
     ("realtime", "cpu"): ("cpu", "cpu"),
@@ -101,6 +114,12 @@ _KEYS = {
     ("odrive", "offset_turns"): ("odrive_offset_turns", "floats"),
     ("odrive", "checksum"): ("odrive_checksum", bool),
 }
+# [realtime.strict] / [realtime.shared] (and [realtime] itself, for both): the limits
+_LIMITS = {"overrun_limit": "count", "skip_limit": "count_off", "max_lost_steps": "n_off",
+           "max_lateness_us": "us_off", "max_overruns": "n_off"}
+_LIMIT_EXPECT = {"count": "an integer > 0", "count_off": "an integer > 0, or false (no limit)",
+                 "n_off": "an integer >= 0, or false (not judged)",
+                 "us_off": "a number > 0 (µs), or false (not judged)"}
 _PIVOT = re.compile(r"^axis:([01])$")
 
 
@@ -126,6 +145,8 @@ def load_hil(path: str | Path | None = None) -> HilConfig:
         for key, v in table.items():
             spec = _KEYS.get((section, key))
             field = f"{section}.{key}"
+            if section == "realtime" and (key in _LIMITS or key in ("strict", "shared")):
+                continue  # _limits, below
             if spec is None:
                 known = sorted(f"{s}.{k}" for s, k in _KEYS)
                 problems.append(Problem(src, field, f"one of {known}", "an unknown key"))
@@ -138,6 +159,11 @@ def load_hil(path: str | Path | None = None) -> HilConfig:
             elif kind is bool:
                 if not isinstance(v, bool):
                     problems.append(Problem(src, field, "true or false", repr(v)))
+                    continue
+            elif kind == "host":
+                if v not in HOST_SETTINGS:
+                    problems.append(Problem(src, field, "'auto' (calibrate before the run), "
+                                            "'realtime' or 'shared'", repr(v)))
                     continue
             elif kind == "policy":
                 if v not in OVERRUN_POLICIES:
@@ -188,6 +214,18 @@ def load_hil(path: str | Path | None = None) -> HilConfig:
                     continue
                 v = tuple(float(x) for x in v) if kind == "floats" else tuple(int(x) for x in v)
             kw[name] = v
+    rt = raw.get("realtime", {})
+    if isinstance(rt, dict):
+        common = _limits(src, "realtime", {k: v for k, v in rt.items() if k in _LIMITS},
+                         problems)
+        for name in ("strict", "shared"):
+            sub = rt.get(name, {})
+            if not isinstance(sub, dict):
+                problems.append(Problem(src, f"realtime.{name}", "a [table]", repr(sub)))
+                continue
+            own = _limits(src, f"realtime.{name}", sub, problems)
+            kw[name] = replace(HilConfig.__dataclass_fields__[name].default,
+                               **(common | own))
     if kw.get("odrive_axis", 0) == kw.get("odrive_pivot_axis", 1):
         problems.append(Problem(src, "odrive.pivot_encoder", "the encoder input of the other "
                                 "axis than odrive.axis (that one reads the knee motor)",
@@ -195,6 +233,28 @@ def load_hil(path: str | Path | None = None) -> HilConfig:
     if problems:
         raise InputError(problems)
     return HilConfig(src, **kw)
+
+
+def _limits(src: str, prefix: str, table: dict, problems: list[Problem]) -> dict:
+    """The limit keys of ``table`` (``prefix``: its place in the file), checked."""
+    out = {}
+    for key, v in table.items():
+        kind = _LIMITS.get(key)
+        field = f"{prefix}.{key}"
+        if kind is None:
+            problems.append(Problem(src, field, f"one of {sorted(_LIMITS)}", "an unknown key"))
+            continue
+        if v is False and kind != "count":
+            out[key] = None
+            continue
+        whole = isinstance(v, int) and not isinstance(v, bool)
+        ok = {"count": whole and v > 0, "count_off": whole and v > 0,
+              "n_off": whole and v >= 0, "us_off": _num(v) and v > 0}[kind]
+        if not ok:
+            problems.append(Problem(src, field, _LIMIT_EXPECT[kind], repr(v)))
+            continue
+        out[key] = float(v) if kind == "us_off" else int(v)
+    return out
 
 
 def write_offsets(path: str | Path, offsets: tuple[int, int], pose: tuple[float, float]) -> None:

@@ -11,7 +11,9 @@ scenario (its parameters, initial state and disturbance schedule), stepped on a 
   COMMAND with enable arrives;
 - answer time: a COMMAND is answered as soon as its frame is decoded, with the state of the
   last completed tick (at most one tick, plus the serve loop's wake-up, before the command
-  arrived); the world then steps up to the arrival, with the new torque from that tick on;
+  arrived; more when this process was descheduled in between); the world then steps up to
+  the arrival, with the new torque from that tick on. The READING's timestamp is that
+  tick's time (the sample time), not the answer's;
 - the leg is held at its initial pose (a person holding it) from CONFIGURE until the first
   enabled COMMAND: world time 0 is that command's arrival, so the disturbance schedule lines
   up with the host's step count. A CONFIGURE resets the world.
@@ -241,8 +243,17 @@ class Board:
         status |= p.Status.WATCHDOG if self.status_wd else 0
         faults = self.fault_bits | (p.Fault.BAD_FRAME if self.bad_since else 0)
         self.bad_since = False
-        return p.Reading(seq, ((now - self.t_boot) // 1000) % (1 << 32), c1, c2, int(status),
+        return p.Reading(seq, (self.sample_ns(now) // 1000) % (1 << 32), c1, c2, int(status),
                          int(faults), self.world.applied / self.world.kt)
+
+    def sample_ns(self, now: int) -> int:
+        """The board time (ns since boot) of the state a reading reports: the end of the
+        world's last completed tick while running (a reading answered after this loop was
+        descheduled reports the state from before, and must say so: the host's encoder
+        check spans sample times), else ``now`` (the held leg's pose is current)."""
+        if not self.running:
+            return now - self.t_boot
+        return self.t_world0 + self.world.k * self.world.tick_ns - self.t_boot
 
     def handle(self, msg, now: int) -> None:
         if isinstance(msg, p.Configure):

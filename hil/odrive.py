@@ -319,6 +319,7 @@ class OdrivePlant(HilPlant):
             self._enabled = False
         t_sent = self._write([*cmd, f"f {k}", f"f {c.odrive_pivot_axis}", *query])
         lines = self._take(2 + len(query), timeout, "feedback for both encoders")
+        self._t_sent_ns = t_sent  # the encoder check's bound (HilPlant._checked_angles)
         if timed:
             self._round_trip(t_sent)
         if query:

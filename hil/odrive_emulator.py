@@ -175,6 +175,12 @@ class OdriveBoard(Board):
                     self.t_world0 = now
                     self.emit("enabled", t=0.0)
         elif msg.op == "f":
+            # a drive's encoder estimate is always current, and its feedback carries no
+            # sample time: after this process was descheduled, catch the world up to the
+            # request first (the host's encoder check assumes a sample after the request)
+            w = self.world
+            if self.running and self.world_ns(now) - w.k * w.tick_ns > 2 * w.tick_ns:
+                w.advance(self.world_ns(now), self._target())
             self._respond(self._feedback(msg.axis), cs)
         elif msg.op == "r":
             v = self._read(msg.args[0])

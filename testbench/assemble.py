@@ -51,8 +51,16 @@ class Assembly:
     clock: object = None  # a RealtimeClock for a serial plant; None: simulation time
 
     def evaluate(self, recorder, faulted: bool):
-        return evaluate(self.scenario.criteria, recorder, self.equilibrium,
-                        self.scenario.disturbances, faulted)
+        results = evaluate(self.scenario.criteria, recorder, self.equilibrium,
+                           self.scenario.disturbances, faulted)
+        limits = getattr(self.clock, "limits", None)
+        if limits is not None and self.clock.started:  # a HIL run: what the clock held (testbench/criteria_realtime)
+            from .criteria_realtime import evaluate_realtime
+
+            source = self.system.component("plant").cfg.path
+            results += evaluate_realtime(limits, self.clock.figures() | {
+                "steps": self.clock.steps}, source)
+        return results
 
 
 def _physical(params: dict) -> dict:
@@ -132,9 +140,14 @@ def assemble(sc: Scenario, hil: str | None = None,
     if run.plant_kind == "serial":  # real time; the clock's per-step figures are logged
         from .realtime import ClockStats, RealtimeClock
 
-        clock = RealtimeClock(run.dt_ns, run.n_steps, plant.cfg.overrun_limit, plant.cfg.spin_us,
-                              cpu=plant.cfg.cpu, policy=plant.cfg.overrun_policy)
+        from .realtime_gap import GapStepper
+
+        cfg = plant.cfg  # the limits: the profile the host calibration picks at clock start
+        clock = RealtimeClock(run.dt_ns, run.n_steps, cfg.strict.overrun_limit, cfg.spin_us,
+                              cpu=cfg.cpu, policy=cfg.overrun_policy,
+                              skip_limit=cfg.strict.skip_limit, host=cfg.host_policy())
         components.append(ClockStats(clock))
+        controller = GapStepper(controller)  # stepped over the periods a skip jumps
     if run.plant_kind == "fmu":
         s = sc.sensors
         components.append(Encoders("encoder", (s.theta1_resolution, s.theta2_resolution),

@@ -1,18 +1,22 @@
-"""Real time for HIL runs: a clock with absolute deadlines, and logging off the hot path.
+"""Real time for HIL runs: a clock with absolute deadlines, and its per-step figures.
 
 :class:`RealtimeClock` implements the run loop's clock (``start``/``wait_until``/``stats``,
 see :class:`testbench.runner.Clock`). Deadlines are absolute, ``t0 + k * dt`` on
 ``time.monotonic_ns``, so a late step never shifts the ones after it. ``wait_until`` sleeps
 until ``spin`` before the deadline (the OS wakes a sleeper up to a few hundred µs late), then
-spins on the clock to the deadline itself.
+spins on the clock to the deadline itself. Its ``start`` enters real-time scheduling
+(testbench/realtime_os.py) and, given a :class:`HostPolicy`, first calibrates the host's
+sleep jitter and takes the limits of the profile the host can hold
+(testbench/realtime_host.py; the criteria they feed: testbench/criteria_realtime.py).
 
 Per step it records, in preallocated arrays:
 
 - lateness[k]: how far past its deadline step k started (ns, >= 0);
 - compute[k]: how long step k took, from its start to the call that waits for step k+1;
 - an *overrun* when step k finished after step k+1's deadline. After ``overrun_limit``
-  consecutive overruns the clock raises a ComponentError (kind ``overrun``, exit 3), which
-  takes the run loop's one fault path: safe stop, logged fault, finished log;
+  consecutive overruns, or ``skip_limit`` consecutive skipped periods, the clock raises a
+  ComponentError (kind ``overrun`` / ``skip_limit``, exit 3), which takes the run loop's one
+  fault path: safe stop, logged fault, finished log;
 - a *lost step* when a slot's step did not run on time: it started a whole period or more
   late (``burst``), or it was skipped (``skip``).
 
@@ -27,183 +31,50 @@ What happens to the slots a long step (a stall of the host or the board) ran ove
   world time whatever ran before it. Sim time jumps over the skipped slots (the log has no
   row for them and its ``/clock`` channel's ``skipped`` says how many came before a step),
   so the disturbance schedule (the emulator applies it on world time), the criteria's
-  recovery times and the MCAP timestamps all stay on the wall clock. The alternative,
-  sim time advancing one step per executed step, would slide the run's time against the
-  world by every stall, and the log would put a pulse, and the leg's answer to it, at the
-  wrong times. The controller steps once after the gap, as over any one period (its
-  discrete design knows one dt), on the newest reading: no burst of commands.
+  recovery times and the MCAP timestamps all stay on the wall clock. A controller sees the
+  jump in ``t`` (testbench/realtime_gap.py steps it over the periods it missed, so its
+  estimates span the real elapsed time).
 - ``burst`` (the old behaviour): every slot is executed, the late ones back to back until
   the loop has caught up; after a 50 ms stall the controller integrates 50 periods of its
   own dynamics in ~10 ms on nearly unchanged readings, and the board gets ~50 commands.
 
-:func:`enter_realtime` asks for SCHED_FIFO and mlockall; when the OS refuses (no
-CAP_SYS_NICE / RLIMIT_RTPRIO, no CAP_IPC_LOCK) it warns and the run goes on in SCHED_OTHER.
-For the run it also freezes and stops the garbage collector (a full collection of the run
-process's ~150 000 tracked objects, sympy's included, takes 80-100 ms here: a whole series
-of lost steps) and, if asked (``cpu``), pins the thread to one CPU.
-The clock does not pin by default (parallel runs would share the one CPU). On this 2-CPU
-machine pinning alone measured no better; pinned away from the emulator (``emulate --cpu 0``,
-``realtime.cpu = -1``), with the plant's wait woken every 100 µs (hil/component.py
-WAIT_SLICE_S), the round-trip stalls behind the pty's kernel worker halved.
-
-:class:`QueuedObserver` moves an observer (the MCAP logger) to a writer thread: the run loop
-only copies the bus into a queue, and every step is still written, in order. The writer
-works outside the loop's :class:`QuietWindow`, so it never holds the GIL while the loop
-exchanges frames with the board.
+:class:`ClockStats` is the ``clock`` component that logs each step's figures.
+The scheduling (``enter_realtime``) and the queued log writer (``QueuedObserver``) live in
+realtime_os.py and realtime_log.py; they are re-exported here.
 """
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import ctypes.util
-import gc
-import os
-import queue
 import sys
-import threading
 import time
 from dataclasses import dataclass
 from typing import Literal, get_args
 
 import numpy as np
 
+from .criteria_realtime import RealtimeLimits
 from .errors import ComponentError
+from .realtime_host import HOST_SETTINGS, Choice, calibrate, choose
+from .realtime_log import QUIET, QueuedObserver, QuietWindow
+from .realtime_os import RealtimeState, enter_realtime, leave_realtime
 
-MCL_CURRENT, MCL_FUTURE = 1, 2
 OverrunPolicy = Literal["skip", "burst"]
 OVERRUN_POLICIES: tuple[str, ...] = get_args(OverrunPolicy)
 
-
-@dataclass
-class RealtimeState:
-    sched_fifo: bool
-    mlockall: bool
-    warnings: list[str]
-    previous_policy: int | None = None
-    previous_switch: float | None = None
-    cpu: int | None = None  # the CPU the thread was pinned to
-    previous_affinity: set[int] | None = None
-    gc_stopped: bool = False
-    gc_was_enabled: bool = True
+__all__ = ["ClockStats", "HostPolicy", "OVERRUN_POLICIES", "OverrunPolicy", "QUIET",
+           "QueuedObserver", "QuietWindow", "RealtimeClock", "RealtimeState",
+           "enter_realtime", "leave_realtime", "HOST_SETTINGS"]
 
 
-def enter_realtime(priority: int = 50, lock_memory: bool = True, warn=None,
-                   cpu: int | None = None, stop_gc: bool = False) -> RealtimeState:
-    """SCHED_FIFO for the calling thread (and threads it creates later), mlockall, a short
-    GIL switch interval (a busy thread would otherwise hold the GIL for 5 ms), optionally
-    the thread pinned to ``cpu`` (a negative index counts from the last CPU) and, with
-    ``stop_gc``, the garbage collector frozen and off: a full collection takes 80-100 ms.
-    Reference counting still frees everything but cycles."""
-    warn = warn or (lambda m: print(f"warning: {m}", file=sys.stderr))
-    warnings: list[str] = []
-    fifo = False
-    prev = None
-    pinned, prev_aff = None, None
-    if cpu is not None and hasattr(os, "sched_setaffinity"):
-        try:
-            prev_aff = os.sched_getaffinity(0)
-            allowed = sorted(prev_aff)
-            if len(allowed) > 1:  # pinning to the only CPU there is would gain nothing
-                pinned = allowed[cpu % len(allowed)]
-                os.sched_setaffinity(0, {pinned})
-        except (OSError, IndexError) as e:
-            pinned = None
-            warnings.append(f"could not pin the real-time thread to CPU {cpu} ({e})")
-    try:
-        prev = os.sched_getscheduler(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        fifo = True
-    except (OSError, AttributeError) as e:
-        warnings.append(f"SCHED_FIFO not permitted ({e}); running with the normal scheduler, "
-                        "expect more lateness (grant CAP_SYS_NICE or an rtprio limit)")
-    locked = False
-    if lock_memory:
-        try:
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
-                locked = True
-            else:
-                err = ctypes.get_errno()
-                warnings.append(f"mlockall not permitted ({os.strerror(err)}); page faults "
-                                "may add lateness (grant CAP_IPC_LOCK or a memlock limit)")
-        except (OSError, AttributeError) as e:
-            warnings.append(f"mlockall unavailable ({e})")
-    for w in warnings:
-        warn(w)
-    state = RealtimeState(fifo, locked, warnings, prev if fifo else None, sys.getswitchinterval(),
-                          pinned, prev_aff if pinned is not None else None, stop_gc,
-                          gc.isenabled())
-    sys.setswitchinterval(1e-4)
-    if stop_gc:
-        gc.collect()
-        gc.freeze()  # what exists now is never scanned again
-        gc.disable()
-    return state
+@dataclass(frozen=True)
+class HostPolicy:
+    """How the clock picks its limits: ``setting`` "auto" (by a calibration of
+    ``calibration_s`` seconds), "realtime" (strict) or "shared"; the two profiles."""
 
-
-def leave_realtime(state: RealtimeState) -> None:
-    if state.previous_policy is not None:
-        try:
-            os.sched_setscheduler(0, state.previous_policy, os.sched_param(0))
-        except OSError:
-            pass
-    if state.mlockall:
-        try:
-            ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").munlockall()
-        except OSError:
-            pass
-    if state.previous_switch is not None:
-        sys.setswitchinterval(state.previous_switch)
-    if state.previous_affinity is not None:
-        try:
-            os.sched_setaffinity(0, state.previous_affinity)
-        except OSError:
-            pass
-    if state.gc_stopped:
-        state.gc_stopped = False
-        gc.unfreeze()
-        if state.gc_was_enabled:
-            gc.enable()
-
-
-class QuietWindow:
-    """The stretch of each period in which the run loop's thread works (from its wake-up
-    before a deadline to the end of the step): background Python threads (the log writer)
-    work only outside it. Python threads share one GIL, and a thread that gives it up for
-    a system call (every serial write, select and read of the exchange) gets it back from a
-    busy thread only after the switch interval; so a log writer formatting a step while the
-    loop exchanges frames adds up to that interval to each of its calls (measured: the
-    host write's p90 ~100 µs instead of ~25 µs). The run loop's ``enter`` waits for at most
-    ``timeout_s`` (one item of the writer's work, normally tens of µs), then goes on."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._held = False
-
-    def enter(self, timeout_s: float) -> None:
-        if not self._held:
-            self._held = self._lock.acquire(timeout=max(timeout_s, 0.0))
-
-    def leave(self) -> None:
-        if self._held:
-            self._held = False
-            self._lock.release()
-
-    @contextlib.contextmanager
-    def turn(self, timeout_s: float = 0.05):
-        """For a background thread: one item of work outside the window. After
-        ``timeout_s`` (a loop overrunning for long, or a clock never stopped) the item runs
-        anyway: the log must not fall behind without bound."""
-        got = self._lock.acquire(timeout=timeout_s)
-        try:
-            yield
-        finally:
-            if got:
-                self._lock.release()
-
-
-QUIET = QuietWindow()  # one real-time run loop per process
+    strict: RealtimeLimits
+    shared: RealtimeLimits
+    setting: str = "auto"
+    calibration_s: float = 0.3
 
 
 class RealtimeClock:
@@ -215,7 +86,8 @@ class RealtimeClock:
     def __init__(self, dt_ns: int, n_steps: int, overrun_limit: int = 10, spin_us: float = 300,
                  priority: int = 50, lock_memory: bool = True, quiet: bool = False,
                  cpu: int | None = None, stop_gc: bool = True,
-                 policy: OverrunPolicy = "skip"):
+                 policy: OverrunPolicy = "skip", skip_limit: int | None = None,
+                 host: HostPolicy | None = None):
         if policy not in OVERRUN_POLICIES:
             raise ValueError(f"overrun policy {policy!r}: expected one of {OVERRUN_POLICIES}")
         self.dt_ns = int(dt_ns)
@@ -228,6 +100,10 @@ class RealtimeClock:
         self.cpu = cpu
         self.stop_gc = stop_gc
         self.policy = policy
+        self.skip_limit = skip_limit
+        self.host = host
+        self.choice: Choice | None = None  # the host calibration's verdict (``host``)
+        self.limits: RealtimeLimits | None = host.strict if host else None
         # per slot k (index n: the end of the run's last period): lateness[k] of the step
         # that ran in slot k, compute[k] of that step, skipped[k] the slots skipped right
         # before it, ran[k] whether it ran (a skipped slot has none of these figures)
@@ -237,12 +113,15 @@ class RealtimeClock:
         self.ran = np.zeros(self.n + 1, dtype=bool)
         self.overruns = 0
         self.consecutive = 0
+        self.consecutive_skipped = 0  # periods skipped since the last step on time
         self.skipped_steps = 0
         self.steps = 0  # the slot of the step running now (after the run: the last waited for)
         self.rt: RealtimeState | None = None
         self._t0 = 0
         self._step_start = 0
         self._last_compute = 0
+        self.started = False
+        self.rt_granted: tuple = (False, False, None)  # (SCHED_FIFO, mlockall, cpu), after
 
     # the running step's figures, for the `clock` component that logs them
     @property
@@ -256,11 +135,26 @@ class RealtimeClock:
     def start(self) -> None:
         warn = (lambda m: None) if self.quiet else None
         self.rt = enter_realtime(self.priority, self.lock_memory, warn, self.cpu, self.stop_gc)
+        self.started = True
+        if self.host is not None:
+            self._calibrate(self.host)
         QUIET.enter(self.dt_ns * 1e-9)
         self._t0 = time.monotonic_ns()
         self._step_start = self._t0
         self._last_compute = 0
         self.ran[0] = True
+
+    def _calibrate(self, host: HostPolicy) -> None:
+        """Measure the host's sleep jitter (testbench/realtime_host.py), take the limits
+        of the profile it calls for, and say so (stderr) unless ``quiet``."""
+        cal = calibrate(self.dt_ns, host.calibration_s, self.rt.sched_fifo, self.rt.mlockall)
+        self.choice = choose(host.setting, cal, host.strict, host.shared,
+                             self.spin_ns / 1e3, self.n)
+        self.limits = lim = self.choice.limits
+        self.overrun_limit, self.skip_limit = lim.overrun_limit, lim.skip_limit
+        if not self.quiet:
+            for line in self.choice.lines:
+                print(line, file=sys.stderr)
 
     def wait_until(self, k: int) -> int:
         """Wait for slot ``k``'s deadline, the step in slot ``steps`` having just finished.
@@ -277,19 +171,28 @@ class RealtimeClock:
                 j = min(k + behind, self.n)
                 self.skipped[j] = j - k
                 self.skipped_steps += j - k
+                self.consecutive_skipped += j - k
                 k, deadline = j, self._t0 + j * self.dt_ns
             if self.consecutive == 1 and not self.quiet and self.overruns in (1, 10, 100, 1000):
                 print(f"warning: step {self.steps} overran its period by "
                       f"{(now - self._t0 - (self.steps + 1) * self.dt_ns) / 1e3:.0f} µs "
                       f"({self.overruns} overruns so far)", file=sys.stderr)
-            if self.consecutive >= self.overrun_limit:
+            skips = self.skip_limit is not None and self.consecutive_skipped >= self.skip_limit
+            if self.consecutive >= self.overrun_limit or skips:
                 self.steps = k
                 self.lateness[k] = now - deadline
                 self.ran[k] = True
+                if skips:
+                    raise ComponentError(
+                        "clock", f"{self.consecutive_skipped} consecutive periods of "
+                        f"{self.dt_ns / 1e6:g} ms skipped (no control for "
+                        f"{self.consecutive_skipped * self.dt_ns / 1e6:g} ms; "
+                        f"skip_limit = {self.skip_limit})", kind="skip_limit")
                 raise ComponentError("clock", f"{self.consecutive} consecutive overruns of "
                                      f"the {self.dt_ns / 1e6:g} ms period", kind="overrun")
         else:
             self.consecutive = 0
+            self.consecutive_skipped = 0
             wake = deadline - self.spin_ns
             if wake > now:
                 QUIET.leave()  # the log writer's turn (overrunning, it waits)
@@ -306,19 +209,28 @@ class RealtimeClock:
         return k
 
     def stats(self) -> dict:
-        """The CLI.md ``realtime`` object (plus compute time, the overrun policy, what the
-        OS granted). ``lost_steps``: slots whose step did not run on time, started a whole
-        period late or skipped (``skipped_steps``, those of them that never ran). Also
-        leaves real-time scheduling: the run loop calls this once, at the end."""
+        """The CLI.md ``realtime`` object (:meth:`figures`). Also leaves real-time
+        scheduling: the run loop calls this once, at the end."""
         QUIET.leave()
         if self.rt is not None:
             leave_realtime(self.rt)
+            self.rt_granted = (self.rt.sched_fifo, self.rt.mlockall, self.rt.cpu)
+            self.rt = None
+        return self.figures()
+
+    def figures(self) -> dict:
+        """The run's figures so far (plus compute time, the overrun policy, what the OS
+        granted, the host calibration and the limits). ``lost_steps``: slots whose step did
+        not run on time, started a whole period late or skipped (``skipped_steps``, those
+        of them that never ran)."""
         n = self.steps
         ran = self.ran[:n + 1]
         late_ns = self.lateness[1:n + 1][ran[1:]]
         late = late_ns / 1e3 if late_ns.size else np.zeros(1)
         comp_ns = self.compute[:n][ran[:n]]
         comp = comp_ns / 1e3 if comp_ns.size else np.zeros(1)
+        granted = ((self.rt.sched_fifo, self.rt.mlockall, self.rt.cpu) if self.rt else
+                   self.rt_granted)
 
         def pct(x):
             return {"p50": round(float(np.percentile(x, 50)), 1),
@@ -329,10 +241,11 @@ class RealtimeClock:
                 "lost_steps": int(np.count_nonzero(late_ns >= self.dt_ns)) + self.skipped_steps,
                 "overrun_policy": self.policy, "skipped_steps": int(self.skipped_steps),
                 "compute_us": pct(comp), "period_us": self.dt_ns / 1e3,
-                "overrun_limit": self.overrun_limit,
-                "sched_fifo": bool(self.rt and self.rt.sched_fifo),
-                "mlockall": bool(self.rt and self.rt.mlockall),
-                "cpu": self.rt.cpu if self.rt else None, "gc_stopped": self.stop_gc}
+                "overrun_limit": self.overrun_limit, "skip_limit": self.skip_limit,
+                "sched_fifo": bool(granted[0]), "mlockall": bool(granted[1]),
+                "cpu": granted[2], "gc_stopped": self.stop_gc,
+                **({"profile": self.choice.profile, "host": self.choice.to_json()}
+                   if self.choice else {})}
 
 
 class ClockStats:
@@ -360,58 +273,3 @@ class ClockStats:
 
     def close(self) -> None:
         pass
-
-
-_STOP = object()
-
-
-class QueuedObserver:
-    """Runs ``inner``'s callbacks on a writer thread, in the order the run loop made them.
-    ``on_step`` costs the loop one bus copy and one queue put; ``on_stop`` waits for the
-    writer to drain, so the log is complete. An exception in the writer is re-raised there.
-    ``wait_s``: how long the writer waits for the loop's quiet window before each item."""
-
-    wait_s = 0.05
-
-    def __init__(self, inner):
-        self.inner = inner
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._drain, name="log-writer", daemon=True)
-        self._thread.start()
-
-    def _drain(self) -> None:
-        # FIFO (low priority) when permitted: a normal-priority thread preempted while it
-        # holds the GIL would stall the real-time loop behind every other process
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-        except (OSError, AttributeError):
-            pass
-        while True:
-            item = self._q.get()
-            if item is _STOP:
-                return
-            fn, args = item
-            if self._error is not None and fn != self.inner.on_stop:
-                continue  # after a failure only on_stop runs: it finishes the file
-            try:
-                with QUIET.turn(self.wait_s):  # between the run loop's steps
-                    fn(*args)
-            except BaseException as e:  # noqa: BLE001 - reported from on_stop
-                self._error = self._error or e
-
-    def on_start(self, system, info, bus) -> None:
-        self._q.put((self.inner.on_start, (system, info, bus.copy())))
-
-    def on_step(self, k: int, t_ns: int, bus: np.ndarray) -> None:
-        self._q.put((self.inner.on_step, (k, t_ns, bus.copy())))
-
-    def on_event(self, event) -> None:
-        self._q.put((self.inner.on_event, (event,)))
-
-    def on_stop(self, summary) -> None:
-        self._q.put((self.inner.on_stop, (summary,)))
-        self._q.put(_STOP)
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
