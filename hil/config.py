@@ -80,7 +80,8 @@ class HilConfig:
                 (theta2 - z[1]) * self.gear_ratio / (2 * math.pi) * d[1] + off[1])
 
     def host_policy(self) -> HostPolicy:
-        return HostPolicy(self.strict, self.shared, self.host, self.calibration_s)
+        return HostPolicy(self.strict, self.shared, self.host, self.calibration_s,
+                          self.host_watchdog_s * 1e3)
 
     @property
     def resolution_rad(self) -> tuple[float, float]:

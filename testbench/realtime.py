@@ -75,6 +75,7 @@ class HostPolicy:
     shared: RealtimeLimits
     setting: str = "auto"
     calibration_s: float = 0.3
+    watchdog_ms: float | None = None  # the link's host watchdog, to warn about
 
 
 class RealtimeClock:
@@ -149,7 +150,7 @@ class RealtimeClock:
         of the profile it calls for, and say so (stderr) unless ``quiet``."""
         cal = calibrate(self.dt_ns, host.calibration_s, self.rt.sched_fifo, self.rt.mlockall)
         self.choice = choose(host.setting, cal, host.strict, host.shared,
-                             self.spin_ns / 1e3, self.n)
+                             self.spin_ns / 1e3, self.n, host.watchdog_ms)
         self.limits = lim = self.choice.limits
         self.overrun_limit, self.skip_limit = lim.overrun_limit, lim.skip_limit
         if not self.quiet:

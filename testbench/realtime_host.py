@@ -93,9 +93,10 @@ def is_realtime(cal: Calibration, strict: RealtimeLimits, spin_us: float) -> boo
 
 
 def choose(setting: str, cal: Calibration, strict: RealtimeLimits, shared: RealtimeLimits,
-           spin_us: float, n_steps: int) -> Choice:
+           spin_us: float, n_steps: int, watchdog_ms: float | None = None) -> Choice:
     """The profile for ``setting`` ("auto": by the calibration), what of it the calibration
-    held, and the lines that say so."""
+    held, and the lines that say so; ``watchdog_ms``: the host's link watchdog, which a
+    stall of the host itself as long as it ends the run as link lost."""
     rt = is_realtime(cal, strict, spin_us)
     profile = {"realtime": "strict", "shared": "shared"}.get(setting,
                                                               "strict" if rt else "shared")
@@ -124,6 +125,10 @@ def choose(setting: str, cal: Calibration, strict: RealtimeLimits, shared: Realt
         notes.append(f"max_overruns = {lim.max_overruns}: "
                      f"{'held' if can['max_overruns'] else 'NOT held'} ({half} wake-ups "
                      f"half a period late or more)")
+    if watchdog_ms is not None and float(cal.late_us.max()) >= watchdog_ms * 500:
+        notes.append(f"link.host_watchdog_ms = {watchdog_ms:g}: at risk (a sleep woke "
+                     f"{float(cal.late_us.max()) / 1e3:.1f} ms late; a host stall that long "
+                     "while waiting for a reading ends the run as link lost, exit 4)")
     stops = (f"stops after {lim.overrun_limit} consecutive overruns"
              + (f" or {lim.skip_limit} consecutive skipped periods" if lim.skip_limit else ""))
     why = ("forced by realtime.host" if setting != "auto" else

@@ -13,6 +13,7 @@ age); the loop is the one the run closed: the scenario's controller (LQR or μ, 
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -23,6 +24,19 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = "scenarios/leg_settle.toml"  # starts 1 deg / -4.7 deg off equilibrium
 CLI = [sys.executable, "-m", "testbench.cli"]
+
+
+def relax(text: str, **keys) -> str:
+    """hil/leg.toml's text with the safe stops (both host profiles) and the watchdogs raised
+    for a shared, loaded test machine: host 200 ms, board 300 ms, 100000 consecutive
+    overruns or skipped periods; ``keys`` set more (``key=value`` TOML text, every line of
+    that key, in whichever table)."""
+    keys = {"overrun_limit": "100000", "skip_limit": "100000", "host_watchdog_ms": "200",
+            "board_watchdog_ms": "300", **keys}
+    for key, value in keys.items():
+        text, n = re.subn(rf"^{key}\s*=\s*[^#\n]*", f"{key} = {value} ", text, flags=re.M)
+        assert n, f"hil/leg.toml has no {key}"
+    return text
 
 
 class Emulator:

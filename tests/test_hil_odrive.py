@@ -32,7 +32,7 @@ from hil.config import load_hil
 from testbench.errors import ComponentError, InputError
 from testbench.logread import read_log
 
-from tests.hil_compare import CLI, ROOT, SCEN, hil_error_and_bound, run_cli
+from tests.hil_compare import CLI, ROOT, SCEN, hil_error_and_bound, relax, run_cli
 from tests.hil_compare import Emulator as _Emulator
 
 
@@ -193,9 +193,9 @@ def Emulator(hil: Path, *args: str) -> _Emulator:  # noqa: N802  (the ODrive emu
 
 @pytest.fixture
 def hil_toml(tmp_path) -> Path:
-    return _toml(tmp_path, p=ODRIVE, o=("overrun_limit = 10", "overrun_limit = 100000"),
-                 h=("host_watchdog_ms = 10", "host_watchdog_ms = 200"),
-                 d=("board_watchdog_ms = 20", "board_watchdog_ms = 300"))
+    path = _toml(tmp_path, p=ODRIVE)
+    path.write_text(relax(path.read_text()))
+    return path
 
 
 @pytest.fixture(scope="module")

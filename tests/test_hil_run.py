@@ -4,10 +4,16 @@ Every test starts ``testbench emulate --pty`` as a process and runs ``testbench 
 HIL plant directly) against the port it prints. What the hardware saw is asserted from the
 emulator's own event lines: the zero-torque disable frame, or its watchdog.
 
-The runs use their own copy of hil/leg.toml with a large overrun limit and watchdogs of
-0.2 s (host) and 0.3 s (board) instead of 10 ms / 20 ms: this 2-core machine is shared with
+The runs use their own copy of hil/leg.toml with large safe stops (overrun and skip limits)
+and watchdogs of 0.2 s (host) and 0.3 s (board) instead of 10 ms / 20 ms
+(tests/hil_compare.py ``relax``): this 2-core machine is shared with
 other test suites (load averages of 10-28 seen), where a 10 ms stall of either process is
-common. The mechanisms under test are the same; only the times are longer. The faster
+common. The mechanisms under test are the same; only the times are longer. Every assertion
+over a pty holds under any scheduling: counts the run makes by construction (every slot ran
+or was skipped, one log row and one exchange per step), lower bounds a stall of the board
+sets and load only raises, upper bounds one command in flight at a time sets; what depends
+on the machine's speed (how many made-up commands fit in 20 ms, lateness) is printed here
+and measured in bench/ (hil_realtime.py, hil_stall_policy.py). The faster
 exchange (no reader thread, the emulator answering before it steps) did not earn tighter
 watchdogs: what stalls a reply under load is the machine, not the testbench (the bare pty
 and socketpair echoes of bench/hil_realtime.py, with no testbench code, stall for ms too;
@@ -22,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import time
@@ -37,7 +44,8 @@ from testbench.errors import ComponentError, InputError, LinkError
 from testbench.logread import read_log
 from testbench.review_hil import clock_stats, stalls
 
-from tests.hil_compare import CLI, ROOT, SCEN, Emulator, hil_error_and_bound, run_cli
+from tests.hil_compare import (CLI, ROOT, SCEN, Emulator, hil_error_and_bound, relax,
+                               run_cli)
 
 
 
@@ -65,14 +73,8 @@ def board(board_port, request):
 
 @pytest.fixture
 def hil_toml(tmp_path) -> Path:
-    text = (ROOT / "hil/leg.toml").read_text()
-    for a, b in (("overrun_limit = 10", "overrun_limit = 100000"),
-                 ("host_watchdog_ms = 10", "host_watchdog_ms = 200"),
-                 ("board_watchdog_ms = 20", "board_watchdog_ms = 300")):
-        assert a in text
-        text = text.replace(a, b)
     path = tmp_path / "leg.toml"
-    path.write_text(text)
+    path.write_text(relax((ROOT / "hil/leg.toml").read_text()))
     return path
 
 
@@ -175,24 +177,34 @@ def test_stall_longer_than_host_watchdog_is_link_lost(built, hil_toml, tmp_path)
 
 @pytest.mark.parametrize("policy", ["skip", "burst"])
 def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path, policy):
-    """The board answers nothing for 50 ms from 0.5 s (world time starts at step 0's
-    command): the step whose exchange it holds up waits it out (the host watchdog is 0.2 s).
-    With ``burst`` the steps after it start late, back to back, until the loop has caught
-    up; with ``skip`` the slots whose period passed are not run and the loop goes on in the
-    slot it is in. ``stalls`` finds that run of lost steps in the log's /clock channel where
-    it began, at least 40 ms late (lower bounds only: the command held up was sent at most
-    one period into the stall, and a busy machine only adds), and all runs together are the
-    lost steps the clock channel counts.
+    """The board answers nothing for 50 ms from world time 0.5 s (world time starts at step
+    0's command, so at host slot time 0.5 s or later): the step whose exchange it holds up
+    waits it out (the host watchdog is 0.2 s). With ``burst`` the steps after it start late,
+    back to back, until the loop has caught up; with ``skip`` the slots whose period passed
+    are not run and the loop goes on in the slot it is in.
+
+    Under any scheduling: the ~49 slots whose deadlines fall inside the stall cannot have
+    run on time (a step started in one waits for the board until the stall ends), and they
+    are consecutive: one run of lost steps of at least 40 (the held command went out at most
+    a period into the stall; a busy machine only adds), ending after 0.54 s. Every slot ran
+    (one log row, one exchange) or was skipped; the runs of lost steps together are the lost
+    steps the clock channel counts. The real-time criterion ``max_lost_steps`` judges it:
+    with the shipped 0 the run fails it (exit 1, being no fault); with ``burst`` this test
+    says up to 2000 (every slot) may be lost, and it passes. With ``skip`` the controller was
+    stepped over every skipped slot before the step after it (testbench/realtime_gap.py).
 
     What the board saw (its ``stall_over`` line: the commands' arrival times in the W = 20 ms
     after the stall): with ``skip`` at most the held command (and its resend, should the
     machine stall too), the step run at once after it, and one per slot deadline inside the
     window (the host sends a command only after the answer to the last, and after that first
-    step only at a deadline): W/dt + 3, a bound no load can break (22 seen here); with
-    ``burst``, the made-up steps, about 50 at ~0.2 ms each (70 seen here): at least 35 asks
-    for 0.5 ms a step or less on average."""
-    toml = hil_toml.read_text()
-    hil_toml.write_text(toml.replace('overrun_policy = "skip"', f'overrun_policy = "{policy}"'))
+    step only at a deadline): W/dt + 3, a bound no load can break (22 seen here). With
+    ``burst`` the made-up steps go back to back, as fast as the machine allows: how many fit
+    in W (about 50 at ~0.2 ms each, 70 seen here; fewer on a loaded machine, which once
+    failed a lower bound of 35 here) is printed, and measured in bench/hil_stall_policy.py."""
+    toml = hil_toml.read_text().replace('overrun_policy = "skip"', f'overrun_policy = "{policy}"')
+    if policy == "burst":
+        toml = relax(toml, max_lost_steps="2000")
+    hil_toml.write_text(toml)
     assert load_hil(hil_toml).overrun_policy == policy
     emu = Emulator("--fault", "stall@0.5:0.05")
     code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=2")
@@ -203,8 +215,9 @@ def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path
     data = read_log(tmp_path / "x.mcap")
     assert data.complete
     found = stalls(data.channels["clock"], 1_000_000)
-    [held] = [s for s in found if 0.5 <= s.at_s <= 0.51]
-    assert held.late_ms >= 40.0 and held.steps >= 40, found
+    held = max(found, key=lambda s: s.steps)
+    assert held.steps >= 40 and held.late_ms >= 40.0, found
+    assert held.at_s + held.steps * 1e-3 >= 0.54, found
     lost = clock_stats(data.channels["clock"], 1_000_000)["lost_steps"]
     assert sum(s.steps for s in found) == lost
     assert 0 <= rt["lost_steps"] - lost <= 1  # the last step is not logged
@@ -212,24 +225,118 @@ def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path
     ran = 2000 - rt["skipped_steps"]
     assert len(data.channels["plant"].t_ns) == ran + 1
     assert rt["links"]["plant"]["exchanges"] == ran
+    # the real-time criterion, on the run's own count
+    [crit] = [c for c in rep["criteria"] if c["name"] == "max_lost_steps"]
+    assert crit["value"] == rt["lost_steps"] >= 40
+    assert crit["limit"] == (2000 if policy == "burst" else 0)
+    assert crit["passed"] == (policy == "burst"), crit
+    if policy == "skip":
+        assert code == 1 and rep["outcome"] == "criteria_failed", rep
+    gap = rt["links"]["controller"]
     [after] = [e for e in emu.events if e["event"] == "stall_over"]
     n = len(after["commands_ms"])
     print(f"{policy}: {n} commands in the {after['window_ms']:g} ms after the stall "
           f"{after['commands_ms']}; {found}; realtime {rt}")
+    skipped_before = np.asarray(data.channels["clock"].outputs["skipped"])
     if policy == "skip":
-        # the run of lost steps is the skipped slots, plus the step run "at once" after them
-        # if the machine held it up past one more period before it began (seen once on a
-        # loaded CI machine: 48 skipped, 49 lost): that step is lost too, by definition
-        # (the slots skipped at this stall: the run's total also counts any skip of a
-        # machine stall elsewhere, seen: 49 here plus 1 at 1.098 s)
-        clock = data.channels["clock"]
-        t_s = np.asarray(clock.t_ns) * 1e-9
-        here = int(np.asarray(clock.outputs["skipped"])[(t_s >= 0.5) & (t_s <= 0.6)].sum())
-        assert here >= 40, (rt, found)
-        assert here <= held.steps <= here + 1, (rt, found, here)
+        assert rt["skipped_steps"] >= 40, rt
+        # the controller was stepped over each skipped slot that a step followed (a skip
+        # into the run's end has none), as many as the log's rows say came before them
+        assert gap["replayed_periods"] == int(skipped_before.sum()) <= rt["skipped_steps"]
+        assert gap["replayed_periods"] >= 40 and gap["gaps"] >= 1, gap
         assert n <= after["window_ms"] + 3, after
     else:
-        assert rt["skipped_steps"] == 0 and n >= 35, (rt, after)
+        assert rt["skipped_steps"] == 0 and gap == {"gaps": 0, "replayed_periods": 0}, rt
+
+
+def test_consecutive_skipped_periods_stop_the_run_safely(built, hil_toml, tmp_path):
+    """A 100 ms stall of the board from 0.5 s, with ``skip_limit = 30``: the step after the
+    held one would follow at least ~98 skipped periods (the held command went out at most a
+    period into the stall; load only adds), more than 30, so the clock stops the run there:
+    a fault of the clock (exit 3) that names the limit, the disable frame reaches the board
+    and the log is complete. The host watchdog is raised to 0.4 s, so the stall is not a
+    lost link."""
+    hil_toml.write_text(relax(hil_toml.read_text(), skip_limit="30", host_watchdog_ms="400",
+                              board_watchdog_ms="500"))
+    assert load_hil(hil_toml).shared.skip_limit == 30 == load_hil(hil_toml).strict.skip_limit
+    emu = Emulator("--fault", "stall@0.5:0.1")
+    code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=2")
+    assert code == 3 and rep["fault"]["kind"] == "skip_limit", rep
+    assert rep["fault"]["component"] == "clock" and "skip_limit = 30" in rep["fault"]["message"]
+    assert rep["fault"]["step"] >= 530, rep  # 0.5 s + at least 30 skipped periods
+    assert "disable" in emu.kinds(), emu.events
+    log = read_log(tmp_path / "x.mcap")
+    assert log.complete
+    assert any(e.kind == "fault" and e.data["kind"] == "skip_limit" for e in log.events)
+
+
+@pytest.mark.parametrize("key, value, expect", [
+    ("skip_limit", "0", "an integer > 0, or false"),
+    ("max_lost_steps", "-1", "an integer >= 0, or false"),
+    ("max_lateness_us", '"fast"', "a number > 0"),
+    ("overrun_limit", "false", "an integer > 0"),
+])
+def test_a_bad_realtime_limit_is_bad_input_naming_the_field(tmp_path, key, value, expect):
+    text = (ROOT / "hil/leg.toml").read_text()
+    head, strict = text.split("[realtime.strict]")
+    strict, shared = strict.split("[realtime.shared]")
+    strict, n = re.subn(rf"^{key}\s*=[^#\n]*", f"{key} = {value} ", strict, flags=re.M)
+    assert n == 1, key
+    toml = tmp_path / "bad.toml"
+    toml.write_text(f"{head}[realtime.strict]{strict}[realtime.shared]{shared}")
+    field = f"realtime.strict.{key}"
+    with pytest.raises(InputError, match=re.escape(field)):
+        load_hil(toml)
+    code, rep = run_cli("--plant", "serial:/dev/null-never-opened", "--hil", str(toml))
+    assert code == 2 and rep["outcome"] == "bad_input", rep
+    assert f"{toml}: {field}" in rep["message"] and expect in rep["message"], rep
+
+
+def test_a_bad_host_setting_is_bad_input(tmp_path):
+    toml = tmp_path / "bad.toml"
+    toml.write_text((ROOT / "hil/leg.toml").read_text().replace('host = "auto"', 'host = "rt"'))
+    code, rep = run_cli("--plant", "serial:/dev/null-never-opened", "--hil", str(toml))
+    assert code == 2 and f"{toml}: realtime.host" in rep["message"], rep
+    assert "'auto'" in rep["message"] and "'rt'" in rep["message"], rep
+
+
+def test_the_host_is_calibrated_before_the_run_and_its_limits_reported(built, hil_toml,
+                                                                       tmp_path):
+    """``host = "auto"``: before step 0 the clock measures its sleep jitter, prints it and
+    which limits it can hold, and takes the strict profile exactly when it finds the host
+    real-time (testbench/realtime_host.py is_realtime, re-checked here on the figures the
+    run reports); the run is judged by that profile's criteria. Which profile this machine
+    gets is not asserted: that is the machine's."""
+    emu = Emulator()
+    try:
+        r = subprocess.run([*CLI, "run", SCEN, "--set", "run.stop_time=1", "--plant",
+                            f"serial:{emu.port}", "--hil", str(hil_toml), "--json",
+                            "--out", str(tmp_path / "x.mcap")],
+                           cwd=ROOT, capture_output=True, text=True, timeout=60)
+    finally:
+        emu.stop()
+    rep = json.loads(r.stdout)
+    assert rep["fault"] is None, rep
+    host = rep["realtime"]["host"]
+    cal, cfg = host["calibration"], load_hil(hil_toml)
+    assert cal["wakeups"] == 300 and cal["period_us"] == 1000.0  # calibration_s = 0.3
+    assert 0 <= cal["late_us"]["p50"] <= cal["late_us"]["p99"] <= cal["late_us"]["max"]
+    rt = (cal["sched_fifo"] and cal["late_periods"] == 0
+          and cal["late_us"]["max"] <= cfg.strict.max_lateness_us + cfg.spin_us)
+    assert host["realtime"] == rt and host["profile"] == ("strict" if rt else "shared"), host
+    assert rep["realtime"]["profile"] == host["profile"]
+    limits = cfg.strict if rt else cfg.shared
+    assert host["limits"] == limits.to_json()
+    assert rep["realtime"]["overrun_limit"] == limits.overrun_limit
+    judged = {c["name"]: c for c in rep["criteria"]}
+    for name in ("max_lost_steps", "max_lateness_us", "max_overruns"):
+        limit = getattr(limits, name)
+        assert (name in judged) == (limit is not None), judged
+        if limit is not None:
+            assert judged[name]["limit"] == limit
+    assert judged["max_lost_steps"]["value"] == rep["realtime"]["lost_steps"]
+    assert judged["max_lateness_us"]["value"] == rep["realtime"]["lateness_us"]["max"]
+    assert "host timing: 300 sleeps" in r.stderr and f"[realtime.{host['profile']}]" in r.stderr
 
 
 def test_encoder_glitch_is_a_fault(built, hil_toml, tmp_path):
@@ -324,15 +431,72 @@ def test_torque_and_slew_limits_are_enforced_before_sending(board, hil_toml):
         plant.close()
 
 
-def test_the_encoder_speed_check_spans_the_time_since_the_last_reading(hil_toml):
-    """A jump too fast for one step but not for the time really gone by since the last
-    reading (the machine stalled the run) is motion, not a glitch; right after, it is."""
-    plant = HilPlant("plant", "loop://", load_hil(hil_toml))  # never opened: no I/O here
-    plant._last_theta, plant._t_theta_ns = (0.0, 0.0), time.monotonic_ns() - 1_000_000_000
-    assert plant._checked_angles((10.0, 0.0), True) == (10.0, 0.0)  # 10 rad in 1 s
-    with pytest.raises(ComponentError, match="encoder glitch") as e:
-        plant._checked_angles((20.0, 0.0), True)  # 10 rad in about one 1 ms step
+def test_the_encoder_speed_check_spans_the_time_between_the_samples(hil_toml):
+    """The case of a 30 s bench run here, faulted at 6 s: a reading held up (the emulator
+    descheduled before answering with its last sample) then the next one on time; by their
+    arrivals the stall's 0.39 rad move took 1.11 ms (351 rad/s, a "glitch"), by the board's
+    sample times 50 ms (7.8 rad/s, under max_speed_rad_s = 50: motion). The check spans the
+    samples; the same 0.39 rad between samples 1.11 ms apart is a glitch."""
+    cfg = load_hil(hil_toml)
+    assert cfg.max_speed_rad_s == 50.0
+    plant = HilPlant("plant", "loop://", cfg)  # never opened: no I/O here
+    plant._last_theta, plant._last_sample_us = (0.0, 0.0), 1_000_000
+    plant._t_theta_ns = time.monotonic_ns()  # arrivals: this reading came "just now"
+    assert plant._checked_angles((0.39, 0.0), True, 1_050_000) == (0.39, 0.0)
+    with pytest.raises(ComponentError, match=r"0\.3900 rad in 1\.11 ms \(board clock") as e:
+        plant._checked_angles((0.78, 0.0), True, 1_051_110)
     assert e.value.kind == "encoder_glitch"
+    # the board clock wraps at 2**32 µs: a span across the wrap is still 50 ms
+    plant._last_theta, plant._last_sample_us = (0.0, 0.0), (1 << 32) - 20_000
+    assert plant._checked_angles((0.39, 0.0), True, 30_000) == (0.39, 0.0)
+
+
+def test_without_sample_times_the_check_spans_from_the_last_command_sent(hil_toml):
+    """The ODrive's feedback has no sample time: the span is bounded from above by the time
+    from the previous reading's command being sent (its sample came after) to now, so a
+    reading held up on its way can never shrink it. 10 rad over 1 s is motion; 10 rad more
+    right after (one period) is a glitch."""
+    plant = HilPlant("plant", "loop://", load_hil(hil_toml))
+    plant._last_theta, plant._t_theta_ns = (0.0, 0.0), time.monotonic_ns() - 1_000_000_000
+    plant._t_sent_ns = time.monotonic_ns()
+    assert plant._checked_angles((10.0, 0.0), True) == (10.0, 0.0)
+    with pytest.raises(ComponentError, match=r"encoder glitch.*host clock") as e:
+        plant._checked_angles((20.0, 0.0), True)
+    assert e.value.kind == "encoder_glitch"
+
+
+def test_the_emulator_stamps_a_reading_with_its_sample_time(built):
+    """The emulator answers with the state of its last completed tick. Answering 50 ms after
+    that tick (the process was descheduled meanwhile, as under load), the reading says so:
+    its timestamp is the tick's board time, not the answer's. Times are given to the board
+    here, so nothing depends on scheduling."""
+    import io
+
+    from hil.emulator import Board, World, open_pty
+
+    world = World(SCEN, [])
+    master, slave, _ = open_pty()
+    try:
+        board = Board(master, world, [], out=io.StringIO())
+        now = board.t_boot + 1_000_000_000
+        board.handle(p.Command(1, 0.0, True), now)  # enables: world time 0 is now
+        world.advance(10_000_000, 0.0)  # the world is 10 ms on (100 ticks)
+        late = now + 60_000_000  # answered 60 ms after the enable: 50 ms after that tick
+        board.handle(p.Command(2, 0.0, True), late)
+        frames = p.FrameReader()
+        got = []
+        t_end = time.monotonic() + 5
+        while len(got) < 2 and time.monotonic() < t_end:
+            got += [m for m in frames.feed(os.read(slave, 4096)) if isinstance(m, p.Reading)]
+        first, second = got
+        assert first.timestamp_us == (now - board.t_boot) // 1000
+        assert second.timestamp_us == (now + 10_000_000 - board.t_boot) // 1000  # the tick
+        th1 = world.theta[0]
+        assert second.count1 == round(th1 * board.cpr[0] / (2 * math.pi))
+    finally:
+        world.fmu.close()
+        os.close(master)
+        os.close(slave)
 
 
 def test_the_run_loop_and_the_emulator_are_pinned_when_asked(built, hil_toml, tmp_path):
