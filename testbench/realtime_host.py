@@ -4,8 +4,8 @@ limits (testbench/criteria_realtime.py) the run is held to on it.
 :func:`calibrate` sleeps to ``n`` absolute deadlines one control period apart, as the run
 loop will (but without its final spin), and records how late each wake-up came, with the
 scheduling the run has (the clock calls it after ``enter_realtime``). :func:`choose` then
-picks the HIL file's profile: ``[realtime.strict]`` when the host is real-time (SCHED_FIFO
-granted, no wake-up a whole period late, and the latest one within the strict
+picks the HIL file's profile: ``[realtime.strict]`` when the host is real-time (a
+PREEMPT_RT kernel, SCHED_FIFO granted, no wake-up a whole period late, and the latest one within the strict
 ``max_lateness_us`` plus the clock's spin), else ``[realtime.shared]``; ``realtime.host``
 in the HIL file forces either. For each criterion of the chosen profile it says whether the
 calibration held it, so the user learns before the run what it will be judged by and what
@@ -21,6 +21,7 @@ Usage::
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -39,6 +40,7 @@ class Calibration:
     late_us: np.ndarray  # each wake-up's lateness past its deadline, µs
     sched_fifo: bool
     mlockall: bool
+    rt_kernel: bool = False  # a PREEMPT_RT kernel (:func:`rt_kernel`)
 
     @property
     def late_periods(self) -> int:
@@ -53,7 +55,22 @@ class Calibration:
     def to_json(self) -> dict:
         return {"wakeups": int(self.late_us.size), "period_us": self.period_us,
                 "late_us": self.pct(), "late_periods": self.late_periods,
-                "sched_fifo": self.sched_fifo, "mlockall": self.mlockall}
+                "sched_fifo": self.sched_fifo, "mlockall": self.mlockall,
+                "rt_kernel": self.rt_kernel}
+
+
+def rt_kernel() -> bool:
+    """Whether the kernel is a PREEMPT_RT one (``/sys/kernel/realtime`` reads 1, or the
+    version string says so): without it a sleeper's wake-up has no bound, however quiet the
+    calibration's 0.3 s was (here: 0.3 s with a 136 µs worst wake-up, then a run of 2 s with
+    258 skipped periods)."""
+    try:
+        with open("/sys/kernel/realtime") as f:
+            if f.read().strip() == "1":
+                return True
+    except OSError:
+        pass
+    return "PREEMPT_RT" in os.uname().version
 
 
 def calibrate(period_ns: int, seconds: float, sched_fifo: bool, mlockall: bool) -> Calibration:
@@ -68,7 +85,7 @@ def calibrate(period_ns: int, seconds: float, sched_fifo: bool, mlockall: bool) 
         if deadline > now:
             time.sleep((deadline - now) * 1e-9)
         late[k] = time.monotonic_ns() - deadline
-    return Calibration(period_ns / 1e3, late / 1e3, sched_fifo, mlockall)
+    return Calibration(period_ns / 1e3, late / 1e3, sched_fifo, mlockall, rt_kernel())
 
 
 @dataclass(frozen=True)
@@ -89,7 +106,8 @@ class Choice:
 def is_realtime(cal: Calibration, strict: RealtimeLimits, spin_us: float) -> bool:
     allowed = (strict.max_lateness_us if strict.max_lateness_us is not None
                else cal.period_us / 2) + spin_us
-    return cal.sched_fifo and cal.late_periods == 0 and float(cal.late_us.max()) <= allowed
+    return (cal.rt_kernel and cal.sched_fifo and cal.late_periods == 0
+            and float(cal.late_us.max()) <= allowed)
 
 
 def choose(setting: str, cal: Calibration, strict: RealtimeLimits, shared: RealtimeLimits,
@@ -135,7 +153,8 @@ def choose(setting: str, cal: Calibration, strict: RealtimeLimits, shared: Realt
            "real-time host" if rt else "not a real-time host")
     lines = [f"host timing: {cal.late_us.size} sleeps to {cal.period_us:g} µs deadlines woke "
              f"late by p50 {p['p50']:.0f} µs, p99 {p['p99']:.0f} µs, max {p['max']:.0f} µs "
-             f"({cal.late_periods} a whole period late); SCHED_FIFO "
+             f"({cal.late_periods} a whole period late); PREEMPT_RT kernel "
+             f"{'yes' if cal.rt_kernel else 'no'}, SCHED_FIFO "
              f"{'yes' if cal.sched_fifo else 'no'}, mlockall {'yes' if cal.mlockall else 'no'}",
              f"host: {why}: [realtime.{profile}] limits ({stops}); " + "; ".join(notes)]
     return Choice(profile, rt, lim, cal, can, lines)

@@ -321,7 +321,7 @@ def test_the_host_is_calibrated_before_the_run_and_its_limits_reported(built, hi
     cal, cfg = host["calibration"], load_hil(hil_toml)
     assert cal["wakeups"] == 300 and cal["period_us"] == 1000.0  # calibration_s = 0.3
     assert 0 <= cal["late_us"]["p50"] <= cal["late_us"]["p99"] <= cal["late_us"]["max"]
-    rt = (cal["sched_fifo"] and cal["late_periods"] == 0
+    rt = (cal["rt_kernel"] and cal["sched_fifo"] and cal["late_periods"] == 0
           and cal["late_us"]["max"] <= cfg.strict.max_lateness_us + cfg.spin_us)
     assert host["realtime"] == rt and host["profile"] == ("strict" if rt else "shared"), host
     assert rep["realtime"]["profile"] == host["profile"]
