@@ -278,6 +278,16 @@ def main() -> int:
         print(f"  fault at step {f['step']}: {f['kind']} in {f['component']}: {f['message']}")
     for line in failures:
         print(line)
+    host = rt.get("host")
+    if host:
+        cal = host["calibration"]
+        print(f"  host before the run: {cal['wakeups']} sleeps woke late by "
+              f"{_pct(cal['late_us'])} ({cal['late_periods']} a period late; PREEMPT_RT "
+              f"{cal.get('rt_kernel')}): [realtime.{host['profile']}] limits")
+    gap = (rt.get("links") or {}).get("controller")
+    if gap:
+        print(f"  controller stepped over {gap['gaps']} gaps, {gap['replayed_periods']} "
+              "skipped periods (testbench/realtime_gap.py)")
     print(f"  lateness    {_pct(rt.get('lateness_us'))}   (target p99 < 200 µs)")
     print(f"  overruns {rt.get('overruns')}, lost steps {rt.get('lost_steps')} (target 0); "
           f"SCHED_FIFO {rt.get('sched_fifo')}, mlockall {rt.get('mlockall')}, "

@@ -1,8 +1,9 @@
 """What the HIL benches share: a bench copy of hil/leg.toml and a run against the emulator.
 
-``bench_hil_toml`` writes hil/leg.toml with the overrun limit and both watchdogs raised (host
-300 ms, board 400 ms), so a stall is measured instead of ending the run, and optionally the
-run loop pinned to the last CPU and another overrun policy. ``emulator`` starts
+``bench_hil_toml`` writes hil/leg.toml with the safe stops of both host profiles (overrun and
+skip limits) and both watchdogs raised (host 300 ms, board 400 ms), so a stall is measured
+instead of ending the run (the real-time criteria stay as shipped: they judge it), and
+optionally the run loop pinned to the last CPU and another overrun policy. ``emulator`` starts
 ``testbench emulate --pty`` (pinned to CPU 0 when asked) and yields its port; on leaving it
 stops the emulator and keeps its stdout (its JSON event lines) in ``.events``.
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -22,14 +24,16 @@ CLI = [sys.executable, "-m", "testbench.cli"]
 
 def bench_hil_toml(path: Path, pin: bool, policy: str | None = None) -> Path:
     text = (ROOT / "hil/leg.toml").read_text()
-    edits = [("overrun_limit = 10", "overrun_limit = 1000000000"),
-             ("host_watchdog_ms = 10", "host_watchdog_ms = 300"),
-             ("board_watchdog_ms = 20", "board_watchdog_ms = 400")]
+    # every profile's safe stops (hil/leg.toml [realtime.strict], [realtime.shared])
+    edits = {"overrun_limit": "1000000000", "skip_limit": "1000000000",
+             "host_watchdog_ms": "300", "board_watchdog_ms": "400"}
+    for key, value in edits.items():
+        text, n = re.subn(rf"^{key}\s*=\s*[^#\n]*", f"{key} = {value} ", text, flags=re.M)
+        assert n, f"hil/leg.toml no longer holds {key}"
     if policy is not None:
-        edits.append(('overrun_policy = "skip"', f'overrun_policy = "{policy}"'))
-    for a, b in edits:
+        a = 'overrun_policy = "skip"'
         assert a in text, f"hil/leg.toml no longer holds {a!r}"
-        text = text.replace(a, b)
+        text = text.replace(a, f'overrun_policy = "{policy}"')
     if pin:
         text = text.replace("[realtime]\n", "[realtime]\ncpu = -1\n")
     path.write_text(text)

@@ -106,6 +106,7 @@ class HilPlant:
         self._t_sent_ns = 0  # when the command the newest reading answers was sent
         self._last_sample_us: int | None = None  # the board's timestamp of _last_theta
         self._y = np.zeros(len(OUTPUTS))
+        self.host_watchdog_s = cfg.host_watchdog_s  # the host profile's, once the clock chose
         self.stopped = False
         self.stop_acknowledged = False  # the board answered the zero-torque disable frame
         self.bad_frames = 0
@@ -302,14 +303,20 @@ class HilPlant:
         ds = self.cfg.slew_nm_per_s * self._dt_s
         tau = min(max(tau, self._last_tau - ds), self._last_tau + ds)
         self._last_tau = tau
-        r = self._exchange(tau, True, self.cfg.host_watchdog_s, timed=True)
+        r = self._exchange(tau, True, self.host_watchdog_s, timed=True)
         return self._convert(r)
+
+    def take_limits(self, limits) -> None:
+        """The real-time clock's chosen host profile (testbench/criteria_realtime.py
+        RealtimeLimits): its ``host_watchdog_ms``, when it sets one, replaces the link's."""
+        if limits.host_watchdog_ms is not None:
+            self.host_watchdog_s = limits.host_watchdog_ms * 1e-3
 
     def sample_counts(self, n: int) -> list[tuple[int, int]]:
         """``n`` raw encoder readings with the drive disabled (for ``testbench hil zero``)."""
         out = []
         for _ in range(n):
-            r = self._exchange(0.0, False, self.cfg.host_watchdog_s)
+            r = self._exchange(0.0, False, self.host_watchdog_s)
             out.append((r.count1, r.count2))
             time.sleep(0.002)
         return out
@@ -322,7 +329,7 @@ class HilPlant:
         if self._ser is None or self._link_error is not None:
             return
         try:
-            self._exchange(0.0, False, self.cfg.host_watchdog_s)
+            self._exchange(0.0, False, self.host_watchdog_s)
             self.stop_acknowledged = True
         except BaseException:  # noqa: BLE001 - best effort: the board watchdog is the backstop
             pass

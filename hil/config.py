@@ -44,7 +44,7 @@ class HilConfig:
     strict: RealtimeLimits = RealtimeLimits()
     shared: RealtimeLimits = RealtimeLimits(overrun_limit=200, skip_limit=100,
                                             max_lost_steps=0, max_lateness_us=1000.0,
-                                            max_overruns=None)
+                                            max_overruns=None, host_watchdog_ms=100.0)
     host: str = "auto"
     calibration_s: float = 0.3
     # what the run loop does with the slots a late step ran over (testbench/realtime.py):
@@ -117,10 +117,11 @@ _KEYS = {
 }
 # [realtime.strict] / [realtime.shared] (and [realtime] itself, for both): the limits
 _LIMITS = {"overrun_limit": "count", "skip_limit": "count_off", "max_lost_steps": "n_off",
-           "max_lateness_us": "us_off", "max_overruns": "n_off"}
+           "max_lateness_us": "us_off", "max_overruns": "n_off", "host_watchdog_ms": "ms_off"}
 _LIMIT_EXPECT = {"count": "an integer > 0", "count_off": "an integer > 0, or false (no limit)",
                  "n_off": "an integer >= 0, or false (not judged)",
-                 "us_off": "a number > 0 (µs), or false (not judged)"}
+                 "us_off": "a number > 0 (µs), or false (not judged)",
+                 "ms_off": "a number > 0 (ms), or false (link.host_watchdog_ms)"}
 _PIVOT = re.compile(r"^axis:([01])$")
 
 
@@ -250,11 +251,12 @@ def _limits(src: str, prefix: str, table: dict, problems: list[Problem]) -> dict
             continue
         whole = isinstance(v, int) and not isinstance(v, bool)
         ok = {"count": whole and v > 0, "count_off": whole and v > 0,
-              "n_off": whole and v >= 0, "us_off": _num(v) and v > 0}[kind]
+              "n_off": whole and v >= 0, "us_off": _num(v) and v > 0,
+              "ms_off": _num(v) and v > 0}[kind]
         if not ok:
             problems.append(Problem(src, field, _LIMIT_EXPECT[kind], repr(v)))
             continue
-        out[key] = float(v) if kind == "us_off" else int(v)
+        out[key] = float(v) if kind in ("us_off", "ms_off") else int(v)
     return out
 
 

@@ -147,6 +147,7 @@ def assemble(sc: Scenario, hil: str | None = None,
                               cpu=cfg.cpu, policy=cfg.overrun_policy,
                               skip_limit=cfg.strict.skip_limit, host=cfg.host_policy())
         components.append(ClockStats(clock))
+        clock.on_limits.append(plant.take_limits)  # the profile's link watchdog, if it has one
         controller = GapStepper(controller)  # stepped over the periods a skip jumps
     if run.plant_kind == "fmu":
         s = sc.sensors

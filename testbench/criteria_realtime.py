@@ -13,7 +13,9 @@ that is not; hil/leg.toml, testbench/realtime_host.py picks one before the run):
   (``realtime.overruns``); absent: not judged.
 
 The same table holds the safe stops the clock applies *during* the run (exit 3, before any
-criterion): ``overrun_limit`` consecutive overruns, ``skip_limit`` consecutive skipped periods.
+criterion): ``overrun_limit`` consecutive overruns, ``skip_limit`` consecutive skipped
+periods; and may set the host's link watchdog (``host_watchdog_ms``, exit 4): on a host whose
+own stalls outlast ``link.host_watchdog_ms`` a sound link would be reported lost.
 
 Usage: ``results = evaluate_realtime(limits, clock.figures(), source)``, one
 :class:`~testbench.criteria.CriterionResult` per limit that is set, appended to the
@@ -40,6 +42,7 @@ class RealtimeLimits:
     max_lost_steps: int | None = 0
     max_lateness_us: float | None = 500.0
     max_overruns: int | None = 0
+    host_watchdog_ms: float | None = None  # None: the HIL file's link.host_watchdog_ms
 
     def to_json(self) -> dict:
         return asdict(self)

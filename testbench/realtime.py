@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, get_args
 
@@ -105,6 +106,8 @@ class RealtimeClock:
         self.host = host
         self.choice: Choice | None = None  # the host calibration's verdict (``host``)
         self.limits: RealtimeLimits | None = host.strict if host else None
+        # called with the limits the calibration chose (the HIL plant's link watchdog)
+        self.on_limits: list[Callable[[RealtimeLimits], None]] = []
         # per slot k (index n: the end of the run's last period): lateness[k] of the step
         # that ran in slot k, compute[k] of that step, skipped[k] the slots skipped right
         # before it, ran[k] whether it ran (a skipped slot has none of these figures)
@@ -153,6 +156,8 @@ class RealtimeClock:
                              self.spin_ns / 1e3, self.n, host.watchdog_ms)
         self.limits = lim = self.choice.limits
         self.overrun_limit, self.skip_limit = lim.overrun_limit, lim.skip_limit
+        for fn in self.on_limits:
+            fn(lim)
         if not self.quiet:
             for line in self.choice.lines:
                 print(line, file=sys.stderr)

@@ -143,9 +143,10 @@ def choose(setting: str, cal: Calibration, strict: RealtimeLimits, shared: Realt
         notes.append(f"max_overruns = {lim.max_overruns}: "
                      f"{'held' if can['max_overruns'] else 'NOT held'} ({half} wake-ups "
                      f"half a period late or more)")
+    watchdog_ms = lim.host_watchdog_ms or watchdog_ms
     if watchdog_ms is not None and float(cal.late_us.max()) >= watchdog_ms * 500:
         notes.append(f"link.host_watchdog_ms = {watchdog_ms:g}: at risk (a sleep woke "
-                     f"{float(cal.late_us.max()) / 1e3:.1f} ms late; a host stall that long "
+                     f"{float(cal.late_us.max()) / 1e3:.1f} ms late; a host stall as long "
                      "while waiting for a reading ends the run as link lost, exit 4)")
     stops = (f"stops after {lim.overrun_limit} consecutive overruns"
              + (f" or {lim.skip_limit} consecutive skipped periods" if lim.skip_limit else ""))

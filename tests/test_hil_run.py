@@ -499,6 +499,48 @@ def test_the_emulator_stamps_a_reading_with_its_sample_time(built):
         os.close(slave)
 
 
+def test_a_descheduled_emulator_answers_with_stamped_samples_and_no_glitch(built, hil_toml):
+    """Over a pty: the emulator stopped (SIGSTOP) for 60 ms with a command in flight, then
+    continued, as a loaded machine deschedules it. Whatever point of its loop it stopped at,
+    its answers carry sample times, so: every reading's timestamp is on the world's 100 µs
+    tick grid (an answer time would fall anywhere), the step after the stop sees no encoder
+    glitch however the readings' arrivals bunch up, and one span between samples holds the
+    stop. The host watchdog (0.2 s) outlasts the stop."""
+    import threading
+
+    emu = Emulator()
+    plant = HilPlant("plant", emu.port, load_hil(hil_toml))
+    stamps = []
+    try:
+        plant.start(0)
+        for k in range(200):
+            plant.step(k * 1_000_000, 1_000_000, np.zeros(3))
+            stamps.append(plant._last_sample_us)
+            time.sleep(0.001)
+        emu.proc.send_signal(signal.SIGSTOP)
+        cont = threading.Timer(0.06, emu.proc.send_signal, (signal.SIGCONT,))
+        cont.start()
+        try:
+            for k in range(200, 230):
+                plant.step(k * 1_000_000, 1_000_000, np.zeros(3))
+                stamps.append(plant._last_sample_us)
+        finally:
+            cont.join()
+            emu.proc.send_signal(signal.SIGCONT)
+        plant.safe_stop()
+    finally:
+        plant.close()
+        emu.stop()
+    d = np.diff(np.asarray(stamps[1:], dtype=np.int64))  # from the first enabled reading on
+    assert np.all(d >= 0), d  # samples never go back in time
+    off_grid = np.abs(d - 100 * np.round(d / 100))  # ticks of 100 µs, floored to the µs
+    assert np.all(off_grid <= 1), d
+    # the reading after the stop is the stale sample from before it (a stop in select) or a
+    # fresh one from after (a stop at the loop's top): either way one span of samples holds
+    # the 60 ms (less 5 ms for the signal's delivery), where arrivals may be 1 ms apart
+    assert int(d.max()) >= 55_000, d
+
+
 def test_the_run_loop_and_the_emulator_are_pinned_when_asked(built, hil_toml, tmp_path):
     """realtime.cpu in the HIL file pins the run loop, ``emulate --cpu`` the emulator
     (bench/hil_realtime.py uses both); the default pins neither."""
