@@ -186,7 +186,7 @@ def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path
     Under any scheduling: the ~49 slots whose deadlines fall inside the stall cannot have
     run on time (a step started in one waits for the board until the stall ends), and they
     are consecutive: one run of lost steps of at least 40 (the held command went out at most
-    a period into the stall; a busy machine only adds), ending after 0.54 s. Every slot ran
+    a period into the stall; a busy machine only adds) over the stall. Every slot ran
     (one log row, one exchange) or was skipped; the runs of lost steps together are the lost
     steps the clock channel counts. The real-time criterion ``max_lost_steps`` judges it:
     with the shipped 0 the run fails it (exit 1, being no fault); with ``burst`` this test
@@ -215,9 +215,14 @@ def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path
     data = read_log(tmp_path / "x.mcap")
     assert data.complete
     found = stalls(data.channels["clock"], 1_000_000)
-    held = max(found, key=lambda s: s.steps)
-    assert held.steps >= 40 and held.late_ms >= 40.0, found
-    assert held.at_s + held.steps * 1e-3 >= 0.54, found
+    # the stall's slots in host time: world time 0 is step 0's command arriving, before step
+    # 0 ended, so the stall lies in [0.5, 0.55] s shifted by at most step 0's compute time
+    # (bounded by the largest); the run of lost steps over it may have merged with one of
+    # the machine's (its first row then only a little late): its length is what is bound
+    shift = rt["compute_us"]["max"] * 1e-6
+    held = [s for s in found if s.steps >= 40 and s.at_s <= 0.55 + shift
+            and s.at_s + s.steps * 1e-3 >= 0.5]
+    assert held, found
     lost = clock_stats(data.channels["clock"], 1_000_000)["lost_steps"]
     assert sum(s.steps for s in found) == lost
     assert 0 <= rt["lost_steps"] - lost <= 1  # the last step is not logged
