@@ -1,6 +1,9 @@
 """The HIL configuration file (``hil/leg.toml``): link, encoders, limits, real time, ODrive.
 
 Every problem in the file is reported at once as :class:`~testbench.errors.InputError`.
+``[realtime.strict]`` and ``[realtime.shared]`` hold the limits of a real-time host and of one
+that is not (testbench/criteria_realtime.py RealtimeLimits; a limit key in ``[realtime]``
+itself sets both, as older files had ``overrun_limit`` there).
 Counts become radians here: ``theta = direction * (count - offset) * 2*pi/cpr + zero_pose``;
 for the ODrive (``[odrive]``, hil/PROTOCOL.md), turns become radians:
 ``theta1 = d1 * (turns1 - off1) * 2*pi + zero1`` (pivot encoder) and
@@ -150,7 +153,8 @@ def load_hil(path: str | Path | None = None) -> HilConfig:
             if section == "realtime" and (key in _LIMITS or key in ("strict", "shared")):
                 continue  # _limits, below
             if spec is None:
-                known = sorted(f"{s}.{k}" for s, k in _KEYS)
+                known = sorted([f"{s}.{k}" for s, k in _KEYS]
+                               + [f"realtime.{k}" for k in (*_LIMITS, "strict", "shared")])
                 problems.append(Problem(src, field, f"one of {known}", "an unknown key"))
                 continue
             name, kind = spec

@@ -84,7 +84,9 @@ def calibrate(period_ns: int, seconds: float, sched_fifo: bool, mlockall: bool) 
         now = time.monotonic_ns()
         if deadline > now:
             time.sleep((deadline - now) * 1e-9)
-        late[k] = time.monotonic_ns() - deadline
+        while (t := time.monotonic_ns()) < deadline:  # the ns -> s -> ns rounding of sleep
+            pass
+        late[k] = t - deadline
     return Calibration(period_ns / 1e3, late / 1e3, sched_fifo, mlockall, rt_kernel())
 
 

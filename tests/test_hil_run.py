@@ -258,7 +258,8 @@ def test_consecutive_skipped_periods_stop_the_run_safely(built, hil_toml, tmp_pa
     """A 100 ms stall of the board from 0.5 s, with ``skip_limit = 30``: the step after the
     held one would follow at least ~98 skipped periods (the held command went out at most a
     period into the stall; load only adds), more than 30, so the clock stops the run there:
-    a fault of the clock (exit 3) that names the limit, the disable frame reaches the board
+    a fault of the clock (exit 3) at the held step that names the limit and the periods
+    skipped, the disable frame reaches the board
     and the log is complete. The host watchdog is raised to 0.4 s, so the stall is not a
     lost link."""
     hil_toml.write_text(relax(hil_toml.read_text(), skip_limit="30", host_watchdog_ms="400",
@@ -268,7 +269,10 @@ def test_consecutive_skipped_periods_stop_the_run_safely(built, hil_toml, tmp_pa
     code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=2")
     assert code == 3 and rep["fault"]["kind"] == "skip_limit", rep
     assert rep["fault"]["component"] == "clock" and "skip_limit = 30" in rep["fault"]["message"]
-    assert rep["fault"]["step"] >= 530, rep  # 0.5 s + at least 30 skipped periods
+    # the held step (at host slot time 0.5 s or later), whose wait revealed the skipped ones
+    assert rep["fault"]["step"] >= 500, rep
+    skipped = int(re.search(r"(\d+) consecutive periods", rep["fault"]["message"]).group(1))
+    assert skipped >= 30, rep
     assert "disable" in emu.kinds(), emu.events
     log = read_log(tmp_path / "x.mcap")
     assert log.complete
@@ -314,14 +318,14 @@ def test_the_host_is_calibrated_before_the_run_and_its_limits_reported(built, hi
     gets is not asserted: that is the machine's."""
     emu = Emulator()
     try:
-        r = subprocess.run([*CLI, "run", SCEN, "--set", "run.stop_time=1", "--plant",
+        r = subprocess.run([*CLI, "run", SCEN, "--set", "run.stop_time=2", "--plant",
                             f"serial:{emu.port}", "--hil", str(hil_toml), "--json",
                             "--out", str(tmp_path / "x.mcap")],
                            cwd=ROOT, capture_output=True, text=True, timeout=60)
     finally:
         emu.stop()
     rep = json.loads(r.stdout)
-    assert rep["fault"] is None, rep
+    assert r.returncode in (0, 1) and rep["fault"] is None, rep
     host = rep["realtime"]["host"]
     cal, cfg = host["calibration"], load_hil(hil_toml)
     assert cal["wakeups"] == 300 and cal["period_us"] == 1000.0  # calibration_s = 0.3
