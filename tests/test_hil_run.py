@@ -257,7 +257,8 @@ def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path
 def test_consecutive_skipped_periods_stop_the_run_safely(built, hil_toml, tmp_path):
     """A 100 ms stall of the board from 0.5 s, with ``skip_limit = 30``: the step after the
     held one would follow at least ~98 skipped periods (the held command went out at most a
-    period into the stall; load only adds), more than 30, so the clock stops the run there:
+    period into the stall; load only adds), more than 30, so the clock stops the run there
+    (or before, should the machine stall the run for 30 ms itself):
     a fault of the clock (exit 3) at the held step that names the limit and the periods
     skipped, the disable frame reaches the board
     and the log is complete. The host watchdog is raised to 0.4 s, so the stall is not a
@@ -269,8 +270,9 @@ def test_consecutive_skipped_periods_stop_the_run_safely(built, hil_toml, tmp_pa
     code, rep = emu.run(hil_toml, tmp_path / "x.mcap", "--set", "run.stop_time=2")
     assert code == 3 and rep["fault"]["kind"] == "skip_limit", rep
     assert rep["fault"]["component"] == "clock" and "skip_limit = 30" in rep["fault"]["message"]
-    # the held step (at host slot time 0.5 s or later), whose wait revealed the skipped ones
-    assert rep["fault"]["step"] >= 500, rep
+    # at the held step of the board's stall, or earlier if the machine itself stalled the
+    # run for 30 ms before it (seen at load 50: step 477); never after the board's stall
+    assert rep["fault"]["step"] <= 500 + rep["realtime"]["compute_us"]["max"] * 1e-3, rep
     skipped = int(re.search(r"(\d+) consecutive periods", rep["fault"]["message"]).group(1))
     assert skipped >= 30, rep
     assert "disable" in emu.kinds(), emu.events
