@@ -54,7 +54,8 @@ class Assembly:
         results = evaluate(self.scenario.criteria, recorder, self.equilibrium,
                            self.scenario.disturbances, faulted)
         limits = getattr(self.clock, "limits", None)
-        if limits is not None and self.clock.started:  # a HIL run: what the clock held (testbench/criteria_realtime)
+        # a HIL run: what the clock held (testbench/criteria_realtime.py)
+        if limits is not None and self.clock.started:
             from .criteria_realtime import evaluate_realtime
 
             source = self.system.component("plant").cfg.path
