@@ -1,5 +1,5 @@
-"""Is this host real-time? A short calibration of sleep jitter before a HIL run, and the
-limits (testbench/criteria_realtime.py) the run is held to on it.
+"""Is this host real-time? A short calibration of sleep jitter before a HIL run, and the limits
+(testbench/criteria_realtime.py) the run is held to on it.
 
 :func:`calibrate` sleeps to ``n`` absolute deadlines one control period apart, as the run
 loop will (but without its final spin), and records how late each wake-up came, with the
@@ -7,9 +7,9 @@ scheduling the run has (the clock calls it after ``enter_realtime``). :func:`cho
 picks the HIL file's profile: ``[realtime.strict]`` when the host is real-time (a
 PREEMPT_RT kernel, SCHED_FIFO granted, no wake-up a whole period late, and the latest one
 within the strict ``max_lateness_us`` plus the clock's spin), else ``[realtime.shared]``;
-``realtime.host`` in the HIL file forces either. For each criterion of the chosen profile it says whether the
-calibration held it, so the user learns before the run what it will be judged by and what
-this host can hold. A machine that is quiet for the calibration may still stall later: the
+``realtime.host`` in the HIL file forces either. For each criterion of the chosen profile
+it says whether the calibration held it, so the user learns before the run what it will be
+judged by and what this host can hold. A machine that is quiet for the calibration may still stall later: the
 criteria judge the run itself.
 
 Usage::

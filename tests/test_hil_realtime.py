@@ -230,11 +230,11 @@ def _cal(late_us, fifo=True):
 
 
 def test_the_host_profile_follows_the_calibration():
-    """Synthetic calibrations (no timing): a PREEMPT_RT kernel, SCHED_FIFO, no wake-up a
-    period late and the latest within strict max_lateness_us + spin is a real-time host
-    (strict limits); a 2 ms wake-up, or no SCHED_FIFO / PREEMPT_RT, is not (shared limits);
-    ``realtime.host`` forces either. What the calibration held is said per criterion, with the expected lost steps
-    at the calibration's rate."""
+    """Synthetic calibrations (no timing): a PREEMPT_RT kernel, SCHED_FIFO, no wake-up a period
+    late and the latest within strict max_lateness_us + spin is a real-time host (strict
+    limits); a 2 ms wake-up, or no SCHED_FIFO / PREEMPT_RT, is not (shared limits);
+    ``realtime.host`` forces either. What the calibration held is said per criterion, with the
+    expected lost steps at the calibration's rate."""
     from testbench.criteria_realtime import RealtimeLimits
     from testbench.realtime_host import choose
 
@@ -301,13 +301,13 @@ def controllers(fmu_path):
 @pytest.mark.parametrize("name", ["leg", "leg_mu"])
 def test_a_controller_is_stepped_over_the_periods_a_skip_jumps(controllers, name):
     """The leg moving at a steady 1 mrad/s in θ1 and −4.7 mrad/s in θ2 from its equilibrium
-    (along the equilibrium family, -4.7:1), read every 1 ms for 100 ms; then a stall: the
-    next reading comes 50 periods later. Stepped once there, as before, the controller reads the gap's
-    motion as one period's; the GapStepper steps it over the 49 missed periods on
-    measurements interpolated between the two readings, which for this linear motion are
-    the readings it missed, so its command after the gap is the one of a controller that
-    saw every period, to rounding: the gains are ~1e4 N·m/rad, the interpolated angles
-    differ from the ramp by ~1e-16 rad, so 1e-9 N·m."""
+    (along the equilibrium family, -4.7:1), read every 1 ms for 100 ms; then a stall: the next reading
+    comes 50 periods later. Stepped once there, as before, the controller reads the gap's
+    motion as one period's; the GapStepper steps it over the 49 missed periods on measurements
+    interpolated between the two readings, which for this linear motion are the readings it
+    missed, so its command after the gap is the one of a controller that saw every period, to
+    rounding: the gains are ~1e4 N·m/rad, the interpolated angles differ from the ramp by
+    ~1e-16 rad, so 1e-9 N·m."""
     from testbench.realtime_gap import GapStepper
 
     ctl = controllers[name]
