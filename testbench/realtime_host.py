@@ -9,8 +9,8 @@ PREEMPT_RT kernel, SCHED_FIFO granted, no wake-up a whole period late, and the l
 within the strict ``max_lateness_us`` plus the clock's spin), else ``[realtime.shared]``;
 ``realtime.host`` in the HIL file forces either. For each criterion of the chosen profile
 it says whether the calibration held it, so the user learns before the run what it will be
-judged by and what this host can hold. A machine that is quiet for the calibration may still stall later: the
-criteria judge the run itself.
+judged by and what this host can hold. A machine that is quiet for the calibration may still
+stall later: the criteria judge the run itself.
 
 Usage::
 

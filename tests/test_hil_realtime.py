@@ -301,8 +301,8 @@ def controllers(fmu_path):
 @pytest.mark.parametrize("name", ["leg", "leg_mu"])
 def test_a_controller_is_stepped_over_the_periods_a_skip_jumps(controllers, name):
     """The leg moving at a steady 1 mrad/s in θ1 and −4.7 mrad/s in θ2 from its equilibrium
-    (along the equilibrium family, -4.7:1), read every 1 ms for 100 ms; then a stall: the next reading
-    comes 50 periods later. Stepped once there, as before, the controller reads the gap's
+    (along the equilibrium family, -4.7:1), read every 1 ms for 100 ms; then a stall: the next
+    reading comes 50 periods later. Stepped once there, as before, the controller reads the gap's
     motion as one period's; the GapStepper steps it over the 49 missed periods on measurements
     interpolated between the two readings, which for this linear motion are the readings it
     missed, so its command after the gap is the one of a controller that saw every period, to
