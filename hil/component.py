@@ -102,8 +102,11 @@ class HilPlant:
         self._seq = 0
         self._last_tau = 0.0
         self._last_theta: tuple[float, float] | None = None
-        self._t_theta_ns = 0  # when _last_theta was read (monotonic)
+        self._t_theta_ns = 0  # when the command _last_theta answers was sent (monotonic)
+        self._t_sent_ns = 0  # when the command the newest reading answers was sent
+        self._last_sample_us: int | None = None  # the board's timestamp of _last_theta
         self._y = np.zeros(len(OUTPUTS))
+        self.host_watchdog_s = cfg.host_watchdog_s  # the host profile's, once the clock chose
         self.stopped = False
         self.stop_acknowledged = False  # the board answered the zero-torque disable frame
         self.bad_frames = 0
@@ -178,6 +181,7 @@ class HilPlant:
             self._send(frame)
             r = self._await(p.Reading, seq, t_sent + wait_ns)
             if r is not None:
+                self._t_sent_ns = t_sent
                 if timed:
                     self._round_trip(t_sent)
                 return r
@@ -242,22 +246,37 @@ class HilPlant:
         r = self._exchange(0.0, False, c.open_timeout_s)
         return self._convert(r, check_speed=False).copy()
 
-    def _checked_angles(self, th, check_speed: bool):
-        """An apparent motion faster than max_speed_rad_s between two readings is an encoder
-        glitch (ComponentError); otherwise th becomes the last angles. The time between the
-        readings is the step, or longer when the host stalled in between (a machine that
-        froze the run for 49 ms, the leg moving on meanwhile, was not a glitch)."""
+    def _checked_angles(self, th, check_speed: bool, sample_us: int | None = None):
+        """An apparent motion faster than max_speed_rad_s between two encoder samples is an
+        encoder glitch (ComponentError); otherwise th becomes the last angles.
+
+        The span is the time between the two *samples*, not between the readings' arrivals:
+        a reading held up on its way (a stalled pty worker or USB poll, an emulator that was
+        descheduled before answering with its last sample) arrives late, the next one on
+        time, and the arrival times then squeeze the motion of the stall into one period
+        (seen: 0.39 rad "in 1.11 ms", a 50 ms move). With the board's sample timestamps
+        (``sample_us``, binary protocol) the span is exact; without (ODrive) it is bounded
+        from above by the time from the previous reading's command being sent (its sample
+        came after that) to now (this one's came before): never shorter than the truth.
+        At least one control period either way."""
         now = time.monotonic_ns()
         if check_speed and self._last_theta is not None:
             jump = max(abs(th[0] - self._last_theta[0]), abs(th[1] - self._last_theta[1]))
-            span = max(self._dt_s, (now - self._t_theta_ns) * 1e-9)
+            if sample_us is not None and self._last_sample_us is not None:
+                span = ((sample_us - self._last_sample_us) % (1 << 32)) * 1e-6
+                clock = "board clock"
+            else:
+                span = (now - self._t_theta_ns) * 1e-9
+                clock = "at most, host clock"
+            span = max(self._dt_s, span)
             if jump > self.cfg.max_speed_rad_s * span:
                 raise ComponentError(self.name, f"encoder glitch: {jump:.4f} rad in "
-                                     f"{span * 1e3:.3g} ms (more than "
+                                     f"{span * 1e3:.3g} ms ({clock}; more than "
                                      f"{self.cfg.max_speed_rad_s:g} rad/s)",
                                      kind="encoder_glitch")
         self._last_theta = th
-        self._t_theta_ns = now
+        self._last_sample_us = sample_us
+        self._t_theta_ns = self._t_sent_ns  # this sample came after its command was sent
         return th
 
     def _convert(self, r: p.Reading, check_speed: bool = True) -> np.ndarray:
@@ -267,7 +286,8 @@ class HilPlant:
         if r.faults & p.Fault.ENCODER:
             raise ComponentError(self.name, f"encoder fault (faults 0x{r.faults:04x})",
                                  kind="encoder_fault")
-        th = self._checked_angles(self.cfg.radians(r.count1, r.count2), check_speed)
+        th = self._checked_angles(self.cfg.radians(r.count1, r.count2), check_speed,
+                                  r.timestamp_us)
         y = self._y
         y[0], y[1], y[2], y[3], y[4] = th[0], th[1], r.current, r.status, r.faults
         return y
@@ -283,14 +303,20 @@ class HilPlant:
         ds = self.cfg.slew_nm_per_s * self._dt_s
         tau = min(max(tau, self._last_tau - ds), self._last_tau + ds)
         self._last_tau = tau
-        r = self._exchange(tau, True, self.cfg.host_watchdog_s, timed=True)
+        r = self._exchange(tau, True, self.host_watchdog_s, timed=True)
         return self._convert(r)
+
+    def take_limits(self, limits) -> None:
+        """The real-time clock's chosen host profile (testbench/criteria_realtime.py
+        RealtimeLimits): its ``host_watchdog_ms``, when it sets one, replaces the link's."""
+        if limits.host_watchdog_ms is not None:
+            self.host_watchdog_s = limits.host_watchdog_ms * 1e-3
 
     def sample_counts(self, n: int) -> list[tuple[int, int]]:
         """``n`` raw encoder readings with the drive disabled (for ``testbench hil zero``)."""
         out = []
         for _ in range(n):
-            r = self._exchange(0.0, False, self.cfg.host_watchdog_s)
+            r = self._exchange(0.0, False, self.host_watchdog_s)
             out.append((r.count1, r.count2))
             time.sleep(0.002)
         return out
@@ -303,7 +329,7 @@ class HilPlant:
         if self._ser is None or self._link_error is not None:
             return
         try:
-            self._exchange(0.0, False, self.cfg.host_watchdog_s)
+            self._exchange(0.0, False, self.host_watchdog_s)
             self.stop_acknowledged = True
         except BaseException:  # noqa: BLE001 - best effort: the board watchdog is the backstop
             pass
