@@ -1,13 +1,14 @@
 """Helpers for the tests on third-party FMUs (tests/test_fmu_*.py).
 
 The Modelica Reference FMUs live in ``../shared/fmus/{fmi2,fmi3}`` relative to the project
-root (README there); ``TESTBENCH_REFERENCE_FMUS`` names another folder (a git worktree sits
-elsewhere). A test that needs them skips with the reason when the folder is absent.
+root (README there); from a git worktree, beside its main checkout; ``TESTBENCH_REFERENCE_FMUS``
+names another folder. A test that needs them skips with the reason when the folder is absent.
 """
 
 from __future__ import annotations
 
 import os
+import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -21,7 +22,25 @@ from testbench.runner import RunResult, run
 from testbench.system import System
 
 ROOT = Path(__file__).resolve().parents[1]
-REFERENCE = Path(os.environ.get("TESTBENCH_REFERENCE_FMUS", ROOT.parent / "shared" / "fmus"))
+
+
+def _reference() -> Path:
+    """TESTBENCH_REFERENCE_FMUS, else ../shared/fmus beside the project, else beside the main
+    checkout of the git worktree the project is in."""
+    if "TESTBENCH_REFERENCE_FMUS" in os.environ:
+        return Path(os.environ["TESTBENCH_REFERENCE_FMUS"])
+    here = ROOT.parent / "shared" / "fmus"
+    if here.is_dir():
+        return here
+    try:
+        common = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--git-common-dir"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return here
+    return (ROOT / common).resolve().parent.parent / "shared" / "fmus" if common else here
+
+
+REFERENCE = _reference()
 MODELS = {2: ("BouncingBall", "Dahlquist", "Feedthrough", "Stair", "VanDerPol"),
           3: ("BouncingBall", "Dahlquist", "Feedthrough", "Stair", "StateSpace", "VanDerPol")}
 

@@ -25,24 +25,12 @@ from testbench.errors import InputError
 from testbench.general import load_general
 from testbench.logread import read_log
 
+from fmu_refs import REFERENCE
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _shared_fmus() -> Path:
-    """../shared/fmus beside the project; from a git worktree, beside its main checkout."""
-    here = ROOT.parent / "shared" / "fmus"
-    if here.is_dir():
-        return here
-    try:
-        common = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--git-common-dir"],
-                                capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return here
-    main = (ROOT / common).resolve().parent if common else ROOT
-    return main.parent / "shared" / "fmus"
-
-
-REF = _shared_fmus()
+REF = REFERENCE
 FMI2 = REF / "fmi2"
 needs_ref = pytest.mark.skipif(not (FMI2 / "VanDerPol.fmu").is_file(),
                                reason="the Reference FMUs (../shared/fmus/fmi2) are absent")

@@ -34,23 +34,12 @@ from testbench.logread import read_log
 from testbench.ssp import read_ssp
 from testbench.ssp_write import export_ssp
 
+from fmu_refs import REFERENCE
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _shared_fmus() -> Path:
-    """../shared/fmus beside the project; from a git worktree, beside its main checkout."""
-    here = ROOT.parent / "shared" / "fmus"
-    if here.is_dir():
-        return here
-    try:
-        common = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--git-common-dir"],
-                                capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return here
-    return (ROOT / common).resolve().parent.parent / "shared" / "fmus" if common else here
-
-
-FMI2 = _shared_fmus() / "fmi2"
+FMI2 = REFERENCE / "fmi2"
 needs_ref = pytest.mark.skipif(not (FMI2 / "VanDerPol.fmu").is_file(),
                                reason="the Reference FMUs (../shared/fmus/fmi2) are absent")
 STEP, STOP = 0.1, 3.0
