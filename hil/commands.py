@@ -25,6 +25,8 @@ def cmd_hil_zero(args) -> int:
     from .component import HilPlant
     from .config import load_hil, write_offsets
 
+    if args.samples < 1:
+        raise InputError(Problem("--samples", "", "a whole number >= 1", str(args.samples)))
     cfg = load_hil(args.config)
     if cfg.protocol == "odrive":
         raise InputError(Problem(cfg.path, "link.protocol", "'binary' (hil zero records the "
@@ -92,6 +94,9 @@ def add_parsers(sub) -> None:
     z.add_argument("--port", required=True, metavar="URL", help="pyserial URL of the board")
     z.add_argument("--pose-deg", type=float, nargs=2, metavar=("THETA1", "THETA2"),
                    help="the held pose (default: the file's zero_pose_rad)")
-    z.add_argument("--samples", type=int, default=50)
-    z.add_argument("--json", action="store_true")
+    z.add_argument("--samples", type=int, default=50, metavar="N",
+                   help="encoder readings to take at the pose; the offsets are their median "
+                   "(default 50)")
+    z.add_argument("--json", action="store_true",
+                   help="print one JSON object on stdout (with outcome and exit_code)")
     z.set_defaults(func=cmd_hil_zero)

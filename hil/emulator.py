@@ -33,6 +33,7 @@ running), watchdog, fault injections, and a summary when it stops.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import random
@@ -50,6 +51,8 @@ import numpy as np
 from testbench.errors import InputError, Problem
 
 from . import protocol as p
+
+_log = logging.getLogger(__name__)
 
 FaultKind = Literal["drop", "stall", "corrupt", "glitch", "amp"]
 TICK_NS = 100_000  # the world's default physics tick (``emulate --tick-us`` 100)
@@ -391,7 +394,7 @@ def main(pty: bool, port: str | None, faults: list[str], scenario: str, sets: li
     signal.signal(signal.SIGINT, stop)
     try:
         from testbench.realtime import enter_realtime
-        enter_realtime(55, warn=lambda m: print(f"emulator warning: {m}", file=sys.stderr),
+        enter_realtime(55, warn=lambda m: _log.warning("emulator: %s", m),
                        cpu=cpu)
         board.serve()
     finally:

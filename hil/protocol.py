@@ -15,6 +15,7 @@ bad frames and returns the good ones.
 
 from __future__ import annotations
 
+import binascii
 import math
 import struct
 from dataclasses import dataclass
@@ -118,25 +119,13 @@ def wire_size(cls: type) -> int:
 
 
 # ------------------------------------------------------------------------------ CRC, COBS
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for b in range(256):
-        c = b << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
-        table.append(c & 0xFFFF)
-    return tuple(table)
-
-
-_TABLE = _crc_table()
-
-
 def crc16(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE; crc16(b"123456789") == 0x29B1."""
-    c = 0xFFFF
-    for b in data:
-        c = ((c << 8) & 0xFFFF) ^ _TABLE[(c >> 8) ^ b]
-    return c
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor);
+    crc16(b"123456789") == 0x29B1.
+
+    ``binascii.crc_hqx`` is this CRC's polynomial without reflection, in C; seeded with 0xFFFF
+    it is CCITT-FALSE (bench/crc16.py compares it with a table-driven loop in Python)."""
+    return binascii.crc_hqx(data, 0xFFFF)
 
 
 def cobs_encode(data: bytes) -> bytes:

@@ -36,9 +36,9 @@ import argparse
 import functools
 import hashlib
 import json
+import logging
 import math
 import os
-import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +52,8 @@ from testbench.analyze_loop import LoopFL, closed_loop_fl
 from testbench.analyze_tf import (C_OUT, STATES, TransferSummary, cpx, frozen,
                                   paper_comparison, siso_summary, table_json)
 from testbench.errors import EXIT_CRITERIA, EXIT_PASSED, InputError, Problem
+
+_log = logging.getLogger(__name__)
 
 CACHE_DIR = Path(__file__).resolve().parent.parent / "build" / "cache"
 MU_FILE = Path(__file__).resolve().parent.parent / "controllers" / "designs" / "leg_mu.json"
@@ -364,6 +366,6 @@ def run_analyze(args: argparse.Namespace) -> int:
 
         render(result)
     if not result.self_consistent:
-        print("analyze: a self-check failed (see fmu_check / closed_form_matches)", file=sys.stderr)
+        _log.error("analyze: a self-check failed (see fmu_check / closed_form_matches)")
         return EXIT_CRITERIA
     return EXIT_PASSED

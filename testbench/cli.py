@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 from dataclasses import replace
@@ -16,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, BenchError, InputError
+
+_log = logging.getLogger(__name__)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -86,8 +89,7 @@ def cmd_run(args) -> int:
         observers += asm.extra_observers(list(observers))
     if not args.quiet and sys.stderr.isatty():
         observers.append(_Progress(sc.run.n_steps))
-    if not args.quiet and not args.json:
-        print(asm.system.connection_table(), file=sys.stderr)
+    _log.info("%s", asm.system.connection_table())  # shown with -v
     res = run(asm.algorithm, sc.run.n_steps, asm.info, observers, asm.externals, asm.edges,
               asm.evaluate, clock=asm.clock)
     for o in observers:
@@ -123,10 +125,23 @@ def _print_run(report: dict, res) -> None:
         mark = "PASS" if r.passed else "FAIL"
         w(f"  [{mark}] {r.name}: {r.message}\n")
     if report["fault"]:
-        f = report["fault"]
-        w(f"  fault: {f['kind']} in {f['component']} at step {f['step']} (t = {f['t']:.3f} s): "
-          f"{f['message']}\n")
+        w(f"  fault: {fault_text(report['fault'])}\n")
     w(f"  log: {report['log']}\n")
+
+
+def fault_text(f: dict) -> str:
+    """A run's fault in words, naming only what is known: ``interrupted at step 11643
+    (t = 11.643 s)``, ``link_lost in plant at step 3 (t = 0.003 s): ...``, never "None"."""
+    out = str(f.get("kind") or "fault")
+    if f.get("component"):
+        out += f" in {f['component']}"
+    if f.get("step") is not None:
+        out += f" at step {f['step']}"
+    if f.get("t") is not None and math.isfinite(f["t"]):
+        out += f" (t = {f['t']:.3f} s)" if f.get("step") is not None else f" at t = {f['t']:.3f} s"
+    if f.get("message"):
+        out += f": {f['message']}"
+    return out
 
 
 def _bad_input(e: InputError, args, base: dict) -> int:
@@ -177,8 +192,7 @@ def cmd_validate(args) -> int:
             if not args.json:
                 print(f"{path}: ok ({asm.scenario.run.n_steps} steps, "
                       f"{len(asm.scenario.criteria)} criteria)", file=sys.stderr)
-                if args.verbose:
-                    print(asm.system.connection_table(), file=sys.stderr)
+                _log.info("%s", asm.system.connection_table())  # shown with -v
         except InputError as e:
             worst = EXIT_BAD_INPUT
             results.append({"scenario": path, "valid": False,
@@ -192,9 +206,49 @@ def cmd_validate(args) -> int:
 
 
 # ------------------------------------------------------------------------ main
-def build_parser() -> argparse.ArgumentParser:
+# Verbs whose parser lives beside their code, in a module that imports numpy, scipy, control,
+# sympy or matplotlib: that module is imported only when its verb is on the command line, so
+# `testbench --help`, `run` and `validate` start without them (bench/cli_startup.py).
+# verb -> (module, its function that adds the verb's parsers, the summary `testbench --help`
+# shows; tests/test_cli_output.py checks that it is the module's own help text).
+LAZY_VERBS: dict[str, tuple[str, str, str]] = {
+    "emulate": ("hil.commands", "add_parsers", "serve the drive/encoder board protocol on a "
+                "pty, as a stand-in for the board"),
+    "hil": ("hil.commands", "add_parsers", "HIL set-up commands"),
+    "analyze": ("testbench.analyze", "add_parser", "linearise a plant at an equilibrium: "
+                "poles, zeros, limits (paper §2–3)"),
+    "poincare": ("testbench.poincare", "add_parser", "biped: Poincaré map λ(ω1⁻), fixed "
+                 "points, stability"),
+    "biped-plots": ("testbench.biped_plots", "add_parser", "biped: limit cycle and θ, u plots "
+                    "from a log"),
+    "optimize-gait": ("testbench.optimize_gait", "add_parser", "biped: minimise the step "
+                      "energy over the gait parameters (paper §3.2)"),
+    "montecarlo": ("testbench.montecarlo", "add_parser", "robustness: many runs of a scenario "
+                   "with the plant's parameters drawn within ±spread"),
+    "review": ("testbench.review", "add_parser", "summarise a run log: disturbances, "
+               "recovery, settle, sim vs HIL"),
+    "recover": ("testbench.review", "add_parser", "rewrite a damaged or truncated log as a "
+                "complete one"),
+    "synth": ("controllers.mu_synthesis", "add_parser", "μ-synthesis (D-K iteration) of the "
+              "leg controller (paper §4–5, Fig. 3)"),
+}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("testbench")
+    except PackageNotFoundError:  # run from a checkout that was never pip-installed
+        return "unknown (not installed)"
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The whole parser; given ``argv``, only the verb it names is built in full (the other
+    lazy verbs are listed by name and summary, without importing their modules)."""
     p = _Parser(prog="testbench", description="FMI co-simulation and HIL testbench for "
                 "underactuated legged robots")
+    p.add_argument("--version", action="version", version=f"testbench {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="run a scenario and log it to MCAP")
@@ -204,51 +258,105 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--hil", help="HIL configuration for a serial: plant (default hil/leg.toml)")
     r.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one scenario value, e.g. plant.M1=17.5 (repeatable)")
-    r.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    r.add_argument("--json", action="store_true", help=JSON_HELP)
+    r.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress bar or summary; only errors on stderr")
+    r.add_argument("--verbose", "-v", action="store_true",
+                   help="also print the connection table and progress notes")
     r.set_defaults(func=cmd_run)
 
     v = sub.add_parser("validate", help="check scenario files without running them")
     v.add_argument("scenarios", nargs="+", metavar="SCENARIO.toml")
-    v.add_argument("--set", action="append", metavar="KEY=VALUE")
-    v.add_argument("--json", action="store_true")
+    v.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one scenario value before checking, as for run (repeatable)")
+    v.add_argument("--json", action="store_true", help=JSON_HELP)
     v.add_argument("--verbose", "-v", action="store_true", help="print the connection table")
     v.set_defaults(func=cmd_validate)
 
-    from hil import commands as hil_commands  # emulate, hil zero
+    verb = next((a for a in (argv or []) if not a.startswith("-")), None)
+    wanted = list(dict.fromkeys(m for m, _, _ in LAZY_VERBS.values())) if argv is None else \
+        [LAZY_VERBS[verb][0]] if verb in LAZY_VERBS else []
+    for module in wanted:
+        import importlib
 
-    hil_commands.add_parsers(sub)
-
-    try:
-        from . import analyze
-    except ImportError:  # analyze needs the sympy model; keep the rest of the CLI usable
-        analyze = None
-    if analyze is not None and hasattr(analyze, "add_parser"):
-        analyze.add_parser(sub)
-
-    from . import poincare  # biped: testbench poincare
-
-    poincare.add_parser(sub)
-    from . import biped_plots, optimize_gait  # biped: testbench biped-plots, optimize-gait
-
-    biped_plots.add_parser(sub)
-    optimize_gait.add_parser(sub)
-
-    from . import montecarlo  # testbench montecarlo
-
-    montecarlo.add_parser(sub)
-    from . import review  # review and recover
-
-    review.add_parser(sub)
-    from controllers import mu_synthesis  # testbench synth leg-mu
-
-    mu_synthesis.add_parser(sub)
+        fn = next(f for m, f, _ in LAZY_VERBS.values() if m == module)
+        getattr(importlib.import_module(module), fn)(sub)
+    for name, (_, _, summary) in LAZY_VERBS.items():
+        if name not in sub.choices:  # listed in --help; never parsed (its verb was not given)
+            sub.add_parser(name, help=summary, add_help=False)
+    for leaf in _leaf_parsers(p):
+        _add_log_flags(leaf)
     return p
 
 
+JSON_HELP = ("print one JSON object on stdout whatever the outcome (with outcome and "
+             "exit_code; ../shared/CLI.md); human text goes to stderr")
+
+
+def _leaf_parsers(p: argparse.ArgumentParser):
+    """Every parser that takes a verb's own flags (the ones without sub-verbs)."""
+    subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield p
+    for a in subs:
+        for child in dict.fromkeys(a.choices.values()):
+            if child.add_help:  # a placeholder for an unbuilt verb has nothing to add to
+                yield from _leaf_parsers(child)
+
+
+def _add_log_flags(p: argparse.ArgumentParser) -> None:
+    """-v / -q on every verb (those that define their own keep theirs): the logging level."""
+    taken = p._option_string_actions
+    if "--verbose" not in taken and "-v" not in taken:
+        p.add_argument("--verbose", "-v", action="store_true",
+                       help="more on stderr: connection tables, progress notes")
+    if "--quiet" not in taken and "-q" not in taken:
+        p.add_argument("--quiet", "-q", action="store_true", help="only errors on stderr")
+    elif "-q" not in taken and "--quiet" in taken:
+        p._option_string_actions["-q"] = taken["--quiet"]
+        taken["--quiet"].option_strings.append("-q")
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever sys.stderr is at the time (tests swap it)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value):
+        pass
+
+
+class _Format(logging.Formatter):
+    """``warning: ...`` / ``error: ...``, as the CLI has always printed; info, and messages
+    that carry their own level (``extra={"plain": True}``: an FMU's ``[Warning]``), as they are."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        msg = super().format(record)
+        if record.levelno <= logging.INFO or getattr(record, "plain", False):
+            return msg
+        return f"{record.levelname.lower()}: {msg}"
+
+
+def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
+    """Route warnings (ours, through ``logging``, and ``warnings.warn``) to stderr, at the
+    level -v / -q choose: INFO with -v, ERROR with -q, else WARNING."""
+    root = logging.getLogger()
+    if not any(isinstance(h, _StderrHandler) for h in root.handlers):
+        h = _StderrHandler()
+        h.setFormatter(_Format("%(message)s"))
+        root.addHandler(h)
+    root.setLevel(logging.ERROR if quiet else logging.INFO if verbose else logging.WARNING)
+    logging.captureWarnings(True)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
+    setup_logging(getattr(args, "verbose", False), getattr(args, "quiet", False))
     try:
         code = args.func(args)
     except InputError as e:

@@ -9,8 +9,8 @@ fmi2DoStep and one fmi2GetReal, and no Python lists are made.
 
 from __future__ import annotations
 
+import logging
 import shutil
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -22,7 +22,10 @@ from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFr
 
 from .errors import ComponentError, InputError, Problem
 
+_log = logging.getLogger(__name__)
+
 _STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+_LEVEL = {0: logging.INFO, 1: logging.WARNING, 2: logging.WARNING, 5: logging.INFO}  # else ERROR
 
 
 class FmuComponent:
@@ -84,7 +87,8 @@ class FmuComponent:
             text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
             if status > 1:
                 self._last_error = text
-            print(f"{self.name}: [{_STATUS.get(status, status)}] {text}", file=sys.stderr)
+            _log.log(_LEVEL.get(status, logging.ERROR), "%s: [%s] %s", self.name,
+                     _STATUS.get(status, status), text, extra={"plain": True})  # has its level
 
         cb = fmi2CallbackFunctions()
         # the ctypes wrappers must outlive the instance: keep them on self

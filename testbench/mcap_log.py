@@ -16,8 +16,8 @@ Non-finite values are written as JSON ``null``; the schemas allow it. Read a log
 from __future__ import annotations
 
 import json
+import logging
 import math
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,8 @@ import numpy as np
 from .mcap_writer import Compression, McapWriter
 from .observer import Event, RunInfo
 from .system import System
+
+_log = logging.getLogger(__name__)
 
 # Chunk size, measured by bench/mcap_logger.py on the 2-component leg layout (controller:
 # 2 in / 1 out, plant: 2 in / 4 out): 363 bytes of message records per step (+32 bytes of
@@ -209,4 +211,4 @@ class McapLogger:
 
 
 def _report(path: Path, what: str, exc: BaseException) -> None:
-    print(f"testbench: MCAP log {path}: {what}: {type(exc).__name__}: {exc}", file=sys.stderr)
+    _log.error("MCAP log %s: %s: %s: %s", path, what, type(exc).__name__, exc)

@@ -142,7 +142,8 @@ def run_one(job: Job) -> dict[str, Any]:
                 if over.size and (fell is None or t[over[0]] < fell):
                     fell = float(t[over[0]])
     return {**base, "outcome": res.outcome, "exit_code": res.exit_code, "fault": res.fault,
-            "criteria": [r.to_json() for r in res.criteria], "max_dev_deg": max_dev,
+            "criteria": [{**r.to_json(), "message": r.message} for r in res.criteria],
+            "max_dev_deg": max_dev,
             "final_dev_deg": final_dev, "first": first, "fell_at_s": fell,
             "linear_growth_rad_s": growth, "steps": res.steps,
             "wall_s": round(time.perf_counter() - t0, 3), "log": job.out}
@@ -312,13 +313,34 @@ def _print_summary(rep: dict) -> None:
     if s is not None:
         rel = ", ".join(f"{k} {100 * (v / rep['nominal'][k] - 1):+.1f} %"
                         for k, v in s["params"].items())
-        dev = ", ".join(f"{k} {v if v is None else round(v, 3)}°"
-                        for k, v in s["max_dev_deg"].items())
-        fell_at = f", fell at t = {s['fell_at_s']:.2f} s" if s.get("fell_at_s") is not None else ""
-        w(f"  worst: run {s['index']} ({s['outcome']}{fell_at}): {rel}; max deviation {dev}\n")
+        w(f"  worst: run {s['index']} ({s['outcome']}): {rel}; {_deviation(s)}\n")
+        if s.get("fault"):
+            from .cli import fault_text
+
+            w(f"    fault: {fault_text(s['fault'])}\n")
         for c in s["criteria"]:
             if not c["passed"]:
-                w(f"    [FAIL] {c['name']}: value {c['value']}, limit {c['limit']}\n")
+                w(f"    [FAIL] {c['name']}: {_criterion_text(c)}\n")
+
+
+def _deviation(s: dict) -> str:
+    """The worst run's deviation in words: "fell at t = ... s" once a leg has fallen (its
+    angle past FALL_DEG: the deviation then only says how far the unconstrained FMU swung)."""
+    if s.get("fell_at_s") is not None:
+        return f"fell at t = {s['fell_at_s']:.2f} s (|θ − θo| > {FALL_DEG:g}°)"
+    if not s["max_dev_deg"]:
+        return "no deviation measured (the run logged no angle)"
+    return "max deviation " + ", ".join(
+        f"{k} {v:.3g}°" if v is not None else f"{k} not finite"
+        for k, v in s["max_dev_deg"].items())
+
+
+def _criterion_text(c: dict) -> str:
+    """A failed criterion in words: its own message, else its value against its limit."""
+    if c.get("message"):
+        return c["message"]
+    value = "not measured" if c.get("value") is None else f"{c['value']:.4g}"
+    return value + ("" if c.get("limit") is None else f" (limit {c['limit']:.4g})")
 
 
 # ------------------------------------------------------------------ CLI
@@ -378,11 +400,14 @@ def cmd_montecarlo(args) -> int:
         if bar is not None:
             bar.close()
     rep = summarise(p, samples, time.perf_counter() - t0)
+    code = EXIT_PASSED if rep["passed"] == rep["runs"] else EXIT_CRITERIA
+    rep = {"outcome": "passed" if code == EXIT_PASSED else "criteria_failed",
+           "exit_code": code, **rep}
     if args.json:
         emit_json(rep)
     elif not args.quiet:
         _print_summary(rep)
-    return EXIT_PASSED if rep["passed"] == rep["runs"] else EXIT_CRITERIA
+    return code
 
 
 __all__ = ["Job", "Plan", "plan", "run_one", "summarise", "add_parser", "PHYSICAL"]

@@ -298,7 +298,8 @@ def run_poincare(args: argparse.Namespace) -> int:
     if args.plot:
         plot(res, args.plot)
     if args.json:
-        print(json.dumps(res, allow_nan=False, default=lambda o: None))
+        print(json.dumps({"outcome": "passed", "exit_code": 0, **res}, allow_nan=False,
+                         default=lambda o: None))
     else:
         print(f"{args.scenario}: {len(res['samples'])} points in {wall:.1f} s; "
               f"λ defined on {res['domain']}", file=sys.stderr)

@@ -58,6 +58,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import gc
+import logging
 import os
 import queue
 import sys
@@ -69,6 +70,8 @@ from typing import Literal, get_args
 import numpy as np
 
 from .errors import ComponentError
+
+_log = logging.getLogger(__name__)
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 OverrunPolicy = Literal["skip", "burst"]
@@ -95,7 +98,7 @@ def enter_realtime(priority: int = 50, lock_memory: bool = True, warn=None,
     the thread pinned to ``cpu`` (a negative index counts from the last CPU) and, with
     ``stop_gc``, the garbage collector frozen and off: a full collection takes 80-100 ms.
     Reference counting still frees everything but cycles."""
-    warn = warn or (lambda m: print(f"warning: {m}", file=sys.stderr))
+    warn = warn or _log.warning
     warnings: list[str] = []
     fifo = False
     prev = None
@@ -279,9 +282,9 @@ class RealtimeClock:
                 self.skipped_steps += j - k
                 k, deadline = j, self._t0 + j * self.dt_ns
             if self.consecutive == 1 and not self.quiet and self.overruns in (1, 10, 100, 1000):
-                print(f"warning: step {self.steps} overran its period by "
-                      f"{(now - self._t0 - (self.steps + 1) * self.dt_ns) / 1e3:.0f} µs "
-                      f"({self.overruns} overruns so far)", file=sys.stderr)
+                _log.warning("step %d overran its period by %.0f µs (%d overruns so far)",
+                             self.steps, (now - self._t0 - (self.steps + 1) * self.dt_ns) / 1e3,
+                             self.overruns)
             if self.consecutive >= self.overrun_limit:
                 self.steps = k
                 self.lateness[k] = now - deadline

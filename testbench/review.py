@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 from pathlib import Path
@@ -38,6 +39,8 @@ from .review_hil import ANGLES, CLOCK, TORQUES, compare, realtime_stats, torque_
 from .review_hil import num as _num
 from .review_read import ReadLog, read
 from .schedule import Disturbance
+
+_log = logging.getLogger(__name__)
 
 DEFAULT_BAND_DEG = 0.1
 DEFAULT_SETTLE_S = 2.0
@@ -321,7 +324,7 @@ def run_review(args: argparse.Namespace) -> int:
         report["plot"] = review_plot.plot(args.plot, report, plant, log, other,
                                           args.against)
     for w in report["warnings"]:
-        print(f"warning: {w}", file=sys.stderr)
+        _log.warning("%s", w)
     if args.json:
         sys.stdout.write(json.dumps(report, allow_nan=False) + "\n")
     else:

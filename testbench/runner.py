@@ -14,8 +14,8 @@ in a component, an observer or an interrupt.
 
 from __future__ import annotations
 
+import logging
 import signal
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -26,6 +26,8 @@ import numpy as np
 from .algorithm import Algorithm, as_slice
 from .errors import EXIT_CRITERIA, EXIT_PASSED, BenchError, Interrupted
 from .observer import Event, Observer, Recorder, RunInfo
+
+_log = logging.getLogger(__name__)
 
 Evaluate = Callable[[Recorder, bool], list]  # (recorder, faulted) -> CriterionResults
 
@@ -150,7 +152,7 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
             try:
                 results = evaluate(recorder, fault is not None)
             except BaseException as e:  # noqa: BLE001 - a criterion bug must not lose the log
-                print(f"criteria evaluation failed: {e}", file=sys.stderr)
+                _log.error("criteria evaluation failed: %s", e)
                 evaluated = False  # criteria that could not be checked have not passed
             for r in results:
                 _emit(started, Event(done * dt_ns, "criterion", "scenario", r.message or r.name,
@@ -173,12 +175,12 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
             try:
                 obs.on_stop(summary)
             except BaseException as e:  # noqa: BLE001
-                print(f"observer {type(obs).__name__} failed to stop: {e}", file=sys.stderr)
+                _log.error("observer %s failed to stop: %s", type(obs).__name__, e)
         for c in system.components:
             try:
                 c.close()
             except BaseException as e:  # noqa: BLE001
-                print(f"closing {c.name} failed: {e}", file=sys.stderr)
+                _log.error("closing %s failed: %s", c.name, e)
     return result
 
 
@@ -188,7 +190,7 @@ def _realtime_stats(clock: Clock, components: Sequence) -> dict | None:
     try:
         stats = clock.stats()
     except BaseException as e:  # noqa: BLE001 - statistics must not lose the log
-        print(f"real-time statistics failed: {e}", file=sys.stderr)
+        _log.error("real-time statistics failed: %s", e)
         return None
     if stats is None:
         return None
@@ -198,7 +200,7 @@ def _realtime_stats(clock: Clock, components: Sequence) -> dict | None:
             try:
                 stats.setdefault("links", {})[c.name] = fn()
             except BaseException as e:  # noqa: BLE001
-                print(f"{c.name}: link statistics failed: {e}", file=sys.stderr)
+                _log.error("%s: link statistics failed: %s", c.name, e)
     return stats
 
 
@@ -207,7 +209,7 @@ def _emit(observers: Sequence[Observer], event: Event) -> None:
         try:
             obs.on_event(event)
         except BaseException as e:  # noqa: BLE001
-            print(f"observer {type(obs).__name__} lost an event: {e}", file=sys.stderr)
+            _log.error("observer %s lost an event: %s", type(obs).__name__, e)
 
 
 def _install_handlers(stop_requested: list[int]) -> dict:

@@ -26,8 +26,45 @@ messages = st.one_of(
 )
 
 
+def _crc_ccitt_false_bitwise(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE from its definition (poly 0x1021, init 0xFFFF, MSB first, no final
+    xor), one bit at a time: the oracle for hil.protocol.crc16, which uses binascii.crc_hqx."""
+    c = 0xFFFF
+    for b in data:
+        c ^= b << 8
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1021) if c & 0x8000 else c << 1
+            c &= 0xFFFF
+    return c
+
+
 def test_crc_check_value():
     assert p.crc16(b"123456789") == 0x29B1
+    assert _crc_ccitt_false_bitwise(b"123456789") == 0x29B1
+    assert p.crc16(b"") == 0xFFFF  # init, no final xor
+
+
+@given(st.binary(max_size=300))
+def test_crc_is_the_stated_variant(data):
+    assert p.crc16(data) == _crc_ccitt_false_bitwise(data)
+
+
+# Frames encoded by the table-driven crc16 this module had before it used binascii.crc_hqx
+# (commit 277368b), byte for byte: a board flashed then still talks to us.
+OLD_FRAMES = [
+    (p.Command(7, 0.25, True), "00030107010106803e01486200"),
+    (p.Reading(65535, 123456, -2000, 4096, 3, 12, -1.5),
+     "000702ffff40e2010530f8ffff02100103030c010105c0bfc08b00"),
+    (p.Configure(1, 1000, 4096, 250), "0003030103e803010102100102fa010103096c00"),
+    (p.ConfigAck(2, 1000, 4096, 250, False), "0003040203e803010102100102fa01010103902f00"),
+]
+
+
+@pytest.mark.parametrize("msg, frame", OLD_FRAMES, ids=lambda x: type(x).__name__)
+def test_frames_from_before_the_crc_change_decode(msg, frame):
+    raw = bytes.fromhex(frame)
+    assert p.decode(raw[1:-1]) == msg
+    assert p.encode(msg) == raw
 
 
 @pytest.mark.parametrize("raw, enc", [
