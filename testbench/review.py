@@ -35,7 +35,8 @@ import numpy as np
 from .criteria import Recovery, evaluate
 from .errors import EXIT_PASSED, InputError
 from .logread import ChannelData
-from .review_hil import ANGLES, CLOCK, TORQUES, compare, realtime_stats, torque_names
+from .review_hil import (ANGLES, CLOCK, TORQUES, compare, is_hil, realtime_stats,
+                         torque_names)
 from .review_hil import num as _num
 from .review_read import ReadLog, read
 from .schedule import Disturbance
@@ -83,6 +84,46 @@ def load(path: str | Path) -> tuple[ReadLog, ChannelData]:
         raise InputError(f"{path}: the plant channel /{name} holds no readable message"
                          + (f" ({log.data.error})" if log.data.error else ""))
     return log, plant
+
+
+def _is_encoder(channel, schema: dict[str, Any] | None) -> set[str] | bool:
+    """A simulation's encoder channel: the angles the controller read (quantised)."""
+    try:
+        outputs = schema["properties"]["outputs"]["properties"]
+    except (KeyError, TypeError):
+        return False
+    return set(ANGLES) if (getattr(channel, "topic", "") == "/encoder"
+                           and all(a in outputs for a in ANGLES)) else False
+
+
+def as_measured(path: str | Path, plant: ChannelData) -> ChannelData | None:
+    """``plant`` with θ1, θ2 replaced by the log's encoder readings (each held until the next
+    one, NaN before the first), or None when the log has no encoder channel: a simulation's
+    angles as a HIL run sees its own, so that sim and HIL compare like with like."""
+    enc = read(path, _is_encoder).data.channels.get("encoder")
+    if enc is None or len(enc.t_ns) == 0:
+        return None
+    idx = np.searchsorted(enc.t_ns, plant.t_ns, "right") - 1
+    held = {a: np.where(idx >= 0, enc.outputs[a][np.maximum(idx, 0)], np.nan) for a in ANGLES}
+    return ChannelData(plant.topic, plant.t_ns, plant.inputs, {**plant.outputs, **held})
+
+
+def like_with_like(mine: tuple[str, ChannelData, bool], theirs: tuple[str, ChannelData, bool]
+                   ) -> tuple[ChannelData, ChannelData, str]:
+    """The two channels to compare and what their angles are. Each of ``mine`` and
+    ``theirs`` is (log path, plant channel, is HIL). A HIL plant's angles are its encoder
+    readings and a simulation's plant holds the true angles: sim against HIL compares the
+    sim's encoder with the HIL encoder; two simulations compare true angles; two HIL runs
+    their encoders."""
+    (pa, a, ha), (pb, b, hb) = mine, theirs
+    if ha == hb:
+        return a, b, "encoder readings (both HIL)" if ha else "true angles (both simulated)"
+    sim_path, sim = (pb, b) if ha else (pa, a)
+    m = as_measured(sim_path, sim)
+    if m is None:
+        return a, b, "HIL encoder against simulated true angles (the simulation logged no encoder)"
+    return (a, m, "encoder readings (sim quantised by its encoder, HIL as read)") if ha else \
+        (m, b, "encoder readings (sim quantised by its encoder, HIL as read)")
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -307,10 +348,13 @@ def run_review(args: argparse.Namespace) -> int:
     if args.against:
         olog, other = load(args.against)
         theirs = summarize(olog, other, report["band_deg"], args.settle_s)
+        plant, other, angles = like_with_like((args.log, plant, is_hil(report)),
+                                              (args.against, other, is_hil(theirs)))
         report["against"] = {"log": str(olog.path), "complete": olog.data.complete,
                              "scenario_name": theirs["scenario_name"],
                              "plant": theirs["plant"], "realtime": theirs["realtime"],
-                             "outcome": theirs["outcome"], **compare(plant, other)}
+                             "outcome": theirs["outcome"], "angles": angles,
+                             **compare(plant, other)}
         if not olog.data.complete:
             report["warnings"].append(f"{args.against}: truncated ({olog.data.error})")
     from . import review_biped

@@ -32,6 +32,12 @@ def num(x: float | None, digits: int | None = None) -> float | None:
     return float(x) if digits is None else round(float(x), digits)
 
 
+def is_hil(report: dict[str, Any]) -> bool:
+    """Whether a review report is of a run on hardware (a serial: plant, real time)."""
+    return report.get("realtime") is not None or str(report.get("plant") or "").startswith(
+        "serial:")
+
+
 def torque_names(plant: ChannelData) -> list[str]:
     return [t for t in TORQUES if t in plant.inputs]
 
