@@ -59,7 +59,7 @@ def plot_walk(path: str, prefix: str, cycles: int = 3) -> list[str]:
     fig.savefig(out1, dpi=110)
     plt.close(fig)
 
-    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(7, 6))
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
     for i in range(3):
         a1.plot(t[tail], th[i, tail], label=f"θ{i + 1}")
     tu = d["t_u"] >= t_tail
@@ -72,8 +72,8 @@ def plot_walk(path: str, prefix: str, cycles: int = 3) -> list[str]:
     a1.set_ylabel("θ (rad)")
     a2.set_ylabel("u (N·m)")
     a2.set_xlabel("t (s)")
-    a1.legend(loc="upper right")
-    a2.legend(loc="upper right")
+    for a in (a1, a2):  # right of the axes, where it covers no trace
+        a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     out2 = f"{prefix}_theta_u.png"
     fig.tight_layout()
     fig.savefig(out2, dpi=110)

@@ -152,6 +152,14 @@ def _outside_legend(ax, **kw) -> None:
                   borderaxespad=0.0, **kw)
 
 
+def _legend_above(ax) -> None:
+    """A one-row legend just above the axes (a 2×2 figure has no room at the right)."""
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(handles, labels, loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=8,
+                  ncol=len(handles), borderaxespad=0.2, frameon=False)
+
+
 def _leg(plt, report, plant: ChannelData, other: ChannelData | None, other_name: str | None,
          run: dict[str, str]):
     from .review import torque_names
@@ -269,14 +277,14 @@ def _biped(plt, report, plant: ChannelData):
         if n in plant.outputs:
             ax_th.plot(*_envelope(t, plant.outputs[n]), lw=0.8, label=n)
     ax_th.set_ylabel("θ (rad)")
-    ax_th.legend(fontsize=8)
+    _legend_above(ax_th)
     ax_u = fig.add_subplot(2, 2, 3, sharex=ax_th)
     for n in ("u1", "u2"):
         if n in plant.inputs:
             ax_u.plot(*_envelope(t, plant.inputs[n]), lw=0.8, label=n)
     ax_u.set_ylabel("u (N·m)")
     ax_u.set_xlabel("time (s)")
-    ax_u.legend(fontsize=8)
+    _legend_above(ax_u)
     for ax in (ax_th, ax_u):
         for ti in b["impact_times_s"]:
             ax.axvline(ti, color="0.7", lw=0.4)
@@ -297,8 +305,11 @@ def _biped(plt, report, plant: ChannelData):
     ax_p.plot(np.arange(1, len(w) + 1), w, "o-", ms=3)
     fp = b["convergence"]["fixed_point"]
     if fp is not None:
-        ax_p.axhline(fp, color="0.5", ls=":", label=f"ω* ≈ {fp:.4f}")
-        ax_p.legend(fontsize=8)
+        ax_p.axhline(fp, color="0.5", ls=":")
+        # above the line at the right end, where the converged sequence lies on the line
+        ax_p.annotate(f"ω* ≈ {fp:.4f}", (0.99, fp), xycoords=("axes fraction", "data"),
+                      xytext=(0, 4), textcoords="offset points", ha="right", va="bottom",
+                      fontsize=8, color="0.3")
     ax_p.set_xlabel("impact k")
     ax_p.set_ylabel("ω1⁻ (rad/s)")
     ax_p.set_title(b["convergence"]["verdict"], fontsize=8)
