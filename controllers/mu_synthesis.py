@@ -644,7 +644,7 @@ def add_parser(subparsers):
                         "plant_models/leg/derive.py (" + ", ".join(derive.PARAM_NAMES) +
                         "), e.g. plant.M1=18.2 or plant.n=50 (a new belt); repeatable; the "
                         "controller file records the leg it was designed on")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run_synth)
     return p
 
@@ -707,7 +707,9 @@ def run_synth(args) -> int:
                "iterations": out["iterations"], "gamma_hinf": res.gamma_hinf})
     if args.plot:
         plot(res, args.plot)
-    if args.json:
+    code = 0 if (out["mu_reduced"] or math.inf) < 1 else 1
+    if args.json:  # the CLI's envelope: outcome, exit_code (../shared/CLI.md)
+        out = {"outcome": "passed" if code == 0 else "criteria_failed", "exit_code": code, **out}
         print(json.dumps(out, allow_nan=False, default=float))
     elif not args.quiet:
         w = sys.stderr.write
@@ -717,4 +719,4 @@ def run_synth(args) -> int:
               f"lower = {it.mu_lower:.4g}, order {it.order}\n")
         w(f"best: μ = {out['mu_peak']:.4g} (order {out['order']}); reduced order "
           f"{out['reduced_order']}: μ = {out['mu_reduced']:.4g}\n")
-    return 0 if (out["mu_reduced"] or math.inf) < 1 else 1
+    return code

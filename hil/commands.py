@@ -90,7 +90,9 @@ def add_parsers(sub) -> None:
     hs = h.add_subparsers(dest="hil_command", required=True, parser_class=type(h))
     z = hs.add_parser("zero", help="record the encoder offsets with the leg held at the "
                       "known pose (writes them into HIL.toml)")
-    z.add_argument("config", metavar="HIL.toml")
+    z.add_argument("config", metavar="HIL.toml",
+                   help="the HIL configuration; its [encoders] offset_counts and "
+                   "zero_pose_rad are rewritten")
     z.add_argument("--port", required=True, metavar="URL", help="pyserial URL of the board")
     z.add_argument("--pose-deg", type=float, nargs=2, metavar=("THETA1", "THETA2"),
                    help="the held pose (default: the file's zero_pose_rad)")

@@ -359,13 +359,14 @@ def run_analyze(args: argparse.Namespace) -> int:
     except (TypeError, ValueError) as e:
         raise bad_theta(value, params) from e
     result = analyze_leg(deg, params, controller_file=getattr(args, "controller", MU_FILE))
-    if args.json:
-        print(json.dumps(result.to_json(), indent=2, allow_nan=False))
+    code = EXIT_PASSED if result.self_consistent else EXIT_CRITERIA
+    if args.json:  # the CLI's envelope: outcome, exit_code (../shared/CLI.md)
+        print(json.dumps({"outcome": "passed" if code == EXIT_PASSED else "criteria_failed",
+                          "exit_code": code, **result.to_json()}, indent=2, allow_nan=False))
     else:
         from testbench.analyze_report import render
 
         render(result)
     if not result.self_consistent:
         _log.error("analyze: a self-check failed (see fmu_check / closed_form_matches)")
-        return EXIT_CRITERIA
-    return EXIT_PASSED
+    return code

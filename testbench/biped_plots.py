@@ -56,8 +56,7 @@ def plot_walk(path: str, prefix: str, cycles: int = 3) -> list[str]:
     ax.set_title(f"limit cycle (last {cycles} steps dark), {len(ti)} impacts")
     out1 = f"{prefix}_cycle.png"
     fig.tight_layout()
-    fig.savefig(out1, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, out1)
 
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
     for i in range(3):
@@ -76,9 +75,17 @@ def plot_walk(path: str, prefix: str, cycles: int = 3) -> list[str]:
         a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     out2 = f"{prefix}_theta_u.png"
     fig.tight_layout()
-    fig.savefig(out2, dpi=110)
-    plt.close(fig)
+    _save(plt, fig, out2)
     return [out1, out2]
+
+
+def _save(plt, fig, path: str) -> None:
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as e:
+        raise InputError(f"--out-prefix: cannot write {path}: {e.strerror or e}") from None
+    finally:
+        plt.close(fig)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

@@ -213,7 +213,7 @@ def cmd_validate(args) -> int:
 # shows; tests/test_cli_output.py checks that it is the module's own help text).
 LAZY_VERBS: dict[str, tuple[str, str, str]] = {
     "emulate": ("hil.commands", "add_parsers", "serve the drive/encoder board protocol on a "
-                "pty, as a stand-in for the board"),
+                "pty, with the plant FMU behind it in real time"),
     "hil": ("hil.commands", "add_parsers", "HIL set-up commands"),
     "analyze": ("testbench.analyze", "add_parser", "linearise a plant at an equilibrium: "
                 "poles, zeros, limits (paper §2–3)"),
@@ -222,13 +222,13 @@ LAZY_VERBS: dict[str, tuple[str, str, str]] = {
     "biped-plots": ("testbench.biped_plots", "add_parser", "biped: limit cycle and θ, u plots "
                     "from a log"),
     "optimize-gait": ("testbench.optimize_gait", "add_parser", "biped: minimise the step "
-                      "energy over the gait parameters (paper §3.2)"),
+                      "energy over the output coefficients (eqs. 22-24) under c1-c4"),
     "montecarlo": ("testbench.montecarlo", "add_parser", "robustness: many runs of a scenario "
                    "with the plant's parameters drawn within ±spread"),
     "review": ("testbench.review", "add_parser", "summarise a run log: disturbances, "
                "recovery, settle, sim vs HIL"),
-    "recover": ("testbench.review", "add_parser", "rewrite a damaged or truncated log as a "
-                "complete one"),
+    "recover": ("testbench.review", "add_parser", "rewrite a truncated log (kill -9, power "
+                "cut) as a valid MCAP file"),
     "synth": ("controllers.mu_synthesis", "add_parser", "μ-synthesis (D-K iteration) of the "
               "leg controller (paper §4–5, Fig. 3)"),
 }
@@ -266,7 +266,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     v = sub.add_parser("validate", help="check scenario files without running them")
-    v.add_argument("scenarios", nargs="+", metavar="SCENARIO.toml")
+    v.add_argument("scenarios", nargs="+", metavar="SCENARIO.toml",
+                   help="scenario files to check (all are checked; exit 2 if any is bad)")
     v.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one scenario value before checking, as for run (repeatable)")
     v.add_argument("--json", action="store_true", help=JSON_HELP)

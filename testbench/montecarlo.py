@@ -43,6 +43,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import time
 from collections.abc import Sequence
@@ -320,7 +321,7 @@ def _print_summary(rep: dict) -> None:
             w(f"    fault: {fault_text(s['fault'])}\n")
         for c in s["criteria"]:
             if not c["passed"]:
-                w(f"    [FAIL] {c['name']}: {_criterion_text(c)}\n")
+                w(f"    [FAIL] {c['name']}: {_criterion_text(c, s.get('fell_at_s'))}\n")
 
 
 def _deviation(s: dict) -> str:
@@ -335,10 +336,16 @@ def _deviation(s: dict) -> str:
         for k, v in s["max_dev_deg"].items())
 
 
-def _criterion_text(c: dict) -> str:
-    """A failed criterion in words: its own message, else its value against its limit."""
-    if c.get("message"):
-        return c["message"]
+def _criterion_text(c: dict, fell_at_s: float | None = None) -> str:
+    """A failed criterion in words: its own message, else its value against its limit; on a
+    leg that fell, a message that measures an angle past FALL_DEG says that it fell instead
+    (past the fall the angle is the unconstrained FMU's swing, not a deviation)."""
+    msg = c.get("message")
+    if msg and fell_at_s is not None and any(
+            float(x) > FALL_DEG for x in re.findall(r"(\d+(?:\.\d*)?)°", msg)):
+        return f"the leg fell at t = {fell_at_s:.2f} s"
+    if msg:
+        return msg
     value = "not measured" if c.get("value") is None else f"{c['value']:.4g}"
     return value + ("" if c.get("limit") is None else f" (limit {c['limit']:.4g})")
 

@@ -255,6 +255,17 @@ def plot(result: dict, path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    fig = figure(plt, result)
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as e:
+        raise InputError(f"--plot: cannot write {path}: {e.strerror or e}") from None
+    finally:
+        plt.close(fig)
+
+
+def figure(plt, result: dict):
+    """The figure :func:`plot` saves (the caller closes it)."""
     pts = [(w, v) for w, v, _ in result["samples"] if v is not None]
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(8.5, 6.5))
     if pts:
@@ -294,8 +305,7 @@ def plot(result: dict, path: str) -> None:
             ax.legend(h, lab, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
                       borderaxespad=0.0)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

@@ -323,7 +323,7 @@ def add_parser(subparsers) -> None:
                     "converges. Exit 0 when the log was reviewed (the run's own outcome is in "
                     "the output), 2 on bad input; a truncated log is reviewed as far as it "
                     "can be read, with a warning.")
-    p.add_argument("log", metavar="RUN.mcap")
+    p.add_argument("log", metavar="RUN.mcap", help="the run log (MCAP) to review")
     p.add_argument("--against", metavar="OTHER.mcap",
                    help="a second run to compare with, aligned on scenario time")
     p.add_argument("--plot", metavar="PNG", help="write θ1, θ2 and the torque against time")

@@ -131,10 +131,7 @@ def plot(path: str, report: dict[str, Any], plant: ChannelData, log, other: Chan
     out = Path(path)
     if not out.parent.exists():
         raise InputError(f"--plot: the directory {out.parent} does not exist")
-    if report.get("biped"):
-        fig = _biped(plt, report, plant)
-    else:
-        fig = _leg(plt, report, plant, other, other_name, log.data.metadata.get("run", {}))
+    fig = figure(plt, report, plant, log, other, other_name)
     try:
         fig.savefig(out, dpi=120)
     except OSError as e:
@@ -142,6 +139,14 @@ def plot(path: str, report: dict[str, Any], plant: ChannelData, log, other: Chan
     finally:
         plt.close(fig)
     return str(out)
+
+
+def figure(plt, report: dict[str, Any], plant: ChannelData, log, other: ChannelData | None,
+           other_name: str | None):
+    """The figure :func:`plot` saves (the caller closes it)."""
+    if report.get("biped"):
+        return _biped(plt, report, plant)
+    return _leg(plt, report, plant, other, other_name, log.data.metadata.get("run", {}))
 
 
 def _outside_legend(ax, **kw) -> None:

@@ -124,7 +124,8 @@ def test_poincare_cli_json_and_fixed_point(capsys):
                  "3", "--json", "--quiet"])
     assert code == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"samples", "domain", "fixed_points"}
+    assert set(out) == {"outcome", "exit_code", "samples", "domain", "fixed_points"}
+    assert (out["outcome"], out["exit_code"]) == ("passed", 0)  # the CLI.md envelope
     assert [s[2] for s in out["samples"]] == ["ok"] * 3
     (fp,) = out["fixed_points"]
     assert set(fp) == {"omega", "slope", "stable", "period_s", "peak_torque", "energy_J"}
