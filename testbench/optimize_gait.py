@@ -296,7 +296,10 @@ def load(path: str, sets: list[str]) -> tuple[Setup, Options]:
     except InputError as e:
         setup = None
         problems += e.problems
-    raw = tomllib.loads(Path(path).read_text())
+    try:
+        raw = tomllib.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        raise InputError(problems or [Problem(path, "", "a readable TOML file", "an unreadable one")]) from None
     apply_sets(raw, sets)
     opts = _options(path, raw.get("optimize", {}), problems)
     if problems:

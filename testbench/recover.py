@@ -236,7 +236,8 @@ def add_parser(subparsers) -> None:
 def run_recover(args: argparse.Namespace) -> int:
     rec = recover(args.broken, args.fixed)
     if args.json:
-        sys.stdout.write(json.dumps(rec.to_json()) + "\n")
+        sys.stdout.write(json.dumps({"outcome": "passed", "exit_code": EXIT_PASSED,
+                                     **rec.to_json()}) + "\n")  # the CLI.md envelope
         return EXIT_PASSED
     last = "no message" if rec.last_ns is None else f"t = {rec.last_ns * 1e-9:.3f} s"
     state = "was complete" if rec.complete else f"ended: {rec.stopped}"
