@@ -8,6 +8,7 @@ object whatever the outcome; human text goes to stderr.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import math
@@ -274,14 +275,14 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     v.add_argument("--verbose", "-v", action="store_true", help="print the connection table")
     v.set_defaults(func=cmd_validate)
 
-    verb = next((a for a in (argv or []) if not a.startswith("-")), None)
-    wanted = list(dict.fromkeys(m for m, _, _ in LAZY_VERBS.values())) if argv is None else \
-        [LAZY_VERBS[verb][0]] if verb in LAZY_VERBS else []
-    for module in wanted:
-        import importlib
-
-        fn = next(f for m, f, _ in LAZY_VERBS.values() if m == module)
-        getattr(importlib.import_module(module), fn)(sub)
+    if argv is None:  # every verb in full (tests, documentation)
+        modules = list(dict.fromkeys(m for m, _, _ in LAZY_VERBS.values()))
+    else:  # the verb is the first word that is not a flag (the top level takes no values)
+        verb = next((a for a in argv if not a.startswith("-")), None)
+        modules = [LAZY_VERBS[verb][0]] if verb in LAZY_VERBS else []
+    for module in modules:
+        adder = next(f for m, f, _ in LAZY_VERBS.values() if m == module)
+        getattr(importlib.import_module(module), adder)(sub)
     for name, (_, _, summary) in LAZY_VERBS.items():
         if name not in sub.choices:  # listed in --help; never parsed (its verb was not given)
             sub.add_parser(name, help=summary, add_help=False)

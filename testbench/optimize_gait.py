@@ -359,7 +359,8 @@ def run_optimize(args) -> int:
     if args.evaluate:
         pt = res["point"]
         w(f"{args.scenario}: a = {pt['a']}, start {res['start']}, mu = {res['mu']}\n")
-        w(f"  J = {pt['J']:.1f}, λ(ω̂) = {pt['lambda']}, c1..c4 = "
+        lam = "undefined (fell)" if pt["lambda"] is None else f"{pt['lambda']:.4f}"
+        w(f"  J = {pt['J']:.1f}, λ(ω̂) = {lam}, c1..c4 = "
           f"{np.round(pt['c'], 5).tolist()}, peak torque {pt['peak_torque']:.1f} N·m\n")
         w(f"  fixed point: {_fp_text(res['fixed_point'])}\n")
         return 0

@@ -22,6 +22,16 @@ def _peak(p: dict[str, Any] | None, fmt: str, unit: str) -> str:
     return f"{p['value']:{fmt}}{unit} ({p['t_s']:.2f} s)"
 
 
+def _fault(f: dict) -> str:
+    """One fault in words, naming only what the log holds (never "None")."""
+    out = str(f.get("kind") or "fault")
+    if f.get("component"):
+        out += f" in {f['component']}"
+    if f.get("t_s") is not None:
+        out += f" at t={f['t_s']} s"
+    return out + (f": {f['message']}" if f.get("message") else "")
+
+
 def render(report: dict[str, Any], console: Console | None = None) -> None:
     con = console or Console()
     if not con.is_terminal:
@@ -38,8 +48,7 @@ def render(report: dict[str, Any], console: Console | None = None) -> None:
         ("outcome", f"{report['outcome']}"
                     + (f" (exit {report['exit_code']})" if report["exit_code"] is not None
                        else "")),
-        ("faults", "; ".join(f"{f['kind']} in {f['component']} at t={f['t_s']} s: "
-                             f"{f['message']}" for f in report["faults"]) or "none"),
+        ("faults", "; ".join(_fault(f) for f in report["faults"]) or "none"),
         ("equilibrium", f"θ1 {_f(report['equilibrium_deg']['theta1'], '.4f', '°')}, "
                         f"θ2 {_f(report['equilibrium_deg']['theta2'], '.4f', '°')} "
                         f"({report['equilibrium_source']})"),
