@@ -358,7 +358,20 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
+    root = logging.getLogger()
+    level, handlers = root.level, list(root.handlers)
     setup_logging(getattr(args, "verbose", False), getattr(args, "quiet", False))
+    try:
+        return _dispatch(args)
+    finally:  # called in-process (tests, scripts): leave logging as it was
+        root.setLevel(level)
+        for h in root.handlers[:]:
+            if h not in handlers:
+                root.removeHandler(h)
+        logging.captureWarnings(False)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         code = args.func(args)
     except InputError as e:

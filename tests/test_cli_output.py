@@ -144,15 +144,20 @@ def test_each_verb_help_exits_0(verb, capsys):
 # ------------------------------------------------------------------ logging, -v / -q
 def test_connection_table_only_with_v(tmp_path, fmu_path):
     fmu_path("Leg")
-    args = ["run", LEG, "--set", "run.stop_time=0.01", "--out", str(tmp_path / "x.mcap")]
-    code, _, quiet = cli(*args)
-    code_v, _, verbose = cli(*args, "-v")
-    assert code == code_v == 0, (quiet, verbose)
+    args = ["run", LEG, "--set", "run.stop_time=0.01"]
+    runs = {"quiet": [*args, "--out", str(tmp_path / "q.mcap")],
+            "verbose": [*args, "--out", str(tmp_path / "v.mcap"), "-v"],
+            "validate": ["validate", LEG, "-v"]}
+    procs = {k: subprocess.Popen([*CLI, *a], cwd=ROOT, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True) for k, a in runs.items()}
+    err = {}
+    for k, p in procs.items():
+        err[k] = p.communicate(timeout=600)[1]
+        assert p.returncode == 0, err[k]
     table = "controller.theta1  <-  encoder.theta1"  # README's `make run` output
-    assert table not in quiet and "driven by" not in quiet, quiet
-    assert table in verbose and "unused outputs:" in verbose, verbose
-    code, _, err = cli("validate", LEG, "-v")
-    assert code == 0 and table in err, err
+    assert table not in err["quiet"] and "driven by" not in err["quiet"], err["quiet"]
+    assert table in err["verbose"] and "unused outputs:" in err["verbose"], err["verbose"]
+    assert table in err["validate"], err["validate"]
 
 
 def test_quiet_silences_warnings_and_keeps_errors(tmp_path, leg_logs):

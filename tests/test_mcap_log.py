@@ -224,7 +224,7 @@ def test_chunks_also_close_on_time(tmp_path):
     assert all(c.message_end_time - c.message_start_time <= 50_000_000 for c in chunks)
 
 
-def test_on_stop_twice_and_a_broken_file_never_raise(tmp_path, capsys):
+def test_on_stop_twice_and_a_broken_file_never_raise(tmp_path, caplog):
     system = make_system()
     log = McapLogger(tmp_path / "r.mcap")
     run(system, [log], n=20)
@@ -235,7 +235,7 @@ def test_on_stop_twice_and_a_broken_file_never_raise(tmp_path, capsys):
     run(make_system(), [broken], n=20, finish=False)
     broken._w._f.close()  # the disk went away under the logger
     broken.on_stop({"outcome": "fault"})
-    assert "MCAP log" in capsys.readouterr().err
+    assert "MCAP log" in caplog.text  # logged as an error
 
 
 def test_a_run_that_fails_before_start_still_gets_a_log(tmp_path):

@@ -221,12 +221,19 @@ def test_review_table_and_band_override(sim, capsys):
 
 # ------------------------------------------------------------------ against + plot
 def hil_copy(src: Path, dst: Path, offset: float, realtime: dict) -> None:
-    """A "HIL" log: the sim's samples with θ1 shifted by ``offset`` rad, marked real time."""
+    """A "HIL" log: the sim's samples, its angles those its encoder read (a HIL plant's
+    angles are encoder readings) with θ1 shifted by ``offset`` rad, marked real time. The
+    encoder has no reading at t = 0: the copy holds its first one there."""
     log = review_read.read(src).data  # fast; it equals read_log (tested above)
-    p = log.channels["plant"]
+    p, enc = log.channels["plant"], log.channels["encoder"]
+    assert np.array_equal(p.t_ns, enc.t_ns)
     names_in, names_out = list(p.inputs), list(p.outputs)
     rows = {"i": np.column_stack([p.inputs[n] for n in names_in]),
             "o": np.column_stack([p.outputs[n] for n in names_out])}
+    for a in ("theta1", "theta2"):
+        x = enc.outputs[a].copy()
+        x[0] = x[1]
+        rows["o"][:, names_out.index(a)] = x
     rows["o"][:, names_out.index("theta1")] += offset
     k = {"i": 0}
 
@@ -261,11 +268,14 @@ def test_against_reports_rms_and_max_difference(sim, tmp_path, capsys):
     code, rep, _ = review_json(capsys, str(hil), "--against", str(sim[0]))
     assert code == 0
     ag = rep["against"]["signals"]
-    # a constant 0.01 rad offset: RMS = max = 0.573°; θ2 and the torque are identical
+    # sim against HIL compares the sim's encoder readings with the HIL encoder's (README)
+    assert rep["against"]["angles"].startswith("encoder readings")
+    # a constant 0.01 rad offset: RMS = max = 0.573°; θ2 and the torque are identical (the
+    # angles from the sim's first encoder reading, at t = 1 ms: it has none at t = 0)
     assert ag["theta1_deg"]["rms"] == pytest.approx(math.degrees(0.01), rel=1e-9)
     assert ag["theta1_deg"]["max"] == pytest.approx(math.degrees(0.01), rel=1e-9)
-    assert ag["theta2_deg"] == {"rms": 0.0, "max": 0.0, "t_max_s": 0.0}
-    assert ag["tau_knee_nm"]["rms"] == 0.0
+    assert ag["theta2_deg"] == {"rms": 0.0, "max": 0.0, "t_max_s": 0.001}
+    assert ag["tau_knee_nm"] == {"rms": 0.0, "max": 0.0, "t_max_s": 0.0}
     assert rep["against"]["overlap_s"] == [0.0, STOP] and not rep["against"]["interpolated"]
     # the HIL log's real-time statistics come through, its plant is the serial one
     assert rep["realtime"]["lateness_us"] == rt["lateness_us"]

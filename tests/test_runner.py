@@ -192,7 +192,7 @@ def test_fault_in_start_still_writes_a_finished_log(tmp_path):
     assert log.events[0].message == "plant: initialisation failed: no license"
 
 
-def test_a_failing_safe_stop_or_close_does_not_stop_the_others(tmp_path, capsys):
+def test_a_failing_safe_stop_or_close_does_not_stop_the_others(tmp_path, caplog):
     trace = []
 
     class Rude(Traced):
@@ -211,7 +211,7 @@ def test_a_failing_safe_stop_or_close_does_not_stop_the_others(tmp_path, capsys)
     res = run(Algorithm(system, DT_NS), 10, info(10), [McapLogger(tmp_path / "r.mcap")])
     assert res.exit_code == EXIT_FAULT and res.fault["message"] == "controller: ValueError: x"
     assert plant.stopped == 1 and plant.closed
-    assert "closing controller failed: port gone" in capsys.readouterr().err
+    assert "closing controller failed: port gone" in caplog.text  # logged as an error
     check_complete_log(tmp_path / "r.mcap", 2)
 
 
@@ -337,7 +337,7 @@ def test_a_fault_wins_over_failed_criteria(tmp_path):
     assert [e.kind for e in log.events] == ["fault", "criterion", "run_end"]
 
 
-def test_criteria_that_crash_do_not_pass(tmp_path, capsys):
+def test_criteria_that_crash_do_not_pass(tmp_path, caplog):
     def evaluate(recorder, faulted):
         raise KeyError("plant.nope")
 
@@ -345,7 +345,7 @@ def test_criteria_that_crash_do_not_pass(tmp_path, capsys):
     res = run(Algorithm(system, DT_NS), N, info(), [McapLogger(tmp_path / "e.mcap")],
               externals=np.zeros((N, 1)), evaluate=evaluate)
     assert (res.outcome, res.exit_code) == ("criteria_failed", EXIT_CRITERIA)
-    assert "criteria evaluation failed: 'plant.nope'" in capsys.readouterr().err
+    assert "criteria evaluation failed: 'plant.nope'" in caplog.text  # logged as an error
     check_complete_log(tmp_path / "e.mcap", N)
 
 
