@@ -36,9 +36,9 @@ import argparse
 import functools
 import hashlib
 import json
+import logging
 import math
 import os
-import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +52,8 @@ from testbench.analyze_loop import LoopFL, closed_loop_fl
 from testbench.analyze_tf import (C_OUT, STATES, TransferSummary, cpx, frozen,
                                   paper_comparison, siso_summary, table_json)
 from testbench.errors import EXIT_CRITERIA, EXIT_PASSED, InputError, Problem
+
+_log = logging.getLogger(__name__)
 
 CACHE_DIR = Path(__file__).resolve().parent.parent / "build" / "cache"
 MU_FILE = Path(__file__).resolve().parent.parent / "controllers" / "designs" / "leg_mu.json"
@@ -357,13 +359,14 @@ def run_analyze(args: argparse.Namespace) -> int:
     except (TypeError, ValueError) as e:
         raise bad_theta(value, params) from e
     result = analyze_leg(deg, params, controller_file=getattr(args, "controller", MU_FILE))
-    if args.json:
-        print(json.dumps(result.to_json(), indent=2, allow_nan=False))
+    code = EXIT_PASSED if result.self_consistent else EXIT_CRITERIA
+    if args.json:  # the CLI's envelope: outcome, exit_code (../shared/CLI.md)
+        print(json.dumps({"outcome": "passed" if code == EXIT_PASSED else "criteria_failed",
+                          "exit_code": code, **result.to_json()}, indent=2, allow_nan=False))
     else:
         from testbench.analyze_report import render
 
         render(result)
     if not result.self_consistent:
-        print("analyze: a self-check failed (see fmu_check / closed_form_matches)", file=sys.stderr)
-        return EXIT_CRITERIA
-    return EXIT_PASSED
+        _log.error("analyze: a self-check failed (see fmu_check / closed_form_matches)")
+    return code

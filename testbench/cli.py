@@ -8,7 +8,9 @@ object whatever the outcome; human text goes to stderr.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import logging
 import math
 import sys
 from dataclasses import replace
@@ -16,6 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, BenchError, InputError
+
+_log = logging.getLogger(__name__)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -123,8 +127,7 @@ def cmd_run(args) -> int:
         observers += asm.extra_observers(list(observers))
     if not args.quiet and sys.stderr.isatty():
         observers.append(_Progress(sc.run.n_steps))
-    if not args.quiet and not args.json:
-        print(asm.system.connection_table(), file=sys.stderr)
+    _log.info("%s", asm.system.connection_table())  # shown with -v
     res = run(asm.algorithm, sc.run.n_steps, asm.info, observers, asm.externals, asm.edges,
               asm.evaluate, clock=asm.clock)
     for o in observers:
@@ -160,10 +163,23 @@ def _print_run(report: dict, res) -> None:
         mark = "PASS" if r.passed else "FAIL"
         w(f"  [{mark}] {r.name}: {r.message}\n")
     if report["fault"]:
-        f = report["fault"]
-        w(f"  fault: {f['kind']} in {f['component']} at step {f['step']} (t = {f['t']:.3f} s): "
-          f"{f['message']}\n")
+        w(f"  fault: {fault_text(report['fault'])}\n")
     w(f"  log: {report['log']}\n")
+
+
+def fault_text(f: dict) -> str:
+    """A run's fault in words, naming only what is known: ``interrupted at step 11643
+    (t = 11.643 s)``, ``link_lost in plant at step 3 (t = 0.003 s): ...``, never "None"."""
+    out = str(f.get("kind") or "fault")
+    if f.get("component"):
+        out += f" in {f['component']}"
+    if f.get("step") is not None:
+        out += f" at step {f['step']}"
+    if f.get("t") is not None and math.isfinite(f["t"]):
+        out += f" (t = {f['t']:.3f} s)" if f.get("step") is not None else f" at t = {f['t']:.3f} s"
+    if f.get("message"):
+        out += f": {f['message']}"
+    return out
 
 
 def _bad_input(e: InputError, args, base: dict) -> int:
@@ -215,8 +231,7 @@ def cmd_validate(args) -> int:
             if not args.json:
                 print(f"{path}: ok ({asm.scenario.run.n_steps} steps, "
                       f"{len(asm.scenario.criteria)} criteria)", file=sys.stderr)
-                if args.verbose:
-                    print(asm.system.connection_table(), file=sys.stderr)
+                _log.info("%s", asm.system.connection_table())  # shown with -v
                 if args.expand:
                     from .general_expand import to_toml
 
@@ -250,9 +265,53 @@ def _expanded(sc, asm) -> dict:
 
 
 # ------------------------------------------------------------------------ main
-def build_parser() -> argparse.ArgumentParser:
+# Verbs whose parser lives beside their code, in a module that imports numpy, scipy, control,
+# sympy or matplotlib: that module is imported only when its verb is on the command line, so
+# `testbench --help`, `run` and `validate` start without them (bench/cli_startup.py).
+# verb -> (module, its function that adds the verb's parsers, the summary `testbench --help`
+# shows; tests/test_cli_output.py checks that it is the module's own help text).
+LAZY_VERBS: dict[str, tuple[str, str, str]] = {
+    "emulate": ("hil.commands", "add_parsers", "serve the drive/encoder board protocol on a "
+                "pty, with the plant FMU behind it in real time"),
+    "hil": ("hil.commands", "add_parsers", "HIL set-up commands"),
+    "analyze": ("testbench.analyze", "add_parser", "linearise a plant at an equilibrium: "
+                "poles, zeros, limits (paper §2–3)"),
+    "poincare": ("testbench.poincare", "add_parser", "biped: Poincaré map λ(ω1⁻), fixed "
+                 "points, stability"),
+    "biped-plots": ("testbench.biped_plots", "add_parser", "biped: limit cycle and θ, u plots "
+                    "from a log"),
+    "optimize-gait": ("testbench.optimize_gait", "add_parser", "biped: minimise the step "
+                      "energy over the output coefficients (eqs. 22-24) under c1-c4"),
+    "montecarlo": ("testbench.montecarlo", "add_parser", "robustness: many runs of a scenario "
+                   "with the plant's parameters drawn within ±spread"),
+    "review": ("testbench.review", "add_parser", "summarise a run log: disturbances, "
+               "recovery, settle, sim vs HIL"),
+    "recover": ("testbench.review", "add_parser", "rewrite a truncated log (kill -9, power "
+                "cut) as a valid MCAP file"),
+    "info": ("testbench.fmu_info", "add_parser", "describe an FMU: variables, kinds, default "
+             "experiment, and what the master does with it"),
+    "export-ssp": ("testbench.ssp_write", "add_parser", "write a general-form scenario as an "
+                   "SSP package"),
+    "synth": ("controllers.mu_synthesis", "add_parser", "μ-synthesis (D-K iteration) of the "
+              "leg controller (paper §4–5, Fig. 3)"),
+}
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("testbench")
+    except PackageNotFoundError:  # run from a checkout that was never pip-installed
+        return "unknown (not installed)"
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The whole parser; given ``argv``, only the verb it names is built in full (the other
+    lazy verbs are listed by name and summary, without importing their modules)."""
     p = _Parser(prog="testbench", description="FMI co-simulation and HIL testbench for "
                 "underactuated legged robots")
+    p.add_argument("--version", action="version", version=f"testbench {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="run a scenario and log it to MCAP")
@@ -267,8 +326,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "instead of its default experiment)")
     r.add_argument("--step", type=float, metavar="H", help="communication step in s "
                    "(same as --set run.step=H)")
-    r.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    r.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    r.add_argument("--json", action="store_true", help=JSON_HELP)
+    r.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress bar or summary; only errors on stderr")
+    r.add_argument("--verbose", "-v", action="store_true",
+                   help="also print the connection table and progress notes")
     r.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="[HOST:]PORT",
                    help="serve the run as it happens to Foxglove (WebSocket; default "
                    "127.0.0.1:8765, loopback only; another HOST exposes it on that address)")
@@ -278,54 +340,113 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     v = sub.add_parser("validate", help="check scenario files without running them")
-    v.add_argument("scenarios", nargs="+", metavar="SCENARIO.toml")
-    v.add_argument("--set", action="append", metavar="KEY=VALUE")
-    v.add_argument("--json", action="store_true")
+    v.add_argument("scenarios", nargs="+", metavar="SCENARIO.toml",
+                   help="scenario files to check (all are checked; exit 2 if any is bad)")
+    v.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one scenario value before checking, as for run (repeatable)")
+    v.add_argument("--json", action="store_true", help=JSON_HELP)
     v.add_argument("--verbose", "-v", action="store_true", help="print the connection table")
     v.add_argument("--expand", action="store_true", help="print the system in the general "
                    "form: components and connections (TOML on stdout, or `expanded` in --json)")
     v.set_defaults(func=cmd_validate)
-    from . import fmu_info  # testbench info MODEL.fmu
 
-    fmu_info.add_parser(sub)
-
-    from hil import commands as hil_commands  # emulate, hil zero
-
-    hil_commands.add_parsers(sub)
-
-    try:
-        from . import analyze
-    except ImportError:  # analyze needs the sympy model; keep the rest of the CLI usable
-        analyze = None
-    if analyze is not None and hasattr(analyze, "add_parser"):
-        analyze.add_parser(sub)
-
-    from . import poincare  # biped: testbench poincare
-
-    poincare.add_parser(sub)
-    from . import biped_plots, optimize_gait  # biped: testbench biped-plots, optimize-gait
-
-    biped_plots.add_parser(sub)
-    optimize_gait.add_parser(sub)
-
-    from . import montecarlo  # testbench montecarlo
-
-    montecarlo.add_parser(sub)
-    from . import ssp_write  # testbench export-ssp
-
-    ssp_write.add_parser(sub)
-    from . import review  # review and recover
-
-    review.add_parser(sub)
-    from controllers import mu_synthesis  # testbench synth leg-mu
-
-    mu_synthesis.add_parser(sub)
+    if argv is None:  # every verb in full (tests, documentation)
+        modules = list(dict.fromkeys(m for m, _, _ in LAZY_VERBS.values()))
+    else:  # the verb is the first word that is not a flag (the top level takes no values)
+        verb = next((a for a in argv if not a.startswith("-")), None)
+        modules = [LAZY_VERBS[verb][0]] if verb in LAZY_VERBS else []
+    for module in modules:
+        adder = next(f for m, f, _ in LAZY_VERBS.values() if m == module)
+        getattr(importlib.import_module(module), adder)(sub)
+    for name, (_, _, summary) in LAZY_VERBS.items():
+        if name not in sub.choices:  # listed in --help; never parsed (its verb was not given)
+            sub.add_parser(name, help=summary, add_help=False)
+    for leaf in _leaf_parsers(p):
+        _add_log_flags(leaf)
     return p
 
 
+JSON_HELP = ("print one JSON object on stdout whatever the outcome (with outcome and "
+             "exit_code; ../shared/CLI.md); human text goes to stderr")
+
+
+def _leaf_parsers(p: argparse.ArgumentParser):
+    """Every parser that takes a verb's own flags (the ones without sub-verbs)."""
+    subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield p
+    for a in subs:
+        for child in dict.fromkeys(a.choices.values()):
+            if child.add_help:  # a placeholder for an unbuilt verb has nothing to add to
+                yield from _leaf_parsers(child)
+
+
+def _add_log_flags(p: argparse.ArgumentParser) -> None:
+    """-v / -q on every verb (those that define their own keep theirs): the logging level."""
+    taken = p._option_string_actions
+    if "--verbose" not in taken and "-v" not in taken:
+        p.add_argument("--verbose", "-v", action="store_true",
+                       help="more on stderr: connection tables, progress notes")
+    if "--quiet" not in taken and "-q" not in taken:
+        p.add_argument("--quiet", "-q", action="store_true", help="only errors on stderr")
+    elif "-q" not in taken and "--quiet" in taken:
+        p._option_string_actions["-q"] = taken["--quiet"]
+        taken["--quiet"].option_strings.append("-q")
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever sys.stderr is at the time (tests swap it)."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value):
+        pass
+
+
+class _Format(logging.Formatter):
+    """``warning: ...`` / ``error: ...``, as the CLI has always printed; info, and messages
+    that carry their own level (``extra={"plain": True}``: an FMU's ``[Warning]``), as they are."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        msg = super().format(record)
+        if record.levelno <= logging.INFO or getattr(record, "plain", False):
+            return msg
+        return f"{record.levelname.lower()}: {msg}"
+
+
+def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
+    """Route warnings (ours, through ``logging``, and ``warnings.warn``) to stderr, at the
+    level -v / -q choose: INFO with -v, ERROR with -q, else WARNING."""
+    root = logging.getLogger()
+    if not any(isinstance(h, _StderrHandler) for h in root.handlers):
+        h = _StderrHandler()
+        h.setFormatter(_Format("%(message)s"))
+        root.addHandler(h)
+    root.setLevel(logging.ERROR if quiet else logging.INFO if verbose else logging.WARNING)
+    logging.captureWarnings(True)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
+    root = logging.getLogger()
+    level, handlers = root.level, list(root.handlers)
+    setup_logging(getattr(args, "verbose", False), getattr(args, "quiet", False))
+    try:
+        return _dispatch(args)
+    finally:  # called in-process (tests, scripts): leave logging as it was
+        root.setLevel(level)
+        for h in root.handlers[:]:
+            if h not in handlers:
+                root.removeHandler(h)
+        logging.captureWarnings(False)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         code = args.func(args)
     except InputError as e:

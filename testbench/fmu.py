@@ -28,7 +28,6 @@ from __future__ import annotations
 import ctypes
 import logging
 import shutil
-import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -47,6 +46,7 @@ from .fmu_vars import Signal, TypedIO, check_values, info, select, start_values
 
 log = logging.getLogger("testbench.fmu")
 _STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+_LEVEL = {0: logging.INFO, 1: logging.WARNING, 2: logging.WARNING, 5: logging.INFO}  # else ERROR
 _START_CAUSALITIES = ("input", "output", "local", "parameter")
 
 
@@ -127,7 +127,8 @@ class FmuComponent:
         text = message.decode("utf-8", "replace") if message else ""
         if status > 1:
             self._last_error = text
-        print(f"{self.name}: [{_STATUS.get(status, status)}] {text}", file=sys.stderr)
+        log.log(_LEVEL.get(status, logging.ERROR), "%s: [%s] %s", self.name,
+                _STATUS.get(status, status), text, extra={"plain": True})  # has its level
 
     def _callbacks2(self) -> fmi2CallbackFunctions:
         """Callbacks whose logger writes to stderr (fmpy's default prints to stdout, which

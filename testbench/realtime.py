@@ -45,7 +45,7 @@ realtime_os.py and realtime_log.py; they are re-exported here.
 
 from __future__ import annotations
 
-import sys
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -58,6 +58,8 @@ from .errors import ComponentError
 from .realtime_host import HOST_SETTINGS, Choice, calibrate, choose
 from .realtime_log import QUIET, QueuedObserver, QuietWindow
 from .realtime_os import RealtimeState, enter_realtime, leave_realtime
+
+_log = logging.getLogger(__name__)
 
 OverrunPolicy = Literal["skip", "burst"]
 OVERRUN_POLICIES: tuple[str, ...] = get_args(OverrunPolicy)
@@ -159,8 +161,8 @@ class RealtimeClock:
         for fn in self.on_limits:
             fn(lim)
         if not self.quiet:
-            for line in self.choice.lines:
-                print(line, file=sys.stderr)
+            for line in self.choice.lines:  # shown by default (not a warning), hidden by -q
+                _log.warning("%s", line, extra={"plain": True})
 
     def wait_until(self, k: int) -> int:
         """Wait for slot ``k``'s deadline, the step in slot ``steps`` having just finished.
@@ -180,9 +182,9 @@ class RealtimeClock:
                 self.consecutive_skipped += j - k
                 k, deadline = j, self._t0 + j * self.dt_ns
             if self.consecutive == 1 and not self.quiet and self.overruns in (1, 10, 100, 1000):
-                print(f"warning: step {self.steps} overran its period by "
-                      f"{(now - self._t0 - (self.steps + 1) * self.dt_ns) / 1e3:.0f} µs "
-                      f"({self.overruns} overruns so far)", file=sys.stderr)
+                _log.warning("step %d overran its period by %.0f µs (%d overruns so far)",
+                             self.steps, (now - self._t0 - (self.steps + 1) * self.dt_ns) / 1e3,
+                             self.overruns)
             skips = self.skip_limit is not None and self.consecutive_skipped >= self.skip_limit
             if self.consecutive >= self.overrun_limit or skips:
                 self.steps = k

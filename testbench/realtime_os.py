@@ -24,6 +24,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
+import logging
 import os
 import sys
 from dataclasses import dataclass
@@ -51,7 +52,7 @@ def enter_realtime(priority: int = 50, lock_memory: bool = True, warn=None,
     the thread pinned to ``cpu`` (a negative index counts from the last CPU) and, with
     ``stop_gc``, the garbage collector frozen and off: a full collection takes 80-100 ms.
     Reference counting still frees everything but cycles."""
-    warn = warn or (lambda m: print(f"warning: {m}", file=sys.stderr))
+    warn = warn or logging.getLogger(__name__).warning
     warnings: list[str] = []
     fifo = False
     prev = None

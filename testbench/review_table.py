@@ -22,6 +22,16 @@ def _peak(p: dict[str, Any] | None, fmt: str, unit: str) -> str:
     return f"{p['value']:{fmt}}{unit} ({p['t_s']:.2f} s)"
 
 
+def _fault(f: dict) -> str:
+    """One fault in words, naming only what the log holds (never "None")."""
+    out = str(f.get("kind") or "fault")
+    if f.get("component"):
+        out += f" in {f['component']}"
+    if f.get("t_s") is not None:
+        out += f" at t={f['t_s']} s"
+    return out + (f": {f['message']}" if f.get("message") else "")
+
+
 def render(report: dict[str, Any], console: Console | None = None) -> None:
     con = console or Console(emoji=False, markup=False, highlight=False)
     if not con.is_terminal:
@@ -40,23 +50,21 @@ def render(report: dict[str, Any], console: Console | None = None) -> None:
         ("outcome", f"{report['outcome']}"
                     + (f" (exit {report['exit_code']})" if report["exit_code"] is not None
                        else "")),
-        ("faults", "; ".join(f"{f['kind']} in {f['component']} at t={f['t_s']} s: "
-                             f"{f['message']}" for f in report["faults"]) or "none"),
+        ("faults", "; ".join(_fault(f) for f in report["faults"]) or "none"),
     ]
-    if plant:
+    walking = report.get("biped")  # a walking robot has no equilibrium to settle to
+    if plant and not walking:
         rows.append(("equilibrium", f"θ1 {_f(report['equilibrium_deg']['theta1'], '.4f', '°')}, "
                                     f"θ2 {_f(report['equilibrium_deg']['theta2'], '.4f', '°')} "
                                     f"({report['equilibrium_source']})"))
-    else:
+    elif not plant:
         run = report.get("run_metadata") or {}
         for key in ("git_revision", "version.testbench", "sets", "step_ns", "stop_ns"):
             if run.get(key):
                 rows.append((key, str(run[key])))
         rows.append(("channels", ", ".join(f"{t} {n}" for t, n in report["channels"].items())))
     s = report["settle"]
-    if report.get("biped") or not plant:  # a walking robot has no equilibrium to settle to
-        pass
-    else:
+    if plant and not walking:
         rows.append(("settle", f"θ1 {_f(s['deg']['theta1'], '.2f', '°')}, θ2 "
                                f"{_f(s['deg']['theta2'], '.2f', '°')} (mean of the last "
                                f"{s['window_s']:g} s; paper: θ1 89.78°, θ2 −3.15°)"))
