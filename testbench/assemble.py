@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-import platform
-import subprocess
 from dataclasses import dataclass, replace
-from importlib import metadata as importlib_metadata
 from pathlib import Path
 
 import numpy as np
@@ -24,17 +21,16 @@ import numpy as np
 from controllers.registry import ControllerContext, resolve
 from plant_models.leg import derive
 
-from . import __version__
 from .algorithm import Algorithm
 from .criteria import check_signals, evaluate
 from .errors import InputError, Problem
 from .fmu import FmuComponent
 from .observer import Event, RunInfo
+from .provenance import provenance
 from .scenario import Scenario
 from .sensors import Encoders
 from .system import System
 
-ROOT = Path(__file__).resolve().parent.parent
 STATE_PARAMS = ("theta1_0", "theta2_0", "omega1_0", "omega2_0")
 
 
@@ -181,22 +177,7 @@ def assemble(sc: Scenario, hil: str | None = None,
     return Assembly(sc, system, algorithm, equilibrium, teq, table, edges, info, clock)
 
 
-def git_revision() -> str:
-    try:
-        out = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"],
-                             capture_output=True, text=True, timeout=5)
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def run_metadata(sc: Scenario, plant, th2o: float, teq: float) -> dict[str, str]:
-    versions = {}
-    for pkg in ("fmpy", "numpy", "scipy", "control", "mcap", "sympy"):
-        try:
-            versions[f"version.{pkg}"] = importlib_metadata.version(pkg)
-        except importlib_metadata.PackageNotFoundError:
-            versions[f"version.{pkg}"] = "not installed"
     md = {
         "scenario": sc.path,
         "scenario.name": sc.run.name,
@@ -210,10 +191,7 @@ def run_metadata(sc: Scenario, plant, th2o: float, teq: float) -> dict[str, str]
         "equilibrium.theta2o": repr(th2o),
         "equilibrium.teq": repr(teq),
         "sets": " ".join(sc.sets),
-        "git_revision": git_revision(),
-        "version.testbench": __version__,
-        "python": platform.python_version(),
-        **versions,
+        **provenance(("fmpy", "numpy", "scipy", "control", "mcap", "sympy")),
     }
     md.update({f"resolved.{k}": v for k, v in sc.metadata().items()})
     return md

@@ -22,11 +22,12 @@ def git_revision() -> str:
         return "unknown"
 
 
-def provenance() -> dict[str, str]:
-    """``git_revision``, ``version.testbench``, ``python`` and ``version.<package>``."""
+def provenance(packages: tuple[str, ...] = PACKAGES) -> dict[str, str]:
+    """``git_revision``, ``version.testbench``, ``python`` and ``version.<package>`` for each
+    of ``packages``."""
     md = {"git_revision": git_revision(), "version.testbench": __version__,
           "python": platform.python_version()}
-    for pkg in PACKAGES:
+    for pkg in packages:
         try:
             md[f"version.{pkg}"] = importlib_metadata.version(pkg)
         except importlib_metadata.PackageNotFoundError:
