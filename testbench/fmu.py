@@ -60,6 +60,10 @@ class FmuComponent:
     seconds at this boundary.
     """
 
+    #: the FMI types whose parameters and start values it sets before initialisation
+    settable_types = ("Real", "Float64", "Float32", "Integer", "Int8", "UInt8", "Int16",
+                      "UInt16", "Int32", "UInt32", "Int64", "UInt64", "Enumeration", "Boolean")
+
     def __init__(self, name: str, path: str | Path, parameters: Mapping[str, Any] | None = None,
                  inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None, *,
                  start: Mapping[str, Any] | None = None, interface: Interface | None = None,

@@ -163,15 +163,6 @@ def _build_fmu(b: Built, base_dir: Path, c: Checker, short: dict[str, Any]) -> N
               f"{target!r}: {type(e).__name__}: {e}")
         return
     b.md = md  # its default experiment counts even when the adapter refuses the FMU
-    try:
-        comp = FmuComponent(b.name, path)
-    except InputError as e:
-        for p in e.problems:
-            what = f" ({p.field})" if p.field else ""
-            c.bad(b.field("fmu"), p.expected + what, f"{target!r}: {p.found}")
-        return
-    b.component = comp
-    b.ports = fmu_ports(b.name, md, comp.inputs, comp.outputs)
     variables = {v.name: v for v in md.modelVariables}
     raw_p = b.t.raw.get("parameters", {}) if isinstance(b.t.raw.get("parameters"), dict) else {}
     raw_s = b.t.raw.get("start", {}) if isinstance(b.t.raw.get("start"), dict) else {}
@@ -180,10 +171,7 @@ def _build_fmu(b: Built, base_dir: Path, c: Checker, short: dict[str, Any]) -> N
         sub = "parameters" if v is not None and v.causality in SETTABLE else "start"
         (raw_p if sub == "parameters" else raw_s)[name] = value
         c.from_set = c.from_set | {f"components.{b.name}.{sub}.{name}"}
-    # the FMI types the adapter can set before initialisation: its own list when it has one
-    # (a hook for a typed adapter), else the real ones (today's FmuComponent sets Reals)
-    settable = tuple(getattr(comp, "settable_types", None)
-                     or (t for t, k in KINDS.items() if k == "real"))
+    settable = FmuComponent.settable_types  # what the adapter sets before initialisation
     params = sorted(n for n, v in variables.items() if v.causality in SETTABLE)
     startable = sorted(n for n, v in variables.items() if _startable(v))
     for sub, raw, ok, names in (("parameters", raw_p, lambda v: v.causality in SETTABLE, params),
@@ -206,8 +194,15 @@ def _build_fmu(b: Built, base_dir: Path, c: Checker, short: dict[str, Any]) -> N
                 (b.parameters if sub == "parameters" else b.start)[key] = value
             else:
                 c.bad(f, f"a {v.type} value for {key}", show(value))
-    comp.parameters.update(b.parameters)  # set before initialisation, like parameters
-    comp.parameters.update(b.start)
+    try:  # the adapter sets both before initialisation
+        comp = FmuComponent(b.name, path, parameters=b.parameters, start=b.start)
+    except InputError as e:
+        for p in e.problems:
+            what = f" ({p.field})" if p.field else ""
+            c.bad(b.field("fmu"), p.expected + what, f"{target!r}: {p.found}")
+        return
+    b.component = comp
+    b.ports = fmu_ports(b.name, md, comp.inputs, comp.outputs)
 
 
 def _startable(v: Any) -> bool:
