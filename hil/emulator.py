@@ -67,7 +67,7 @@ class FaultSpec:
     def parse(cls, text: str) -> "FaultSpec":
         m = _SPEC.match(text.strip())
         bad = Problem("--fault", text, "drop@T, stall@T:D, corrupt[@T]:R, glitch@T[:COUNTS] "
-                      "or amp@T (T, D in s, R in [0, 1])", repr(text))
+                      "or amp@T (T >= 0 and D > 0 in s, R in [0, 1])", repr(text))
         if not m:
             raise InputError(bad)
         kind, at, arg = m.group(1), m.group(2), m.group(3)
@@ -77,7 +77,10 @@ class FaultSpec:
         except ValueError:
             raise InputError(bad) from None
         needs_at = kind != "corrupt"
-        if (needs_at and at is None) or at_f < 0 or (kind == "stall" and not arg_f) or (
+        if not all(math.isfinite(x) for x in (at_f, arg_f or 0.0)):
+            raise InputError(bad)
+        if (needs_at and at is None) or at_f < 0 or (
+                kind == "stall" and (arg_f is None or arg_f <= 0)) or (
                 kind == "corrupt" and (arg_f is None or not 0 <= arg_f <= 1)) or (
                 kind in ("drop", "amp") and arg is not None):
             raise InputError(bad)

@@ -29,8 +29,9 @@ from .algorithm import Algorithm
 from .criteria import check_signals, evaluate
 from .errors import InputError, Problem
 from .fmu import FmuComponent
-from .observer import Event, RunInfo
+from .observer import Event, RunInfo, recording_problem
 from .scenario import Scenario
+from .schedule import Externals
 from .sensors import Encoders
 from .system import System
 
@@ -45,7 +46,7 @@ class Assembly:
     algorithm: Algorithm
     equilibrium: dict[str, float]  # signal -> rad
     teq: float
-    externals: np.ndarray
+    externals: np.ndarray | Externals  # row k: the external inputs during step k
     edges: list[tuple[int, Event]]
     info: RunInfo
     clock: object = None  # a RealtimeClock for a serial plant; None: simulation time
@@ -151,12 +152,16 @@ def assemble(sc: Scenario, hil: str | None = None,
     equilibrium = {"plant.theta1": theta1o, "plant.theta2": th2o,
                    "encoder.theta1": theta1o, "encoder.theta2": th2o}
     problems = check_signals(sc.criteria, system.signal_names, equilibrium, sc.path)
+    set_keys = {s.partition("=")[0].strip() for s in sc.sets}
+    too_long = recording_problem(run.n_steps, system.size, run.dt_ns, "--set" if set_keys
+                                 & {"run.stop_time", "run.step"} else sc.path)
+    problems += [too_long] if too_long else []
     if problems:
         raise InputError(problems)
     dividers = {"controller": sc.controller.divider, "encoder": sc.controller.divider}
     algorithm = Algorithm(system, run.dt_ns, run.algorithm, dividers)
     schedule = sc.schedule()
-    table = schedule.table(run.dt_ns, run.n_steps)
+    table = schedule.stream(run.dt_ns, run.n_steps)  # a chunk at a time: any run length
     edges = schedule.events(run.dt_ns, run.n_steps)
     md = run_metadata(sc, plant, th2o, teq)
     if design_params is not None:

@@ -68,6 +68,7 @@ def cmd_run(args) -> int:
             e = InputError([replace(p, file="--plant") if (p.file, p.field) == ("--set",
                             "run.plant") else p for p in e.problems])
         return _bad_input(e, args, base)
+    _warn(sc.warnings)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.run.name}.mcap"
     observers = []
     try:  # the logger opens its file only when the run starts: check that it can, here
@@ -106,7 +107,8 @@ def cmd_run(args) -> int:
               "steps": res.steps, "sim_time_s": res.sim_time_s, "wall_s": round(res.wall_s, 4),
               "realtime_factor": _finite(round(res.realtime_factor, 2)), "log": str(out),
               "criteria": [r.to_json() for r in res.criteria], "signals": signals,
-              "realtime": res.realtime}
+              "realtime": res.realtime, "warnings": list(sc.warnings),
+              "criteria_not_evaluated": [r.name for r in res.criteria if not r.evaluated]}
     if args.json:
         emit_json(report)
     elif not args.quiet:
@@ -116,17 +118,24 @@ def cmd_run(args) -> int:
 
 def _print_run(report: dict, res) -> None:
     w = sys.stderr.write
-    w(f"{report['scenario']}: {report['outcome']} (exit {report['exit_code']})\n")
+    skipped = report["criteria_not_evaluated"]
+    note = f": {len(skipped)} of {len(res.criteria)} criteria not evaluated" if skipped else ""
+    w(f"{report['scenario']}: {report['outcome']} (exit {report['exit_code']}){note}\n")
     w(f"  {report['steps']} steps, {report['sim_time_s']:.3f} s simulated in "
       f"{report['wall_s']:.2f} s wall ({report['realtime_factor']}x real time)\n")
     for r in res.criteria:
-        mark = "PASS" if r.passed else "FAIL"
+        mark = "PASS" if r.passed else "FAIL" if r.evaluated else "NOT EVALUATED"
         w(f"  [{mark}] {r.name}: {r.message}\n")
     if report["fault"]:
         f = report["fault"]
         w(f"  fault: {f['kind']} in {f['component']} at step {f['step']} (t = {f['t']:.3f} s): "
           f"{f['message']}\n")
     w(f"  log: {report['log']}\n")
+
+
+def _warn(warnings) -> None:
+    for m in warnings:
+        print(f"warning: {m}", file=sys.stderr)
 
 
 def _bad_input(e: InputError, args, base: dict) -> int:
@@ -167,16 +176,23 @@ class _Progress:
 # -------------------------------------------------------------------- validate
 def cmd_validate(args) -> int:
     from .assemble import assemble
+    from .criteria import outside_run
 
     worst = 0
     results = []
     for path in args.scenarios:
         try:
             asm = assemble(_load(path, list(args.set or [])))
-            results.append({"scenario": path, "valid": True, "problems": []})
+            sc = asm.scenario
+            skipped = outside_run(sc.criteria, sc.disturbances, sc.run.stop_time)
+            results.append({"scenario": path, "valid": True, "problems": [],
+                            "warnings": list(sc.warnings),
+                            "criteria_not_evaluated": list(skipped)})
             if not args.json:
-                print(f"{path}: ok ({asm.scenario.run.n_steps} steps, "
-                      f"{len(asm.scenario.criteria)} criteria)", file=sys.stderr)
+                _warn(sc.warnings)
+                note = f", {len(skipped)} of them not evaluated in this run" if skipped else ""
+                print(f"{path}: ok ({sc.run.n_steps} steps, {len(sc.criteria)} criteria"
+                      f"{note})", file=sys.stderr)
                 if args.verbose:
                     print(asm.system.connection_table(), file=sys.stderr)
         except InputError as e:

@@ -23,6 +23,13 @@ Kinds (angles in degrees where the key says ``_deg``; deviations are ``|signal -
 * ``no_fault`` — the run did not fault.
 
 Values: recovery in s, max_deviation and settle in deg, peak_torque in N.m.
+
+A criterion whose span the run does not cover (a recovery from a disturbance that ends at or
+after the last sample, a window reaching past it, a settle window longer than the run, or a
+run that faulted first) is *not evaluated*: its result has ``evaluated = False`` and
+``passed = False``, so such a run is never a plain pass. Shortening a run with
+``--set run.stop_time=...`` is accepted; a load-time warning names what will not be evaluated
+(:func:`outside_run`).
 """
 
 from __future__ import annotations
@@ -35,7 +42,7 @@ import numpy as np
 
 from .errors import InputError, Problem
 from .fields import Checker, Table, show
-from .schedule import Disturbance
+from .schedule import MAX_TIME_S, Disturbance
 
 
 REST_WINDOW_S = 1.0  # recovery with band_around = "rest": the mean over this span before the start
@@ -105,13 +112,21 @@ class CriterionResult:
     value: float | None  # inf / nan / None mean "no value" (e.g. never recovered)
     limit: float | None
     message: str
+    # False: the run did not cover what the criterion judges (its window, a disturbance's
+    # end): it has not passed, and the message says why it could not be judged
+    evaluated: bool = True
 
     def to_json(self) -> dict[str, Any]:
         def num(x: float | None) -> float | None:
             return x if x is not None and math.isfinite(x) else None
 
         return {"name": self.name, "passed": self.passed, "value": num(self.value),
-                "limit": num(self.limit)}
+                "limit": num(self.limit), "evaluated": self.evaluated}
+
+
+def not_evaluated(name: str, limit: float | None, why: str) -> CriterionResult:
+    """A criterion the run could not judge (never a pass)."""
+    return CriterionResult(name, False, None, limit, f"not evaluated: {why}", evaluated=False)
 
 
 class RecorderLike(Protocol):
@@ -147,14 +162,15 @@ def parse_criteria(items: list[Any], c: Checker, disturbances: tuple[Disturbance
             made = _recovery(t, name, disturbances, stop_time)
         elif kind == "max_deviation":
             signals, limit = _signals(t, "signals"), t.number("limit_deg", gt=0.0)
-            window = _window(t, stop_time)
+            window = _window(t, stop_time, "run.stop_time" in c.from_set)
             if None not in (signals, limit) and window is not False:
                 w = f"_{window[0]:g}-{window[1]:g}s" if window else ""
                 made = [MaxDeviation(name or "max_deviation_" + "_".join(map(_short, signals)) + w,
                                      signals, limit, window)]
         elif kind == "settle":
             sig, tol = _signals(t, "signal"), t.number("tol_deg", gt=0.0)
-            win = t.number("window_s", gt=0.0, le=stop_time)
+            shortened = "run.stop_time" in c.from_set  # a longer window is not evaluated
+            win = t.number("window_s", gt=0.0, le=MAX_TIME_S if shortened else stop_time)
             target = t.number("target_deg", None)
             if None not in (sig, tol, win):
                 made = [Settle(name or f"settles_{_short(sig[0])}", sig[0], tol, win, target)]
@@ -172,6 +188,11 @@ def parse_criteria(items: list[Any], c: Checker, disturbances: tuple[Disturbance
             c.bad(f"criteria[{i}].name", f"a name unused by criteria[{seen[cr.name]}] "
                   "(set `name`)", repr(cr.name))
         seen.setdefault(cr.name, i)
+    if disturbances is not None and stop_time is not None:
+        skipped = outside_run([cr for _, cr in out], disturbances, stop_time)
+        for i, cr in out:
+            if cr.name in skipped:
+                c.warn(f"criteria[{i}]", f"{cr.name} will not be evaluated: {skipped[cr.name]}")
     return tuple(cr for _, cr in out)
 
 
@@ -191,15 +212,17 @@ def _signals(t: Table, key: str, default: Any = None) -> tuple[str, ...] | None:
     return sigs
 
 
-def _window(t: Table, stop: float | None) -> tuple[float, float] | None | bool:
-    """The window, None when absent, False when bad (reported)."""
+def _window(t: Table, stop: float | None, shortened: bool = False
+            ) -> tuple[float, float] | None | bool:
+    """The window, None when absent, False when bad (reported). ``shortened``: the stop time
+    came from --set, so a window past it is accepted (and not evaluated)."""
     if "window" not in t.raw:
         return None
     w = t.raw["window"]
     ok = (isinstance(w, list) and len(w) == 2
           and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
                   for x in w))
-    if ok and 0 <= w[0] < w[1] and (stop is None or w[1] <= stop):
+    if ok and 0 <= w[0] < w[1] <= MAX_TIME_S and (stop is None or shortened or w[1] <= stop):
         return float(w[0]), float(w[1])
     upper = f" <= run.stop_time ({stop:g})" if stop is not None else ""
     t.checker.bad(t.field("window"), f"[t0, t1] in seconds with 0 <= t0 < t1{upper}", repr(w))
@@ -210,16 +233,17 @@ def _recovery(t: Table, name: str | None, disturbances: tuple[Disturbance, ...] 
               stop: float | None) -> list[Criterion | None]:
     c = t.checker
     signals = _signals(t, "signals")
-    band, limit = t.number("band_deg", gt=0.0), t.number("limit_s", gt=0.0)
+    band, limit = t.number("band_deg", gt=0.0), t.number("limit_s", gt=0.0, le=MAX_TIME_S)
     or_next = t.boolean("or_next_disturbance", False)
     around = t.string("band_around", "equilibrium", choices=BAND_AROUND)
     after = t.strings("after", None)
     if disturbances is None or stop is None:
         return []
     # a disturbance that ends at or after run.stop_time (e.g. a run shortened by --set) has
-    # nothing to recover from within the run: it yields no result rather than bad input
+    # nothing to recover from within the run: its result is "not evaluated" (never a pass),
+    # rather than bad input or silence
     ending = {d.label for d in disturbances if d.end is not None}
-    ends = {d.label: d for d in disturbances if d.end is not None and d.end < stop}
+    ends = {d.label: d for d in disturbances if d.end is not None}
     if after is None:
         labels = list(ends)
         if not ending:
@@ -271,7 +295,10 @@ def evaluate(criteria: Sequence[Criterion], rec: RecorderLike, equilibrium: Mapp
     by_label = {d.label: d for d in disturbances}
     results = []
     for cr in criteria:
-        if isinstance(cr, NoFault):
+        why = _uncovered(cr, t_ns, by_label)
+        if why is not None:
+            results.append(not_evaluated(cr.name, _limit(cr, by_label, disturbances), why))
+        elif isinstance(cr, NoFault):
             results.append(CriterionResult(cr.name, not fault, None, None,
                                            "the run faulted" if fault else "no fault"))
         elif isinstance(cr, PeakTorque):
@@ -290,6 +317,55 @@ def evaluate(criteria: Sequence[Criterion], rec: RecorderLike, equilibrium: Mapp
                                  cr.name)
             results.append(_recover(cr, t_ns, dev, d, disturbances))
     return results
+
+
+_LIMIT_FIELD = {"max_deviation": "limit_deg", "settle": "tol_deg", "peak_torque": "limit_nm"}
+
+
+def _limit(cr: Criterion, by_label: Mapping[str, Disturbance],
+           disturbances: Sequence[Disturbance]) -> float | None:
+    if isinstance(cr, Recovery):
+        end_ns, deadline, _ = recovery_window(cr, by_label[cr.after], disturbances)
+        return (deadline - end_ns) * 1e-9
+    key = _LIMIT_FIELD.get(cr.kind)
+    return getattr(cr, key) if key else None
+
+
+def _uncovered(cr: Criterion, t_ns: np.ndarray, by_label: Mapping[str, Disturbance]
+               ) -> str | None:
+    """Why the recording ``t_ns`` does not cover what ``cr`` judges; None when it does."""
+    if isinstance(cr, NoFault):
+        return None
+    if t_ns.size == 0:
+        return "no samples (the run stopped before its first step)"
+    last_ns = int(t_ns[-1])
+    last = f"the run ends at t={last_ns * 1e-9:g} s"
+    if isinstance(cr, Recovery):
+        d = by_label[cr.after]
+        if d.end_ns is not None and d.end_ns >= last_ns:
+            return (f"no samples after {d.label} ended at t={d.end_ns * 1e-9:g} s ({last}; "
+                    "nothing to recover from)")
+    elif isinstance(cr, MaxDeviation) and cr.window is not None:
+        if round(cr.window[1] * 1e9) > last_ns:
+            return f"its window [{cr.window[0]:g}, {cr.window[1]:g}] s reaches past the run ({last})"
+    elif isinstance(cr, Settle):
+        if round(cr.window_s * 1e9) > last_ns - int(t_ns[0]):
+            return f"its {cr.window_s:g} s window is longer than the run ({last})"
+    return None
+
+
+def outside_run(criteria: Sequence[Criterion], disturbances: Sequence[Disturbance],
+                stop_time: float) -> dict[str, str]:
+    """name -> why, for each criterion that a run reaching ``stop_time`` will not evaluate
+    (its recording spans t = 0 to stop_time)."""
+    t_ns = np.array([0, round(stop_time * 1e9)], dtype=np.int64)
+    by_label = {d.label: d for d in disturbances}
+    found = {}
+    for cr in criteria:
+        why = _uncovered(cr, t_ns, by_label)
+        if why is not None:
+            found[cr.name] = why
+    return found
 
 
 def _reference(cr: Recovery, rec: RecorderLike, t_ns: np.ndarray,
@@ -433,6 +509,10 @@ def _recover(cr: Recovery, t_ns: np.ndarray, dev: np.ndarray, d: Disturbance,
         return CriterionResult(cr.name, True, value, limit,
                                f"stayed inside the {band} after {d.label} ended at {end_s:g} s")
     last = int(outside[-1])
+    if last == i1 - i0 - 1 and next_ns is None and t_ns[i1 - 1] < deadline:
+        return not_evaluated(cr.name, limit, f"still outside the {band} when the recording "
+                             f"ended at t={t_ns[i1 - 1] * 1e-9:g} s, before the deadline "
+                             f"t={deadline * 1e-9:g} s")
     if last == i1 - i0 - 1:  # still outside when the window closes
         run_start = int(np.flatnonzero(inside[:last])[-1]) + 1 if inside[:last].any() else 0
         worst, sig, at = _worst(dev[i0 + run_start:i1], t_ns[i0 + run_start:i1], cr.signals)

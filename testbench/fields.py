@@ -35,6 +35,11 @@ class Checker:
         self.file = file
         self.from_set = from_set
         self.problems: list[Problem] = []
+        self.warnings: list[str] = []  # accepted, but the user should hear what happens
+
+    def warn(self, field: str, message: str) -> None:
+        file = "--set" if field in self.from_set else self.file
+        self.warnings.append(f"{file}: {field}: {message}")
 
     def bad(self, field: str, expected: str, found: str) -> None:
         file = "--set" if field in self.from_set else self.file

@@ -20,7 +20,29 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from .errors import InputError, Problem
 from .system import System
+
+# The Recorder keeps every bus sample of a run in memory: that is what the criteria are judged
+# on (a recovery looks at every sample from a disturbance's end to the next start, a peak at
+# the whole run). A run whose recording would exceed this is refused before it starts, with
+# the longest run that fits; the MCAP log, written as the run goes, has no such limit.
+MAX_RECORDING_BYTES = 1 << 30
+
+
+def recording_problem(n_steps: int, n_signals: int, dt_ns: int, file: str = "<scenario>"
+                      ) -> Problem | None:
+    """The bad-input problem of a run too long to record (None when it fits)."""
+    per_sample = 8 * (n_signals + 1)  # the bus and the time stamp
+    if (n_steps + 1) * per_sample <= MAX_RECORDING_BYTES:
+        return None
+    most = MAX_RECORDING_BYTES // per_sample - 1
+    return Problem(file, "run.stop_time",
+                   f"a run of at most {most} steps ({most * dt_ns * 1e-9:g} s at this step: "
+                   f"the in-memory recording the criteria are judged on, {n_signals} signals "
+                   f"at 8 bytes a sample, is limited to {MAX_RECORDING_BYTES >> 20} MiB)",
+                   f"{n_steps} steps ({n_steps * dt_ns * 1e-9:g} s, "
+                   f"{(n_steps + 1) * per_sample / 2**30:.3g} GiB)")
 
 
 @dataclass(frozen=True)
@@ -58,7 +80,8 @@ class Observer(Protocol):
 
 
 class Recorder:
-    """Keeps every bus sample in memory (preallocated), for criteria and tests."""
+    """Keeps every bus sample in memory (preallocated), for criteria and tests. A run longer
+    than MAX_RECORDING_BYTES allows is refused (:func:`recording_problem`)."""
 
     def __init__(self, capacity: int | None = None):
         self._capacity = capacity
@@ -69,7 +92,11 @@ class Recorder:
 
     def on_start(self, system: System, info: RunInfo, bus: np.ndarray) -> None:
         self.system = system
-        n = self._capacity or (info.stop_ns // info.dt_ns) + 1
+        steps = info.stop_ns // info.dt_ns
+        problem = recording_problem(steps, system.size, info.dt_ns, info.scenario_path)
+        if problem is not None and self._capacity is None:
+            raise InputError(problem)
+        n = self._capacity or steps + 1
         self.t_ns = np.zeros(n, dtype=np.int64)
         self.data = np.zeros((n, system.size))
         self._n = 0

@@ -42,6 +42,7 @@ SENSOR_KEYS = ("theta1_resolution", "theta2_resolution", "theta1_noise_std",
                "theta2_noise_std", "seed")
 BUILD_HINT = "run `make` or `python -m plant_models.build`"
 _CONTROLLER_TYPE = re.compile(r"^[A-Za-z_][\w-]*$|^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
+MAX_OFFSET_DEG = 180.0  # initial.theta*_deg: at most half a turn either way
 _SET_KEY = re.compile(r"^(?P<section>[A-Za-z_]\w*)(?:\[(?P<index>\d+)\])?\.(?P<key>[\w-]+)$")
 
 
@@ -109,6 +110,7 @@ class Scenario:
     sets: tuple[str, ...]
     source: bytes  # the file exactly as read, for the MCAP attachment
     resolved: dict[str, Any]  # flat "section.key" -> value after defaults and --set
+    warnings: tuple[str, ...] = ()  # accepted but worth saying (a pulse cut off by the stop)
 
     def schedule(self) -> _schedule.Schedule:
         return _schedule.Schedule(self.disturbances, self.plant_inputs)
@@ -212,7 +214,11 @@ def _build(raw: dict[str, Any], c: Checker, file: str, plant_inputs: tuple[str, 
     run, dt_ns, stop, fmu = _run(c.table(raw.get("run", {}), "run", RUN_KEYS), require_plant)
     plant = _plant_params(c.table(raw.get("plant", {}), "plant", None), fmu)
     ini = c.table(raw.get("initial", {}), "initial", INITIAL_KEYS)
-    initial = InitialOffsets(*(ini.number(k, 0.0) for k in INITIAL_KEYS))
+    # an offset beyond half a turn is the same leg pose as one inside it (and 1e300 deg
+    # is no pose at all); velocities need only be finite
+    initial = InitialOffsets(*(ini.number(k, 0.0, ge=-MAX_OFFSET_DEG, le=MAX_OFFSET_DEG)
+                               if k.endswith("_deg") else ini.number(k, 0.0)
+                               for k in INITIAL_KEYS))
     controller = _controller(c.table(raw.get("controller", {}), "controller", None), dt_ns)
     sen = c.table(raw.get("sensors", {}), "sensors", SENSOR_KEYS)
     sensors = SensorConfig(*(sen.number(k, 0.0, ge=0.0) for k in SENSOR_KEYS[:4]),
@@ -224,7 +230,7 @@ def _build(raw: dict[str, Any], c: Checker, file: str, plant_inputs: tuple[str, 
     if c.problems or run is None or controller is None:
         return None
     scenario = Scenario(file, run, plant, initial, controller, sensors, disturbances, crits,
-                        plant_inputs, sets, source, {})
+                        plant_inputs, sets, source, {}, tuple(c.warnings))
     scenario.resolved.update(_flatten(scenario))
     return scenario
 
@@ -238,6 +244,10 @@ def _array(c: Checker, raw: dict[str, Any], section: str) -> list[Any]:
 
 
 def _whole_ns(seconds: float) -> int | None:
+    """``seconds`` as a whole positive number of nanoseconds, None if it is not one (or is
+    not finite, or is beyond MAX_TIME_S)."""
+    if not (math.isfinite(seconds) and 0 < seconds <= _schedule.MAX_TIME_S):
+        return None
     n = round(seconds * 1e9)
     return n if n > 0 and abs(n * 1e-9 - seconds) <= 1e-12 * seconds else None
 
@@ -250,8 +260,8 @@ def _run(t: Table, require_plant: bool
     name = t.string("name")
     description = t.string("description", "")
     url = t.string("plant")
-    step = t.number("step", gt=0.0)
-    stop = t.number("stop_time", gt=0.0)
+    step = t.number("step", gt=0.0, le=_schedule.MAX_TIME_S)
+    stop = t.number("stop_time", gt=0.0, le=_schedule.MAX_TIME_S)
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
     theta1o = t.number("theta1o_deg", 90.0)
     dt_ns = n_steps = None

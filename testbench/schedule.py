@@ -39,6 +39,9 @@ SHAPE_KEYS: dict[str, tuple[str, ...]] = {
     "sine": ("amplitude", "frequency_hz", "phase_deg", "duration"),
     "noise": ("std", "bandwidth_hz", "seed", "duration"),
 }
+# Times are integer nanoseconds (int64, up to 9.2e18 ns): every time a scenario states is
+# at most MAX_TIME_S, so a start plus a duration, or a stop time, stays far inside that range.
+MAX_TIME_S = 1e9
 ALL_KEYS = COMMON_KEYS + tuple(dict.fromkeys(k for ks in SHAPE_KEYS.values() for k in ks))
 
 
@@ -74,8 +77,11 @@ class Disturbance:
             return None
         return self.start_ns + round(self.duration * 1e9)
 
-    def values(self, t_ns: np.ndarray, dt_ns: int) -> np.ndarray:
-        """The disturbance sampled at the integer times ``t_ns`` (consecutive steps)."""
+    def values(self, t_ns: np.ndarray, dt_ns: int,
+               noise: "_NoiseState | None" = None) -> np.ndarray:
+        """The disturbance sampled at the integer times ``t_ns`` (consecutive steps). For a
+        noise, ``noise`` carries the filter and generator on from the previous call (one
+        chunk of the run after another); None starts afresh."""
         s0, s1 = self.start_ns, self.end_ns
         on = t_ns >= s0 if s1 is None or self.shape == "ramp" else (t_ns >= s0) & (t_ns < s1)
         out = np.zeros(len(t_ns))
@@ -89,18 +95,80 @@ class Disturbance:
             out[on] = self.amplitude * np.sin(2 * np.pi * self.frequency_hz * tau
                                               + math.radians(self.phase_deg))
         else:
-            out[on] = self._noise(int(np.count_nonzero(on)), dt_ns)
+            out[on] = (noise or _NoiseState(self, dt_ns)).next(int(np.count_nonzero(on)))
         return out
 
-    def _noise(self, n: int, dt_ns: int) -> np.ndarray:
-        # y[k] = a y[k-1] + sqrt(1 - a^2) w[k], y[0] = w[0]: the exact sampled first-order
-        # low-pass, with variance 1 from the first sample on.
-        a = math.exp(-2 * math.pi * self.bandwidth_hz * dt_ns * 1e-9)
-        w = np.random.default_rng(self.seed).standard_normal(n)
+
+class _NoiseState:
+    """A noise disturbance's generator and filter state, so it can be drawn a chunk at a time.
+
+    y[k] = a y[k-1] + sqrt(1 - a^2) w[k], y[0] = w[0]: the exact sampled first-order
+    low-pass, with variance 1 from the first sample on. Drawing n1 then n2 samples gives the
+    n1 + n2 samples of one draw (numpy's Generator keeps no cached normals)."""
+
+    def __init__(self, d: Disturbance, dt_ns: int):
+        self.std = d.std
+        self.a = math.exp(-2 * math.pi * d.bandwidth_hz * dt_ns * 1e-9)
+        self.rng = np.random.default_rng(d.seed)
+        self.y = None  # the last output (unit variance), None before the first sample
+
+    def next(self, n: int) -> np.ndarray:
+        if n == 0:
+            return np.zeros(0)
+        a = self.a
+        w = self.rng.standard_normal(n)
         x = math.sqrt(1 - a * a) * w
-        x[:1] = w[:1]
+        if self.y is None:
+            x[0], zi = w[0], 0.0
+        else:
+            zi = a * self.y
         from scipy.signal import lfilter  # lazy: scipy.signal costs ~0.9 s to import
-        return self.std * lfilter([1.0], [1.0, -a], x)
+        y, _ = lfilter([1.0], [1.0, -a], x, zi=[zi])
+        self.y = float(y[-1])
+        return self.std * y
+
+
+CHUNK_STEPS = 4096  # rows of the schedule computed at once (32 kB per external input)
+
+
+class Externals:
+    """The schedule's rows for a run, computed a chunk at a time: ``ext[k]`` is the row of
+    values applied during step k. Memory is one chunk whatever the run's length. Read it in
+    increasing k (jumps forward are fine: a real-time clock may skip slots); reading an
+    earlier chunk again recomputes from step 0."""
+
+    def __init__(self, schedule: "Schedule", dt_ns: int, n_steps: int,
+                 chunk: int = CHUNK_STEPS):
+        self.schedule, self.dt_ns, self.n_steps, self.chunk = schedule, dt_ns, n_steps, chunk
+        self._reset()
+
+    def _reset(self) -> None:
+        self._k0, self._rows = 0, np.zeros((0, len(self.schedule.inputs)))
+        self._noise = {i: _NoiseState(d, self.dt_ns)
+                       for i, d in enumerate(self.schedule.disturbances) if d.shape == "noise"}
+
+    def __len__(self) -> int:
+        return self.n_steps
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        k = int(k)
+        if not 0 <= k < self.n_steps:
+            raise IndexError(f"step {k} outside the run's {self.n_steps} steps")
+        if k < self._k0:
+            self._reset()
+        while k >= self._k0 + len(self._rows):
+            self._next_chunk()
+        return self._rows[k - self._k0]
+
+    def _next_chunk(self) -> None:
+        k0 = self._k0 + len(self._rows)
+        n = min(self.chunk, self.n_steps - k0)
+        t_ns = np.arange(k0, k0 + n, dtype=np.int64) * self.dt_ns
+        rows = np.zeros((n, len(self.schedule.inputs)))
+        for i, d in enumerate(self.schedule.disturbances):
+            rows[:, self.schedule.inputs.index(d.input)] += d.values(t_ns, self.dt_ns,
+                                                                     self._noise.get(i))
+        self._k0, self._rows = k0, rows
 
 
 class Schedule:
@@ -114,12 +182,17 @@ class Schedule:
             raise ValueError(f"disturbances on inputs {unknown} not in {list(self.inputs)}")
 
     def table(self, dt_ns: int, n_steps: int) -> np.ndarray:
-        """Array (n_steps, len(inputs)): row k is the value applied during step k."""
-        t_ns = np.arange(n_steps, dtype=np.int64) * dt_ns
-        out = np.zeros((n_steps, len(self.inputs)))
-        for d in self.disturbances:
-            out[:, self.inputs.index(d.input)] += d.values(t_ns, dt_ns)
-        return out
+        """Array (n_steps, len(inputs)): row k is the value applied during step k. It holds
+        the whole run: a run uses :meth:`stream`, whose memory does not grow with it."""
+        if n_steps <= 0:
+            return np.zeros((0, len(self.inputs)))
+        ext = self.stream(dt_ns, n_steps, chunk=n_steps)
+        ext[0]  # computes the one chunk: the whole run
+        return ext._rows
+
+    def stream(self, dt_ns: int, n_steps: int, chunk: int = CHUNK_STEPS) -> Externals:
+        """The rows of :meth:`table`, computed a chunk at a time as the run reads them."""
+        return Externals(self, dt_ns, n_steps, chunk)
 
     def events(self, dt_ns: int, n_steps: int) -> list[tuple[int, Event]]:
         """(k, event) for each edge inside the run, sorted by k (ends before starts at one k).
@@ -149,6 +222,7 @@ def parse_disturbances(items: list[Any], c: Checker, plant_inputs: tuple[str, ..
                        stop_time: float | None) -> tuple[Disturbance, ...]:
     """Validate the [[disturbance]] tables (problems go to ``c``)."""
     out: list[Disturbance] = []
+    index: list[int] = []  # the entry each one came from
     labels: dict[str, int] = {}
     for i, raw in enumerate(items):
         prefix = f"disturbance[{i}]"
@@ -160,9 +234,10 @@ def parse_disturbances(items: list[Any], c: Checker, plant_inputs: tuple[str, ..
         t = c.table(raw, prefix, allowed)
         inp = t.string("input", choices=plant_inputs)
         shape = t.string("shape", choices=SHAPES)
-        start = t.number("start", ge=0.0)
-        # a start at or after run.stop_time is accepted and never applied: shortening a run
-        # with --set run.stop_time=... must not turn the rest of the scenario into bad input
+        start = t.number("start", ge=0.0, le=MAX_TIME_S)
+        # a start at or after run.stop_time is accepted and never applied (with a warning):
+        # shortening a run with --set run.stop_time=... must not turn the rest of the
+        # scenario into bad input
         if shape is None:
             continue
         keys = SHAPE_KEYS[shape]
@@ -171,7 +246,8 @@ def parse_disturbances(items: list[Any], c: Checker, plant_inputs: tuple[str, ..
             f["amplitude"] = t.number("amplitude")
         if "duration" in keys:
             needed = shape in ("pulse", "ramp")  # sine and noise default to the end of the run
-            f["duration"] = t.number("duration", t.REQUIRED if needed else None, gt=0.0)
+            f["duration"] = t.number("duration", t.REQUIRED if needed else None, gt=0.0,
+                                     le=MAX_TIME_S)
         if shape == "sine":
             f["frequency_hz"] = t.number("frequency_hz", gt=0.0)
             f["phase_deg"] = t.number("phase_deg", 0.0)
@@ -189,5 +265,35 @@ def parse_disturbances(items: list[Any], c: Checker, plant_inputs: tuple[str, ..
         if None in (inp, start, label) or any(v is None for k, v in f.items() if k not in optional):
             continue
         out.append(Disturbance(inp, shape, start, label, **f))
+        index.append(i)
+    if stop_time is not None:
+        _warn_about_times(out, index, c, stop_time)
     return tuple(out)
+
+
+def _warn_about_times(ds: list[Disturbance], index: list[int], c: Checker,
+                      stop_time: float) -> None:
+    """Warnings (accepted, but said) for a disturbance that the run stops before or during,
+    and for disturbances whose on-intervals on one input overlap (they add)."""
+    stop_ns = round(stop_time * 1e9)
+    for i, d in zip(index, ds):
+        prefix = f"disturbance[{i}]"
+        if d.start_ns >= stop_ns:
+            c.warn(f"{prefix}.start", f"{d.label} starts at {d.start:g} s, at or after "
+                   f"run.stop_time ({stop_time:g} s): it is never applied")
+        elif d.end_ns is not None and d.end_ns > stop_ns:
+            what = ("reaches {:.3g} of its amplitude".format((stop_ns - d.start_ns)
+                                                           / (d.end_ns - d.start_ns))
+                    if d.shape == "ramp" else "is cut off there")
+            c.warn(f"{prefix}.duration", f"{d.label} ends at {d.start + d.duration:g} s, "
+                   f"after run.stop_time ({stop_time:g} s): it {what}")
+    spans = [(i, d, d.start_ns, min(stop_ns, d.end_ns if d.end_ns is not None else stop_ns))
+             for i, d in zip(index, ds)]
+    for a, (i, d, s0, s1) in enumerate(spans):
+        for j, e, t0, t1 in spans[a + 1:]:
+            lo, hi = max(s0, t0), min(s1, t1)
+            if e.input == d.input and lo < hi:
+                c.warn(f"disturbance[{j}]", f"{e.label} overlaps {d.label} "
+                       f"(disturbance[{i}]) on {d.input} from {lo * 1e-9:g} s to "
+                       f"{hi * 1e-9:g} s: the two add")
 
