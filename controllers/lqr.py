@@ -24,7 +24,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from plant_models.leg import derive
-from testbench.errors import ComponentError, InputError
+from testbench.errors import ComponentError, InputError, Problem
 
 from .registry import ControllerContext
 
@@ -180,7 +180,24 @@ class LqrController:
         pass
 
 
+# The shortest controller period the LQR is designed at. Its discrete closed-loop and filter
+# poles sit at |z| = exp(-s Ts), within ~2e-6 of z = 1 at Ts = 1e-6 s, where python-control's
+# Riccati solver (slycot) fails; it succeeds from about 3e-6 s. 1e-5 s keeps a 3x margin.
+MIN_PERIOD_S = 1e-5
+
+
 def make_lqr(ctx: ControllerContext, params: dict) -> LqrController:
     cfg = _config(ctx, params)
-    return LqrController(ctx.name, design(ctx.theta1o, ctx.dt_s, cfg, dict(ctx.plant_params)),
-                         cfg.torque_limit)
+    need = f"a controller period of at least {MIN_PERIOD_S:g} s for the LQR (its Riccati " \
+           "design is ill-conditioned below: the poles crowd z = 1)"
+    if ctx.dt_s < MIN_PERIOD_S:
+        raise InputError(Problem(ctx.source, "run.step", need, f"{ctx.dt_s:g} s (run.step "
+                                 "times the controller.rate_hz divider)"))
+    try:
+        d = design(ctx.theta1o, ctx.dt_s, cfg, dict(ctx.plant_params))
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as e:  # slycot, scipy
+        msg = " ".join(str(e).split()) or type(e).__name__
+        raise InputError(Problem(ctx.source, "run.step", "a controller period the LQR can be "
+                                 "designed at", f"{ctx.dt_s:g} s ({type(e).__name__}: "
+                                 f"{msg[:200]})")) from None
+    return LqrController(ctx.name, d, cfg.torque_limit)

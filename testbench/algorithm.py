@@ -7,12 +7,21 @@ steps only when k is a multiple of m, over m·dt_ns, and holds its outputs in be
 Gauss-Seidel: components step in list order and each sees the outputs its predecessors
 wrote in the same step. Jacobi: every component sees the bus as it was at the start of
 the step (outputs are written after all have stepped).
+
+Every output a component writes in a step is checked where it is produced: a NaN, an
+infinity or a None (which numpy stores as NaN) is a fault of that component (ComponentError,
+exit 3), before any other component reads it. (``start`` may return NaN for "nothing
+measured yet", as the encoder model does; a step must not.) The check is one dot product per component per step
+(``v @ v`` is finite unless an element is NaN or infinite, or above 1e154, when the exact
+``isfinite`` test decides).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from typing import Literal
+
+import math
 
 import numpy as np
 
@@ -48,36 +57,63 @@ class Algorithm:
             for c in system.components
         ]
         self.current: str | None = None
+        self._bus: np.ndarray | None = None
+        self._views: list[np.ndarray] = []
+
+    def _views_of(self, bus: np.ndarray) -> list[np.ndarray]:
+        """Each component's outputs on ``bus`` (views, made once per bus)."""
+        if bus is not self._bus:
+            self._bus, self._views = bus, [bus[out] for _, _, _, out, _ in self._plan]
+        return self._views
 
     def start(self, bus: np.ndarray, t0_ns: int = 0) -> None:
         """Start every component in order and write its initial outputs onto the bus."""
         for c, _, _, out_idx, _ in self._plan:
             self.current = c.name
             y0 = c.start(t0_ns)
-            if len(y0) != len(c.outputs):
-                raise ComponentError(c.name, f"start returned {len(y0)} values for "
+            if y0 is None or len(y0) != len(c.outputs):
+                got = "None" if y0 is None else f"{len(y0)} values"
+                raise ComponentError(c.name, f"start returned {got} for "
                                      f"{len(c.outputs)} outputs")
-            bus[out_idx] = y0
+            bus[out_idx] = y0  # NaN allowed here: "nothing measured yet" (the encoder model)
         self.current = None
+
+    @staticmethod
+    def _non_finite(c, view: np.ndarray, y, t_ns: int, call: str) -> None:
+        """Raise the fault of ``c`` if an output it just wrote is not finite."""
+        bad = ~np.isfinite(view)
+        if not bad.any():  # v @ v overflowed on a finite |y| > 1e154
+            return
+        names = [f"{n} = {v!r}" for n, v, b in zip(c.outputs, view.tolist(), bad) if b]
+        raise ComponentError(c.name, f"non-finite output {', '.join(names)} from {call} at "
+                             f"t = {t_ns * 1e-9:.6f} s ({call} returned {_show(y)})")
 
     def step(self, k: int, bus: np.ndarray) -> None:
         """Advance every component from t_k to t_{k+1}."""
         t_ns = k * self.dt_ns
         dt = self.dt_ns
+        isfinite = math.isfinite
+        views = self._views_of(bus)
         if self.kind == "gauss-seidel":
-            for c, step, in_idx, out_idx, m in self._plan:
+            for (c, step, in_idx, out_idx, m), v in zip(self._plan, views):
                 if m == 1:
                     self.current = c.name
-                    bus[out_idx] = step(t_ns, dt, bus[in_idx])
+                    bus[out_idx] = y = step(t_ns, dt, bus[in_idx])
                 elif k % m == 0:
                     self.current = c.name
-                    bus[out_idx] = step(t_ns, dt * m, bus[in_idx])
+                    bus[out_idx] = y = step(t_ns, dt * m, bus[in_idx])
+                else:
+                    continue
+                if not isfinite(v @ v):
+                    self._non_finite(c, v, y, t_ns, "step")
         else:
             snapshot = bus.copy()
-            for c, step, in_idx, out_idx, m in self._plan:
+            for (c, step, in_idx, out_idx, m), v in zip(self._plan, views):
                 if k % m == 0:
                     self.current = c.name
-                    bus[out_idx] = step(t_ns, dt * m, snapshot[in_idx])
+                    bus[out_idx] = y = step(t_ns, dt * m, snapshot[in_idx])
+                    if not isfinite(v @ v):
+                        self._non_finite(c, v, y, t_ns, "step")
         self.current = None
 
     def wrap(self, exc: BaseException) -> BenchError:
@@ -86,3 +122,11 @@ class Algorithm:
             return exc
         who = self.current or "master"
         return ComponentError(who, f"{type(exc).__name__}: {exc}")
+
+
+def _show(y) -> str:
+    """A component's return value, short, for a fault message."""
+    if y is None:
+        return "None"
+    text = " ".join(repr(y).split())
+    return text if len(text) <= 80 else text[:77] + "..."

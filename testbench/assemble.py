@@ -33,7 +33,7 @@ from .observer import Event, RunInfo, recording_problem
 from .scenario import Scenario
 from .schedule import Externals
 from .sensors import Encoders
-from .system import System
+from .system import COMPONENT_EXPECTED, System, component_problem
 
 ROOT = Path(__file__).resolve().parent.parent
 STATE_PARAMS = ("theta1_0", "theta2_0", "omega1_0", "omega2_0")
@@ -124,8 +124,19 @@ def assemble(sc: Scenario, hil: str | None = None,
         raise InputError([replace(p, file="--set") if p.field in set_keys else p
                           for p in e.problems]) from None
     except Exception as e:  # a user's factory failing is still a scenario problem
-        raise InputError(Problem(sc.path, "controller", f"a controller built by {sc.controller.type}",
-                                 f"{type(e).__name__}: {e}")) from None
+        period = (f"{ctx.dt_s:g} s, run.step {run.step:g} s x {sc.controller.divider}"
+                  if sc.controller.divider > 1 else f"{ctx.dt_s:g} s = run.step")
+        msg = " ".join(str(e).split()) or "no message"  # one line, whatever the library wrote
+        raise InputError(Problem(sc.path, "controller", f"a controller built by "
+                                 f"{sc.controller.type} (controller period {period})",
+                                 f"{type(e).__name__}: {msg[:300]}")) from None
+    not_one = component_problem(controller)
+    if not_one is not None:
+        typed_by = "--set" if any(s.partition("=")[0].strip() == "controller.type"
+                                  for s in sc.sets) else sc.path
+        raise InputError(Problem(typed_by, "controller.type", f"a factory that returns "
+                                 f"{COMPONENT_EXPECTED}", f"{sc.controller.type} returned "
+                                 f"{not_one}"))
     plant = build_plant(sc, theta1o, th2o, hil)
     components = []
     connections = []

@@ -509,9 +509,10 @@ def _recover(cr: Recovery, t_ns: np.ndarray, dev: np.ndarray, d: Disturbance,
         return CriterionResult(cr.name, True, value, limit,
                                f"stayed inside the {band} after {d.label} ended at {end_s:g} s")
     last = int(outside[-1])
-    if last == i1 - i0 - 1 and next_ns is None and t_ns[i1 - 1] < deadline:
+    closed_ns = int(t_ns[i1 - 1])  # the window's last sample: the next start, or the run's end
+    if last == i1 - i0 - 1 and closed_ns < deadline and (next_ns is None or closed_ns < next_ns):
         return not_evaluated(cr.name, limit, f"still outside the {band} when the recording "
-                             f"ended at t={t_ns[i1 - 1] * 1e-9:g} s, before the deadline "
+                             f"ended at t={closed_ns * 1e-9:g} s, before the deadline "
                              f"t={deadline * 1e-9:g} s")
     if last == i1 - i0 - 1:  # still outside when the window closes
         run_start = int(np.flatnonzero(inside[:last])[-1]) + 1 if inside[:last].any() else 0

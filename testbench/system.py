@@ -21,6 +21,32 @@ from .component import Component
 from .errors import InputError, Problem
 
 
+COMPONENT_EXPECTED = ("a Component (testbench/component.py): a str `name`, tuples of str "
+                      "`inputs` and `outputs`, methods start, step, safe_stop, close")
+
+
+def component_problem(obj: object) -> str | None:
+    """What keeps ``obj`` from being a Component, shown as the "got" of a problem; None when
+    it is one. Checked before a run, so a factory's mistake is bad input, not an
+    AttributeError in the middle of wiring."""
+    missing = [m for m in ("start", "step", "safe_stop", "close")
+               if not callable(getattr(obj, m, None))]
+    bad = []
+    if not isinstance(getattr(obj, "name", None), str):
+        bad.append("name")
+    for attr in ("inputs", "outputs"):
+        v = getattr(obj, attr, None)
+        if not isinstance(v, (tuple, list)) or not all(isinstance(x, str) for x in v):
+            bad.append(attr)
+    if not missing and not bad:
+        return None
+    what = repr(obj) if isinstance(obj, (int, float, str, type(None))) else \
+        f"a {type(obj).__name__}"
+    parts = ([f"no method {', '.join(missing)}"] if missing else []) + \
+        ([f"no valid {', '.join(bad)}"] if bad else [])
+    return f"{what[:80]} ({'; '.join(parts)})"
+
+
 @dataclass(frozen=True)
 class Connection:
     source: str  # "component.output"
@@ -64,7 +90,13 @@ class System:
             problems.append(Problem(self.source, field, expected, found))
 
         by_name: dict[str, Component] = {}
+        non_components = False
         for i, c in enumerate(self.components):
+            why = component_problem(c)
+            if why is not None:
+                bad(f"components[{i}]", COMPONENT_EXPECTED, why)
+                non_components = True
+                continue
             if "." in c.name or not c.name:
                 bad(f"components[{i}].name", "a non-empty name without dots", repr(c.name))
             if c.name in by_name:
@@ -92,6 +124,8 @@ class System:
                 return False
             return True
 
+        if non_components:  # their signals cannot be resolved: stop at what was found
+            raise InputError(problems)
         drivers: dict[str, list[str]] = {}
         for i, conn in enumerate(self.connections):
             ok_src = resolve(conn.source, "output", f"connections[{i}].source")

@@ -57,7 +57,7 @@ def test_recovery_time_from_pulse_end():
     assert r.passed and r.value == pytest.approx(2.996, abs=1e-9) and r.limit == 8.0
     assert "back inside the ±0.1° band at t=20.996 s" in r.message
     assert r.to_json() == {"name": "recovers_after_a", "passed": True,
-                           "value": r.value, "limit": 8.0}
+                           "value": r.value, "limit": 8.0, "evaluated": True}
 
 
 def test_recovery_uses_the_slowest_signal():
@@ -189,7 +189,7 @@ def test_peak_torque_and_no_fault():
     assert not peak.passed and peak.value == 14.0 and peak.limit == 13.3
     assert "t=5.001 s" in peak.message
     assert ok.passed and ok.to_json() == {"name": "no_fault", "passed": True, "value": None,
-                                          "limit": None}
+                                          "limit": None, "evaluated": True}
     assert not bad.passed
 
 
