@@ -70,6 +70,7 @@ def cmd_run(args) -> int:
         return _bad_input(e, args, base)
     _warn(sc.warnings)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.run.name}.mcap"
+    args.log_probe = None if out.exists() else out  # an empty file to remove if interrupted
     observers = []
     try:  # the logger opens its file only when the run starts: check that it can, here
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -89,8 +90,10 @@ def cmd_run(args) -> int:
         observers.append(_Progress(sc.run.n_steps))
     if not args.quiet and not args.json:
         print(asm.system.connection_table(), file=sys.stderr)
+    getattr(args, "release_signals", lambda: None)()  # from here the run loop takes them
     res = run(asm.algorithm, sc.run.n_steps, asm.info, observers, asm.externals, asm.edges,
               asm.evaluate, clock=asm.clock)
+    args.log_probe, args.log_done = None, str(out)  # the run has written its log
     for o in observers:
         if isinstance(o, _Progress):
             o.close()
@@ -262,11 +265,103 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Deferred:
+    """SIGINT and SIGTERM only noted while a command sets up (imports, loading, assembling).
+
+    A KeyboardInterrupt raised inside an import can leave a module half-imported (numpy then
+    refuses to load again, and a later import fails with an ImportError traceback), so a
+    signal is acted on at :meth:`release`, a clean point: it raises KeyboardInterrupt there. A
+    second signal raises at once, for a set-up that hangs. An ignored signal (a background
+    job's SIGINT) stays ignored.
+    """
+
+    def __init__(self):
+        import signal
+
+        self.noted: list[int] = []
+        self.previous: dict = {}
+
+        def handler(signum, frame):
+            if self.noted:
+                raise KeyboardInterrupt
+            self.noted.append(signum)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self.previous[sig] = signal.signal(sig, handler)
+            except ValueError:  # not the main thread
+                pass
+
+    def release(self, act: bool = True) -> None:
+        """Restore the handlers; raise KeyboardInterrupt if a signal came meanwhile."""
+        import signal
+
+        for sig, h in self.previous.items():
+            signal.signal(sig, h)
+        self.previous = {}
+        if act and self.noted:
+            self.noted = []
+            raise KeyboardInterrupt
+
+
+def _terminate_as_interrupt() -> None:
+    """SIGTERM takes Ctrl-C's path (KeyboardInterrupt, exit 130) from here on; a run
+    installs its own handlers for both (testbench/runner.py) while it runs."""
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+            signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (main() called from a thread)
+        pass
+
+
+def _interrupted(args, argv: list[str] | None) -> int:
+    """Report an interrupt that came outside a run: what was (or was not) written."""
+    probe = getattr(args, "log_probe", None)
+    done = getattr(args, "log_done", None)
+    if probe is not None:  # the empty file that checked --out was writable: not a log
+        try:
+            if probe.stat().st_size == 0:
+                probe.unlink()
+        except OSError:
+            pass
+    if done:
+        message = f"interrupted after the run: its log {done} is complete"
+    elif args is None or getattr(args, "command", None) == "run":
+        message = "interrupted before the run started: no log written"
+    else:
+        message = f"interrupted ({args.command})"
+    print(message, file=sys.stderr)
+    wants_json = getattr(args, "json", False) if args is not None else \
+        "--json" in (sys.argv[1:] if argv is None else argv)
+    if wants_json:
+        emit_json({"outcome": "interrupted", "exit_code": EXIT_INTERRUPTED, "log": done,
+                   "message": message})
+    return EXIT_INTERRUPTED
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    _terminate_as_interrupt()
+    deferred = _Deferred()  # `run` releases it just before its loop, `validate` at its end
+    args = None
+    try:
+        parser = build_parser()  # imports the verbs' modules: seconds, a signal may come
+        args = parser.parse_args(argv)
+        if args.command in ("run", "validate"):
+            args.release_signals = deferred.release
+        else:
+            deferred.release()
+    except KeyboardInterrupt:
+        deferred.release(act=False)
+        return _interrupted(args, argv)
     try:
         code = args.func(args)
+        deferred.release(act=False)  # the command finished and reported what it did
     except InputError as e:
         for line in str(e).splitlines():
             print(f"error: {line}", file=sys.stderr)
@@ -274,10 +369,8 @@ def main(argv: list[str] | None = None) -> int:
             emit_json({"outcome": "bad_input", "exit_code": EXIT_BAD_INPUT, "message": str(e)})
         code = EXIT_BAD_INPUT
     except KeyboardInterrupt:  # before or after a run (a run reports its own interrupt)
-        print("interrupted", file=sys.stderr)
-        if getattr(args, "json", False):
-            emit_json({"outcome": "interrupted", "exit_code": EXIT_INTERRUPTED})
-        code = EXIT_INTERRUPTED
+        deferred.release(act=False)
+        code = _interrupted(args, argv)
     except BenchError as e:
         print(f"error: {e}", file=sys.stderr)
         code = e.exit_code

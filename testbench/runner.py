@@ -123,7 +123,7 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
     except BaseException as e:  # noqa: BLE001 - the single fault path takes everything
         fault = algorithm.wrap(e)
     finally:
-        _restore_handlers(previous_handlers)
+        stop_requested.append(0)  # from here a signal is only noted: the log must be finished
         for c in system.components:
             try:
                 c.safe_stop()
@@ -179,6 +179,7 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
                 c.close()
             except BaseException as e:  # noqa: BLE001
                 print(f"closing {c.name} failed: {e}", file=sys.stderr)
+        _restore_handlers(previous_handlers)
     return result
 
 
@@ -216,10 +217,12 @@ def _install_handlers(stop_requested: list[int]) -> dict:
     The first signal is only noted; the loop raises KeyboardInterrupt before the next step
     starts, so the bus, the log and the step count agree (an interrupt raised inside an
     observer could tear an MCAP record or log a step the count leaves out). A second signal
-    raises at once, for a component that hangs.
+    raises at once, for a component that hangs (in its start or a step), but not once the
+    run is stopping (``0`` in ``stop_requested``): then the log is being finished, and every
+    signal is only noted, until the handlers are restored as ``run`` returns.
     """
     def handler(signum, frame):
-        if stop_requested:
+        if stop_requested and 0 not in stop_requested:
             raise KeyboardInterrupt
         stop_requested.append(signum)
 
