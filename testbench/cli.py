@@ -201,7 +201,8 @@ def cmd_validate(args) -> int:
         except InputError as e:
             worst = EXIT_BAD_INPUT
             results.append({"scenario": path, "valid": False,
-                             "problems": [str(p) for p in e.problems]})
+                             "problems": [str(p) for p in e.problems], "warnings": [],
+                             "criteria_not_evaluated": []})
             for line in str(e).splitlines():
                 print(f"error: {line}", file=sys.stderr)
     if args.json:

@@ -42,7 +42,7 @@ import numpy as np
 
 from .errors import InputError, Problem
 from .fields import Checker, Table, show
-from .schedule import MAX_TIME_S, Disturbance
+from .schedule import MAX_TIME_S, Disturbance, time_number
 
 
 REST_WINDOW_S = 1.0  # recovery with band_around = "rest": the mean over this span before the start
@@ -170,7 +170,8 @@ def parse_criteria(items: list[Any], c: Checker, disturbances: tuple[Disturbance
         elif kind == "settle":
             sig, tol = _signals(t, "signal"), t.number("tol_deg", gt=0.0)
             shortened = "run.stop_time" in c.from_set  # a longer window is not evaluated
-            win = t.number("window_s", gt=0.0, le=MAX_TIME_S if shortened else stop_time)
+            win = (time_number(t, "window_s", gt=0.0) if shortened
+                   else t.number("window_s", gt=0.0, le=stop_time))
             target = t.number("target_deg", None)
             if None not in (sig, tol, win):
                 made = [Settle(name or f"settles_{_short(sig[0])}", sig[0], tol, win, target)]
@@ -224,7 +225,8 @@ def _window(t: Table, stop: float | None, shortened: bool = False
                   for x in w))
     if ok and 0 <= w[0] < w[1] <= MAX_TIME_S and (stop is None or shortened or w[1] <= stop):
         return float(w[0]), float(w[1])
-    upper = f" <= run.stop_time ({stop:g})" if stop is not None else ""
+    upper = (f" <= {MAX_TIME_S:g}" if shortened or stop is None
+             else f" <= run.stop_time ({stop:g})")
     t.checker.bad(t.field("window"), f"[t0, t1] in seconds with 0 <= t0 < t1{upper}", repr(w))
     return False
 
@@ -233,7 +235,7 @@ def _recovery(t: Table, name: str | None, disturbances: tuple[Disturbance, ...] 
               stop: float | None) -> list[Criterion | None]:
     c = t.checker
     signals = _signals(t, "signals")
-    band, limit = t.number("band_deg", gt=0.0), t.number("limit_s", gt=0.0, le=MAX_TIME_S)
+    band, limit = t.number("band_deg", gt=0.0), time_number(t, "limit_s", gt=0.0)
     or_next = t.boolean("or_next_disturbance", False)
     around = t.string("band_around", "equilibrium", choices=BAND_AROUND)
     after = t.strings("after", None)

@@ -216,9 +216,7 @@ def _build(raw: dict[str, Any], c: Checker, file: str, plant_inputs: tuple[str, 
     ini = c.table(raw.get("initial", {}), "initial", INITIAL_KEYS)
     # an offset beyond half a turn is the same leg pose as one inside it (and 1e300 deg
     # is no pose at all); velocities need only be finite
-    initial = InitialOffsets(*(ini.number(k, 0.0, ge=-MAX_OFFSET_DEG, le=MAX_OFFSET_DEG)
-                               if k.endswith("_deg") else ini.number(k, 0.0)
-                               for k in INITIAL_KEYS))
+    initial = InitialOffsets(*(_offset(ini, k) for k in INITIAL_KEYS))
     controller = _controller(c.table(raw.get("controller", {}), "controller", None), dt_ns)
     sen = c.table(raw.get("sensors", {}), "sensors", SENSOR_KEYS)
     sensors = SensorConfig(*(sen.number(k, 0.0, ge=0.0) for k in SENSOR_KEYS[:4]),
@@ -233,6 +231,15 @@ def _build(raw: dict[str, Any], c: Checker, file: str, plant_inputs: tuple[str, 
                         plant_inputs, sets, source, {}, tuple(c.warnings))
     scenario.resolved.update(_flatten(scenario))
     return scenario
+
+
+def _offset(t: Table, key: str) -> float:
+    v = t.number(key, 0.0)
+    if v is not None and key.endswith("_deg") and abs(v) > MAX_OFFSET_DEG:
+        t.checker.bad(t.field(key), f"an angle offset within ±{MAX_OFFSET_DEG:g}° (half a "
+                      "turn either way: beyond, it is the same pose)", show(v))
+        return 0.0
+    return 0.0 if v is None else v
 
 
 def _array(c: Checker, raw: dict[str, Any], section: str) -> list[Any]:
@@ -260,8 +267,8 @@ def _run(t: Table, require_plant: bool
     name = t.string("name")
     description = t.string("description", "")
     url = t.string("plant")
-    step = t.number("step", gt=0.0, le=_schedule.MAX_TIME_S)
-    stop = t.number("stop_time", gt=0.0, le=_schedule.MAX_TIME_S)
+    step = _schedule.time_number(t, "step", gt=0.0)
+    stop = _schedule.time_number(t, "stop_time", gt=0.0)
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
     theta1o = t.number("theta1o_deg", 90.0)
     dt_ns = n_steps = None

@@ -25,7 +25,7 @@ from typing import Any, Literal, Sequence
 
 import numpy as np
 
-from .fields import Checker, show
+from .fields import REQUIRED, Checker, Table, show
 from .observer import Event
 
 
@@ -156,6 +156,8 @@ class Externals:
             raise IndexError(f"step {k} outside the run's {self.n_steps} steps")
         if k < self._k0:
             self._reset()
+        if not self._noise and k >= self._k0 + len(self._rows):  # nothing carries over
+            self._k0, self._rows = k - k % self.chunk, self._rows[:0]
         while k >= self._k0 + len(self._rows):
             self._next_chunk()
         return self._rows[k - self._k0]
@@ -218,6 +220,17 @@ class Schedule:
         return [(k, ev) for k, _, ev in found]
 
 
+def time_number(t: Table, key: str, default: Any = REQUIRED, *, gt: float | None = None,
+                ge: float | None = None) -> float | None:
+    """A time in seconds (``Table.number``) that is also at most MAX_TIME_S."""
+    v = t.number(key, default, gt=gt, ge=ge)
+    if v is not None and v > MAX_TIME_S:
+        t.checker.bad(t.field(key), f"a time of at most {MAX_TIME_S:g} s (times are whole "
+                      "nanoseconds in 64 bits)", show(v))
+        return None
+    return v
+
+
 def parse_disturbances(items: list[Any], c: Checker, plant_inputs: tuple[str, ...],
                        stop_time: float | None) -> tuple[Disturbance, ...]:
     """Validate the [[disturbance]] tables (problems go to ``c``)."""
@@ -234,7 +247,7 @@ def parse_disturbances(items: list[Any], c: Checker, plant_inputs: tuple[str, ..
         t = c.table(raw, prefix, allowed)
         inp = t.string("input", choices=plant_inputs)
         shape = t.string("shape", choices=SHAPES)
-        start = t.number("start", ge=0.0, le=MAX_TIME_S)
+        start = time_number(t, "start", ge=0.0)
         # a start at or after run.stop_time is accepted and never applied (with a warning):
         # shortening a run with --set run.stop_time=... must not turn the rest of the
         # scenario into bad input
@@ -246,8 +259,7 @@ def parse_disturbances(items: list[Any], c: Checker, plant_inputs: tuple[str, ..
             f["amplitude"] = t.number("amplitude")
         if "duration" in keys:
             needed = shape in ("pulse", "ramp")  # sine and noise default to the end of the run
-            f["duration"] = t.number("duration", t.REQUIRED if needed else None, gt=0.0,
-                                     le=MAX_TIME_S)
+            f["duration"] = time_number(t, "duration", REQUIRED if needed else None, gt=0.0)
         if shape == "sine":
             f["frequency_hz"] = t.number("frequency_hz", gt=0.0)
             f["phase_deg"] = t.number("phase_deg", 0.0)
@@ -287,8 +299,8 @@ def _warn_about_times(ds: list[Disturbance], index: list[int], c: Checker,
                     if d.shape == "ramp" else "is cut off there")
             c.warn(f"{prefix}.duration", f"{d.label} ends at {d.start + d.duration:g} s, "
                    f"after run.stop_time ({stop_time:g} s): it {what}")
-    spans = [(i, d, d.start_ns, min(stop_ns, d.end_ns if d.end_ns is not None else stop_ns))
-             for i, d in zip(index, ds)]
+    spans = [(i, d, d.start_ns, stop_ns if d.end_ns is None or d.shape == "ramp"  # held
+              else min(stop_ns, d.end_ns)) for i, d in zip(index, ds)]
     for a, (i, d, s0, s1) in enumerate(spans):
         for j, e, t0, t1 in spans[a + 1:]:
             lo, hi = max(s0, t0), min(s1, t1)

@@ -73,6 +73,8 @@ class UserController:
                 raise RuntimeError(f"user bug at t = {t_ns} ns")
             if self.mode == "nan":
                 return np.array([float("nan")])
+            if self.mode == "none":
+                return None
         return np.array([TEQ])
 
     def safe_stop(self):
@@ -80,6 +82,10 @@ class UserController:
 
     def close(self):
         self._note("close")
+
+
+def forty_two(ctx, params):  # a factory that returns something else than a component
+    return 42
 
 
 def factory(ctx, params):
@@ -156,6 +162,31 @@ BAD = {
     "bad_controller_parameter": (None, ["--set", "controller.q=[1,2]"],
                                  r"--set: controller\.q: expected a list of 4 numbers >= 0, "
                                  r"got \[1, 2\]"),
+    # huge values (issue 18): every time is at most 1e9 s, so int64 ns never overflow
+    "huge_stop_time": (None, ["--set", "run.stop_time=1e300"],
+                       r"--set: run\.stop_time: expected a time of at most 1e\+09 s \(times "
+                       r"are whole nanoseconds in 64 bits\), got 1e\+300"),
+    "huge_step": (None, ["--set", "run.step=1e300"],
+                  r"--set: run\.step: expected a time of at most 1e\+09 s .*, got 1e\+300"),
+    "huge_start": (None, ["--set", "disturbance[0].start=1e300"],
+                   r"--set: disturbance\[0\]\.start: expected a time of at most 1e\+09 s .*"),
+    "huge_duration": (None, ["--set", "disturbance[0].duration=1e300"],
+                      r"--set: disturbance\[0\]\.duration: expected a time of at most "
+                      r"1e\+09 s .*"),
+    # a run too long to record: refused before anything is allocated, with the longest that
+    # fits (1 GiB / (8 bytes x (10 bus signals + the time)) - 1 = 12201610 steps of 1 ms)
+    "too_long_to_record": (None, ["--set", "run.stop_time=1e5"],
+                           r"--set: run\.stop_time: expected a run of at most 12201610 steps "
+                           r"\(12201\.6 s at this step: .*1024 MiB\), got 100000000 steps .*"),
+    "huge_initial_offset": (None, ["--set", "initial.theta2_deg=1e300"],
+                            r"--set: initial\.theta2_deg: expected an angle offset within "
+                            r"±180° .*, got 1e\+300"),
+    "step_too_short_for_lqr": (None, ["--set", "run.step=1e-6", "--set", "run.stop_time=1"],
+                               r"--set: run\.step: expected a controller period of at least "
+                               r"1e-05 s for the LQR .*, got 1e-06 s .*"),
+    "factory_returns_42": (variant('type = "lqr"', 'type = "mypkg.usermod:forty_two"'), [],
+                           r"{f}: controller\.type: expected a factory that returns a "
+                           r"Component .*, got mypkg\.usermod:forty_two returned 42 .*"),
 }
 
 
@@ -216,13 +247,18 @@ def work(tmp_path_factory, fmu_path):
         else:
             path.write_text(text)
         b.paths[case] = str(path)
-        b.start(case, ["run", str(path), *extra, "--json", "--out", str(d / f"{case}.mcap")])
-    for mode in ("raise", "nan", "sigint"):
+        b.start(case, ["run", str(path), *extra, "--json", "--out", str(d / f"{case}.mcap")],
+                env=env)
+    for mode in ("raise", "nan", "none", "sigint"):
         sc = d / f"user_{mode}.toml"
         sc.write_text(user_scenario(fmu, mode, d / f"trace_{mode}.txt"))
         b.start(f"user_{mode}", ["run", str(sc), "--json", "--out", str(d / f"user_{mode}.mcap")],
                 env=env)
     b.start("validate_ok", ["validate", *COMMITTED])
+    # 1e9 steps: the schedule used to be laid out whole (20 GB, a hang); now refused at once
+    b.start("validate_long", ["validate", DISTURBANCE, "--set", "run.stop_time=1e6", "--json"])
+    b.start("validate_short", ["validate", DISTURBANCE, "--set", "run.stop_time=3", "--json"])
+    b.start("emulate_negative_stall", ["emulate", "--pty", "--fault", "stall@1:-0.1"])
     bad = d / "validate_bad.toml"
     bad.write_text(BAD["negative_duration"][0])
     b.paths["validate_bad"] = str(bad)
@@ -265,23 +301,32 @@ def summary_of(path):
 # ------------------------------------------------------------------ (a) a normal run
 def test_run_json_has_every_contract_field(work):
     rc, out, err = work.result("run_ok")
-    assert rc == 0, err
+    assert rc == 1, err
     assert "Traceback" not in err
     report = one_json(out)
     assert set(RUN_FIELDS) <= set(report)  # CLI.md: fields are extended, never renamed
     assert report["scenario"] == DISTURBANCE
-    assert (report["outcome"], report["exit_code"], report["fault"]) == ("passed", 0, None)
+    # 3 s of a 50 s scenario: its three recoveries (pulses from 17 s on) are not evaluated,
+    # so the run is not a pass (exit 1), though nothing failed
+    assert (report["outcome"], report["exit_code"], report["fault"]) == (
+        "criteria_failed", 1, None)
     assert report["steps"] == 3000 and report["sim_time_s"] == 3.0
     assert isinstance(report["wall_s"], float) and report["wall_s"] >= 0
     assert isinstance(report["realtime_factor"], (int, float))
     assert report["log"] == str(work.dir / "ok.mcap")
     assert report["realtime"] is None
-    # the pulses start at 17 s and later: in 3 s there is nothing to recover from, so only
-    # the criteria that apply remain
-    assert [c["name"] for c in report["criteria"]] == ["peak_torque", "no_fault"]
+    # the pulses start at 17 s and later: in 3 s there is nothing to recover from; those
+    # three are reported, as not evaluated, and the two that apply pass
+    recoveries = ["recovers_after_0.2Nm_ccw", "recovers_after_0.1Nm_ccw",
+                  "recovers_after_0.5Nm_cw"]
+    assert [c["name"] for c in report["criteria"]] == [*recoveries, "peak_torque", "no_fault"]
+    assert report["criteria_not_evaluated"] == recoveries
     for c in report["criteria"]:
-        assert set(c) == {"name", "passed", "value", "limit"} and c["passed"] is True
-    assert report["criteria"][0]["limit"] == 13.3
+        assert set(c) == {"name", "passed", "value", "limit", "evaluated"}
+        assert c["passed"] is c["evaluated"] is (c["name"] not in recoveries)
+    assert [c["limit"] for c in report["criteria"][:3]] == [8.0, 5.5, 8.0]  # deadlines, s
+    assert report["criteria"][3]["limit"] == 13.3
+    assert sum(w.count("it is never applied") for w in report["warnings"]) == 3
     sig = report["signals"]
     assert {"plant.theta1", "plant.theta2", "controller.tau", "encoder.theta1",
             "plant.d1"} <= set(sig)
@@ -295,12 +340,12 @@ def test_run_json_has_every_contract_field(work):
         assert (sig[name]["min"], sig[name]["max"], sig[name]["final"]) == (
             float(x.min()), float(x.max()), float(x[-1]))
     assert max(abs(sig["controller.tau"]["min"]), abs(sig["controller.tau"]["max"])) == \
-        report["criteria"][0]["value"]
+        report["criteria"][3]["value"]
 
 
 def test_run_log_has_one_message_per_step_per_component(work):
     rc, out, err = work.result("run_ok")
-    assert rc == 0, err
+    assert rc == 1, err
     path = one_json(out)["log"]
     summary, counts = summary_of(path)
     components = ("encoder", "controller", "plant")
@@ -315,7 +360,7 @@ def test_run_log_has_one_message_per_step_per_component(work):
         assert times[f"/{c}"] == (expect, expect)  # log_time = publish_time = k * 1e6 ns
     log = read_log(path)
     assert log.complete
-    assert [e.kind for e in log.events] == ["criterion", "criterion", "run_end"]
+    assert [e.kind for e in log.events] == ["criterion"] * 5 + ["run_end"]
     assert log.channels["plant"].inputs["tau_knee"][1:].tolist() == \
         log.channels["controller"].outputs["tau"][1:].tolist()
 
@@ -324,7 +369,7 @@ def test_run_log_metadata_and_attachment(work, fmu_path):
     from fmpy import read_model_description
 
     rc, out, err = work.result("run_ok")
-    assert rc == 0, err
+    assert rc == 1, err
     log = read_log(one_json(out)["log"])
     run = log.metadata["run"]
     assert run["scenario"] == DISTURBANCE and run["scenario.name"] == "leg_disturbance"
@@ -344,7 +389,8 @@ def test_run_log_metadata_and_attachment(work, fmu_path):
         map(str, sys.version_info[:3]))
     assert log.attachments == {"leg_disturbance.toml": (ROOT / DISTURBANCE).read_bytes()}
     result = log.metadata["result"]
-    assert (result["outcome"], result["exit_code"], result["steps"]) == ("passed", "0", "3000")
+    assert (result["outcome"], result["exit_code"], result["steps"]) == (
+        "criteria_failed", "1", "3000")
 
 
 # ------------------------------------------------------------------ (b) bad input
@@ -495,14 +541,13 @@ def test_nan_from_a_controller_is_a_plant_fault_that_says_non_finite(work):
     assert "Traceback" not in err
     report = one_json(out)  # the FMU's own log line went to stderr, not into the JSON
     f = report["fault"]
-    # what happens: the controller's NaN torque reaches the FMU, whose step refuses a
-    # non-finite state (fmi2Error); the FMU component names the failing call and the reason
+    # the master checks every output where it is produced: the NaN torque is the
+    # controller's fault, caught before the plant steps on it (the FMU reports nothing)
     assert (report["outcome"], f["kind"], f["component"], f["step"]) == (
-        "fault", "component_fault", "plant", 1000)
-    assert re.fullmatch(r"plant: fmi2DoStep returned Error at t = 1\.000000 s: .*non-finite.*",
-                        f["message"])
-    assert re.search(r"^plant: \[Error\] fmi2DoStep: non-finite state", err, re.M)
-    assert "fmi2Terminate" not in err  # not called on an instance in the error state
+        "fault", "component_fault", "controller", 1000)
+    assert f["message"] == ("controller: non-finite output tau = nan from step at "
+                            "t = 1.000000 s (step returned array([nan]))")
+    assert "fmi2DoStep" not in err and "[Error]" not in err
     assert trace_of(work, "nan") == ["start", "safe_stop", "close"]
     log = read_log(report["log"])
     assert log.complete and [e.kind for e in log.events][0] == "fault"
@@ -513,8 +558,22 @@ def test_nan_from_a_controller_is_a_plant_fault_that_says_non_finite(work):
 def test_ctrl_c_before_the_run_still_prints_one_json_object(work):
     rc, out, err = work.result("user_sigint")
     assert rc == 130
-    assert "Traceback" not in err and "interrupted" in err
-    assert one_json(out) == {"outcome": "interrupted", "exit_code": 130}
+    assert "Traceback" not in err
+    assert "interrupted before the run started: no log written" in err
+    assert one_json(out) == {"outcome": "interrupted", "exit_code": 130, "log": None,
+                             "message": "interrupted before the run started: no log written"}
+    assert not (work.dir / "user_sigint.mcap").exists()
+
+
+def test_none_from_a_controller_is_its_fault(work):
+    rc, out, err = work.result("user_none")
+    assert rc == 3, err
+    assert "Traceback" not in err
+    f = one_json(out)["fault"]
+    assert (f["component"], f["step"]) == ("controller", 1000)
+    assert f["message"] == ("controller: non-finite output tau = nan from step at "
+                            "t = 1.000000 s (step returned None)")
+    assert read_log(one_json(out)["log"]).complete
 
 
 # ------------------------------------------------------------------ (e) validate
@@ -526,6 +585,32 @@ def test_validate_committed_scenarios(work):
         assert re.search(rf"^{re.escape(path)}: ok \(\d+ steps, \d+ criteria\)$", err, re.M)
 
 
+def test_validate_refuses_a_run_too_long_to_record_without_allocating_it(work):
+    rc, out, err = work.result("validate_long")
+    assert rc == 2, err
+    assert "Traceback" not in err
+    (problem,) = one_json(out)["scenarios"][0]["problems"]
+    assert problem.startswith("--set: run.stop_time: expected a run of at most 12201610 steps")
+    assert problem.endswith("got 1000000000 steps (1e+06 s, 82 GiB)")
+
+
+def test_validate_says_which_criteria_a_shortened_run_will_not_evaluate(work):
+    rc, out, err = work.result("validate_short")
+    assert rc == 0, err
+    (sc,) = one_json(out)["scenarios"]
+    assert sc["valid"] and sc["criteria_not_evaluated"] == [
+        "recovers_after_0.2Nm_ccw", "recovers_after_0.1Nm_ccw", "recovers_after_0.5Nm_cw"]
+    assert any("recovers_after_0.2Nm_ccw will not be evaluated: no samples after 0.2Nm_ccw "
+               "ended at t=18 s (the run ends at t=3 s" in w for w in sc["warnings"])
+
+
+def test_a_stall_of_negative_length_is_bad_input(work):
+    rc, out, err = work.result("emulate_negative_stall")
+    assert rc == 2, err
+    assert "Traceback" not in err and "PORT" not in out  # refused before serving
+    assert "error: --fault: stall@1:-0.1: expected " in err and "D > 0" in err
+
+
 def test_validate_bad_scenario(work):
     rc, out, err = work.result("validate_bad")
     bad = work.paths["validate_bad"]
@@ -533,10 +618,11 @@ def test_validate_bad_scenario(work):
     assert "Traceback" not in err
     report = one_json(out)
     assert (report["outcome"], report["exit_code"]) == ("bad_input", 2)
+    none = {"warnings": [], "criteria_not_evaluated": []}
     assert report["scenarios"] == [
-        {"scenario": COMMITTED[0], "valid": True, "problems": []},
+        {"scenario": COMMITTED[0], "valid": True, "problems": [], **none},
         {"scenario": bad, "valid": False, "problems": [
-            f"{bad}: disturbance[0].duration: expected a number > 0, got -0.1"]}]
+            f"{bad}: disturbance[0].duration: expected a number > 0, got -0.1"], **none}]
     assert f"error: {bad}: disturbance[0].duration: expected a number > 0, got -0.1" in err
 
 

@@ -573,3 +573,92 @@ def test_leg_disturbance_pulses(name, inp):
     assert np.all(table[:, 1 - s.plant_inputs.index(inp)] == 0.0)
     on = np.flatnonzero(col)
     assert on[0] == 17_000 and on[-1] == 35_299 and len(on) == 1000 + 500 + 300
+
+
+# ------------------------------------------------------------------ hardening (issue 18)
+@pytest.mark.parametrize("key", ["run.stop_time", "run.step", "disturbance[0].start",
+                                 "disturbance[0].duration", "criteria[0].limit_s"])
+@pytest.mark.parametrize("value", ["1e300", "1e10", "inf"])
+def test_a_time_beyond_1e9_s_is_bad_input_naming_the_limit(tmp_path, key, value):
+    # every time becomes int64 nanoseconds (9.2e18 at most): 1e300 overflowed (exit 1)
+    path = write(tmp_path, BASE)
+    msgs = problems(path, sets=[f"{key}={value}"], require_plant=False)
+    if value == "inf":  # TOML inf: not a number at all
+        assert any(m.startswith(f"--set: {key}: expected a number") and m.endswith(", got inf")
+                   for m in msgs), msgs
+    else:
+        assert f"--set: {key}: expected a time of at most 1e+09 s (times are whole " \
+               f"nanoseconds in 64 bits), got {float(value)!r}" in msgs, msgs
+
+
+def test_times_up_to_the_limit_are_whole_nanoseconds(tmp_path):
+    s = load_scenario(write(tmp_path, BASE), sets=["run.stop_time=1e9", "run.step=1e9"],
+                      require_plant=False)
+    assert s.run.dt_ns == 10**18 and s.run.n_steps == 1
+
+
+@pytest.mark.parametrize("key", ["theta1_deg", "theta2_deg"])
+def test_an_initial_offset_beyond_half_a_turn_is_bad_input(tmp_path, key):
+    path = write(tmp_path, BASE)
+    assert problems(path, sets=[f"initial.{key}=1e300"], require_plant=False) == [
+        f"--set: initial.{key}: expected an angle offset within ±180° (half a turn either "
+        "way: beyond, it is the same pose), got 1e+300"]
+    s = load_scenario(path, sets=[f"initial.{key}=-180"], require_plant=False)
+    assert getattr(s.initial, key) == -180.0
+
+
+def test_what_a_shortened_run_leaves_out_is_said(tmp_path):
+    # the pulses are at 17 s (1 s) and 29 s (0.5 s); a run stopped at 17.5 s cuts the first
+    # and never applies the second; neither recovery can be judged
+    s = load_scenario(write(tmp_path, BASE), sets=["run.stop_time=17.5"], require_plant=False)
+    path = tmp_path / "x.toml"
+    assert s.warnings == (
+        f"{path}: disturbance[0].duration: first ends at 18 s, after run.stop_time (17.5 s): "
+        "it is cut off there",
+        f"{path}: disturbance[1].start: pulse@29.0s starts at 29 s, at or after "
+        "run.stop_time (17.5 s): it is never applied",
+        f"{path}: criteria[0]: recovers_after_first will not be evaluated: no samples after "
+        "first ended at t=18 s (the run ends at t=17.5 s; nothing to recover from)",
+        f"{path}: criteria[0]: recovers_after_pulse@29.0s will not be evaluated: no samples "
+        "after pulse@29.0s ended at t=29.5 s (the run ends at t=17.5 s; nothing to recover "
+        "from)")
+    assert [c.name for c in s.criteria] == ["recovers_after_first", "recovers_after_pulse@29.0s"]
+    assert load_scenario(write(tmp_path, BASE, "y.toml"), require_plant=False).warnings == ()
+
+
+def test_overlapping_disturbances_on_one_input_are_said_to_add(tmp_path):
+    text = BASE + '[[disturbance]]\ninput = "d1"\nshape = "ramp"\nstart = 17.5\n' \
+                  'duration = 4.0\namplitude = 0.3\nlabel = "ramp"\n' \
+                  '[[disturbance]]\ninput = "d2"\nshape = "step"\nstart = 0.0\n' \
+                  'amplitude = 0.01\nlabel = "other_input"\n'
+    s = load_scenario(write(tmp_path, text), require_plant=False)
+    path = tmp_path / "x.toml"
+    # the ramp holds its amplitude to the end of the run: it overlaps both pulses on d1;
+    # the step on d2 overlaps nothing on d1
+    assert s.warnings == (
+        f"{path}: disturbance[2]: ramp overlaps first (disturbance[0]) on d1 from 17.5 s to "
+        "18 s: the two add",
+        f"{path}: disturbance[2]: ramp overlaps pulse@29.0s (disturbance[1]) on d1 from 29 s "
+        "to 29.5 s: the two add")
+
+
+def test_a_ramp_cut_off_by_the_stop_says_how_far_it_got(tmp_path):
+    text = BASE + '[[disturbance]]\ninput = "d2"\nshape = "ramp"\nstart = 40.0\n' \
+                  'duration = 20.0\namplitude = 0.3\nlabel = "slow"\n'
+    (w,) = load_scenario(write(tmp_path, text), require_plant=False).warnings
+    assert w.endswith("disturbance[2].duration: slow ends at 60 s, after run.stop_time "
+                      "(50 s): it reaches 0.5 of its amplitude")
+
+
+def test_a_window_past_a_shortened_run_is_accepted_and_not_evaluated(tmp_path):
+    # in the file itself a window past its own stop_time stays bad input
+    # (test_window_out_of_range); shortened by --set, the criterion is not evaluated
+    text = BASE + '[[criteria]]\nkind = "max_deviation"\nsignals = ["plant.theta1"]\n' \
+                  'window = [10, 40]\nlimit_deg = 1.0\n' \
+                  '[[criteria]]\nkind = "settle"\nsignal = "plant.theta1"\ntol_deg = 0.1\n' \
+                  'window_s = 30.0\n'
+    s = load_scenario(write(tmp_path, text), sets=["run.stop_time=20"], require_plant=False)
+    skipped = [w for w in s.warnings if "will not be evaluated" in w]
+    assert [w.split(": ")[1] for w in skipped] == ["criteria[0]", "criteria[1]", "criteria[2]"]
+    assert "its window [10, 40] s reaches past the run (the run ends at t=20 s)" in skipped[1]
+    assert "its 30 s window is longer than the run (the run ends at t=20 s)" in skipped[2]

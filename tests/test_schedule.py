@@ -155,3 +155,46 @@ def test_end_properties():
     assert Disturbance("d1", "step", 1.0, "s", amplitude=1.0).end is None
     assert Disturbance("d1", "ramp", 1.0, "r", amplitude=1.0, duration=1.0).end is None
     assert noise().end is None and noise(start=1.0, duration=2.0).end == 3.0
+
+
+# ------------------------------------------------------------------ streamed (issue 18)
+def _every_shape():
+    return [pulse(0.004, 0.011, input="d1", label="p"),
+            Disturbance("d2", "ramp", 0.002, "r", amplitude=1.0, duration=0.013),
+            Disturbance("d1", "sine", 0.001, "s", amplitude=0.3, frequency_hz=40.0,
+                        phase_deg=30.0, duration=0.02),
+            Disturbance("d2", "noise", 0.003, "n", std=0.05, bandwidth_hz=50.0, seed=7,
+                        duration=0.025),
+            Disturbance("d1", "step", 0.017, "st", amplitude=-0.1)]
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 4096])
+def test_the_streamed_schedule_is_the_table_row_for_row(chunk):
+    # oracle: the table, computed in one piece; chunk boundaries (1 and 7 steps cut every
+    # shape, the noise's filter state and its generator) must not change a single bit
+    s = Schedule(_every_shape(), ("d1", "d2"))
+    table = s.table(MS, 40)
+    ext = s.stream(MS, 40, chunk=chunk)
+    assert len(ext) == 40
+    np.testing.assert_array_equal(np.array([ext[k] for k in range(40)]), table)
+    # a real-time clock may skip slots (read k forward in jumps), or a reader may go back
+    jumps = [0, 3, 11, 12, 30, 5, 39]
+    assert [ext[k].tolist() for k in jumps] == [table[k].tolist() for k in jumps]
+    with pytest.raises(IndexError):
+        ext[40]
+
+
+def test_the_streamed_schedule_does_not_grow_with_the_run():
+    import tracemalloc
+
+    # 1e12 steps of 1 ms (the run.stop_time=1e9 that used to ask for 7.28 TiB): reading the
+    # first and the last rows holds one chunk (4096 rows x 2 inputs x 8 bytes = 64 kB)
+    s = Schedule([pulse(start=5e8, duration=1.0)], ("d1", "d2"))
+    tracemalloc.start()
+    ext = s.stream(MS, 10**12)
+    first, inside, last = ext[0].copy(), ext[500_000_000_000].copy(), ext[10**12 - 1].copy()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert first.tolist() == [0.0, 0.0] and inside.tolist() == [0.2, 0.0]
+    assert last.tolist() == [0.0, 0.0]
+    assert peak < 1 << 20, peak
