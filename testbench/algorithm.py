@@ -11,9 +11,9 @@ the step (outputs are written after all have stepped).
 Every output a component writes in a step is checked where it is produced: a NaN, an
 infinity or a None (which numpy stores as NaN) is a fault of that component (ComponentError,
 exit 3), before any other component reads it. (``start`` may return NaN for "nothing
-measured yet", as the encoder model does; a step must not.) The check is one dot product per component per step
-(``v @ v`` is finite unless an element is NaN or infinite, or above 1e154, when the exact
-``isfinite`` test decides).
+measured yet", as the encoder model does; a step must not.) The check is one dot product
+per component per step: ``v @ 1``, the sum of its outputs, is finite unless one is NaN or
+infinite (or the sum overflows 1.8e308: then the exact ``isfinite`` test decides).
 """
 
 from __future__ import annotations
@@ -59,12 +59,14 @@ class Algorithm:
         self.current: str | None = None
         self._bus: np.ndarray | None = None
         self._views: list[np.ndarray] = []
+        self._sum = [np.ones(len(c.outputs)) for c, *_ in self._plan]  # v @ 1 = sum(v)
 
     def _views_of(self, bus: np.ndarray) -> list[np.ndarray]:
         """Each component's outputs on ``bus`` (views, made once per bus)."""
         if bus is not self._bus:
             self._bus, self._views = bus, [bus[out] for _, _, _, out, _ in self._plan]
         return self._views
+
 
     def start(self, bus: np.ndarray, t0_ns: int = 0) -> None:
         """Start every component in order and write its initial outputs onto the bus."""
@@ -82,7 +84,7 @@ class Algorithm:
     def _non_finite(c, view: np.ndarray, y, t_ns: int, call: str) -> None:
         """Raise the fault of ``c`` if an output it just wrote is not finite."""
         bad = ~np.isfinite(view)
-        if not bad.any():  # v @ v overflowed on a finite |y| > 1e154
+        if not bad.any():  # the sum overflowed on finite outputs near 1.8e308
             return
         names = [f"{n} = {v!r}" for n, v, b in zip(c.outputs, view.tolist(), bad) if b]
         raise ComponentError(c.name, f"non-finite output {', '.join(names)} from {call} at "
@@ -95,7 +97,7 @@ class Algorithm:
         isfinite = math.isfinite
         views = self._views_of(bus)
         if self.kind == "gauss-seidel":
-            for (c, step, in_idx, out_idx, m), v in zip(self._plan, views):
+            for (c, step, in_idx, out_idx, m), v, one in zip(self._plan, views, self._sum):
                 if m == 1:
                     self.current = c.name
                     bus[out_idx] = y = step(t_ns, dt, bus[in_idx])
@@ -104,15 +106,15 @@ class Algorithm:
                     bus[out_idx] = y = step(t_ns, dt * m, bus[in_idx])
                 else:
                     continue
-                if not isfinite(v @ v):
+                if not isfinite(v @ one):
                     self._non_finite(c, v, y, t_ns, "step")
         else:
             snapshot = bus.copy()
-            for (c, step, in_idx, out_idx, m), v in zip(self._plan, views):
+            for (c, step, in_idx, out_idx, m), v, one in zip(self._plan, views, self._sum):
                 if k % m == 0:
                     self.current = c.name
                     bus[out_idx] = y = step(t_ns, dt * m, snapshot[in_idx])
-                    if not isfinite(v @ v):
+                    if not isfinite(v @ one):
                         self._non_finite(c, v, y, t_ns, "step")
         self.current = None
 

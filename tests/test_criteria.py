@@ -260,3 +260,42 @@ def test_band_around_is_checked(tmp_path):
         load_scenario("scenarios/leg_mu_disturbance.toml", ['criteria[0].band_around="pose"'])
     assert "criteria[0].band_around: expected one of 'equilibrium', 'rest', got 'pose'" in str(
         e.value)
+
+
+# ------------------------------------------------------------------ not evaluated (issue 18)
+def test_criteria_the_recording_does_not_cover_are_not_evaluated():
+    # a 20 s recording of the Fig. 6 schedule (pulses end at 18, 29.5 and 35.3 s) with the
+    # leg still 1 deg off at 20 s: "a" cannot be judged yet (its deadline is 26 s), "b" and
+    # "c" have not even ended; a window past 20 s and a 30 s settle cannot be judged either
+    rec = FakeRecorder(20.0, theta1=lambda t: np.where(t >= 17.0, 1.0, 0.0))
+    results = evaluate([recovery("a"), recovery("b"), recovery("c"),
+                        MaxDeviation("m", ("plant.theta1",), 2.0, (10.0, 40.0)),
+                        Settle("s", "plant.theta1", 0.1, 30.0),
+                        PeakTorque("peak_torque", 13.3, "controller.tau"), NoFault()],
+                       rec, EQ, FIG6, fault=False)
+    assert [(r.name, r.evaluated, r.passed) for r in results] == [
+        ("recovers_after_a", False, False), ("recovers_after_b", False, False),
+        ("recovers_after_c", False, False), ("m", False, False), ("s", False, False),
+        ("peak_torque", True, True), ("no_fault", True, True)]
+    a, b, _, m, s = results[:5]
+    assert a.message == ("not evaluated: still outside the ±0.1° band when the recording "
+                         "ended at t=20 s, before the deadline t=26 s")
+    assert b.message == ("not evaluated: no samples after b ended at t=29.5 s (the run ends "
+                         "at t=20 s; nothing to recover from)")
+    assert m.message == "not evaluated: its window [10, 40] s reaches past the run (the run " \
+                        "ends at t=20 s)"
+    assert s.message == "not evaluated: its 30 s window is longer than the run (the run " \
+                        "ends at t=20 s)"
+    # the limits stay what they would have been judged against: deadlines 8 s, 5.5 s (the
+    # next pulse at 35 s), 8 s; 2 deg; 0.1 deg
+    assert [r.limit for r in results[:5]] == [8.0, 5.5, 8.0, 2.0, 0.1]
+    assert a.to_json() == {"name": "recovers_after_a", "passed": False, "value": None,
+                           "limit": 8.0, "evaluated": False}
+
+
+def test_a_recovery_judged_at_the_next_start_is_still_evaluated():
+    # the window of "b" closes at 35 s, when "c" starts (or_next_disturbance): still outside
+    # then is a failure, not "not evaluated", though the recording ends before b's 8 s limit
+    rec = FakeRecorder(36.0, theta1=lambda t: np.where(t >= 29.0, 1.0, 0.0))
+    (r,) = evaluate([recovery("b")], rec, EQ, FIG6, fault=False)
+    assert r.evaluated and not r.passed and r.value == math.inf

@@ -405,3 +405,81 @@ def test_skipped_slots_are_not_run_and_the_rest_keep_their_slot_times(tmp_path):
     assert [(e.t_ns, e.kind) for e in log.events if e.kind.startswith("disturbance")] == [
         (42 * DT_NS, "disturbance_start")]
     assert res.recorder.t.size == len(ran) + 1
+
+
+# ------------------------------------------------------------------ hardening (issue 18)
+@pytest.mark.parametrize("bad, shown", [(float("nan"), "nan"), (float("inf"), "inf"),
+                                        (None, "nan")], ids=["nan", "inf", "None"])
+def test_a_non_finite_output_is_the_fault_of_the_component_that_produced_it(tmp_path, bad,
+                                                                            shown):
+    # the controller goes bad in step K; the plant, which would integrate it, is never
+    # called with it: the fault names the controller, the plant's state stays finite
+    seen = []
+
+    def ctl_fn(t, u):
+        return [bad] if round(t * 1e9) == K * DT_NS else [-2.0 * u[0]]
+
+    system, ctl, plant = leg(ctl_fn)
+    orig = plant._fn
+    plant._fn = lambda t, u: (seen.append(u.copy()), orig(t, u))[1]
+    path = tmp_path / "nf.mcap"
+    res = run(Algorithm(system, DT_NS), N, info(), [McapLogger(path)])
+    assert (res.outcome, res.exit_code) == ("fault", EXIT_FAULT)
+    f = res.fault
+    assert (f["component"], f["step"], f["kind"]) == ("controller", K, "component_fault")
+    assert f["message"].startswith(f"controller: non-finite output tau = {shown} from step "
+                                   f"at t = {K * DT_NS * 1e-9:.6f} s (step returned ")
+    assert len(seen) == K and np.isfinite(np.array(seen)).all()
+    assert ctl.stopped and plant.stopped and ctl.closed and plant.closed
+    check_complete_log(path, K)
+
+
+def test_huge_but_finite_outputs_are_not_a_fault():
+    # far beyond any physical value, yet finite: not a fault. Two outputs of 1e308 overflow
+    # the check's fast sum (to inf), and the exact isfinite test lets them through
+    big = FunctionComponent("big", [], ["a", "b"], lambda t, u: [1e308, 1e308])
+    with pytest.warns(RuntimeWarning, match="overflow"):  # numpy says the sum overflowed
+        res = run(Algorithm(System([big]), DT_NS), 3, info(3))
+    assert res.outcome == "passed"
+    assert res.recorder["big.a"][1:].tolist() == [1e308] * 3
+
+
+def test_a_run_too_long_to_record_is_bad_input_before_it_starts():
+    from testbench.observer import MAX_RECORDING_BYTES, recording_problem
+
+    system, ctl, _ = leg(lambda t, u: [0.0])
+    per_sample = 8 * (system.size + 1)  # the bus (tau, theta, d) and the time stamp
+    most = MAX_RECORDING_BYTES // per_sample - 1
+    assert recording_problem(most, system.size, DT_NS) is None
+    p = recording_problem(most + 1, system.size, DT_NS, "x.toml")
+    assert (p.file, p.field) == ("x.toml", "run.stop_time")
+    assert p.expected.startswith(f"a run of at most {most} steps")
+    res = run(Algorithm(system, DT_NS), most + 1, info(most + 1))
+    assert (res.outcome, res.exit_code, res.steps) == ("bad_input", 2, 0)
+    assert "a run of at most" in res.fault["message"] and ctl.closed
+
+
+def test_a_signal_while_the_log_is_being_finished_does_not_tear_it(tmp_path):
+    # SIGTERM in the loop stops the run; a second one arrives while an observer's on_stop
+    # is running (the log is being finished): it is only noted, the log stays whole
+    class SignalsInStop:
+        def on_start(self, system, info, bus):
+            pass
+
+        def on_step(self, k, t_ns, bus):
+            if k == K:
+                os.kill(os.getpid(), signal.SIGTERM)
+
+        def on_event(self, event):
+            pass
+
+        def on_stop(self, summary):
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    system, _, _ = leg(lambda t, u: [-2.0 * u[0]])
+    path = tmp_path / "s.mcap"
+    before = signal.getsignal(signal.SIGTERM)
+    res = run(Algorithm(system, DT_NS), N, info(), [SignalsInStop(), McapLogger(path)])
+    assert (res.outcome, res.exit_code, res.steps) == ("interrupted", EXIT_INTERRUPTED, K + 1)
+    check_complete_log(path, K + 1)
+    assert signal.getsignal(signal.SIGTERM) is before  # restored as run returned

@@ -187,3 +187,24 @@ def test_component_without_inputs_or_outputs():
     assert s.in_idx["clock"].tolist() == [] and s.out_idx["clock"].tolist() == []
     assert s.unused_outputs == ("src.y",)
     assert s.connection_table().splitlines()[-1] == "unused outputs: src.y"
+
+
+# ------------------------------------------------------------------ hardening (issue 18)
+class NoStep:
+    name, inputs, outputs = "nostep", (), ("y",)
+
+    def start(self, t0_ns):
+        return np.zeros(1)
+
+
+@pytest.mark.parametrize("thing, got", [
+    (42, "42 (no method start, step, safe_stop, close; no valid name, inputs, outputs)"),
+    (None, "None (no method start, step, safe_stop, close; no valid name, inputs, outputs)"),
+    (NoStep(), "a NoStep (no method step, safe_stop, close)"),
+])
+def test_something_that_is_not_a_component_is_bad_input(thing, got):
+    # it used to be an AttributeError inside the wiring check (exit 1)
+    assert problems_of(components=[comp("a"), thing]) == [
+        "sys.toml: components[1]: expected a Component (testbench/component.py): a str "
+        f"`name`, tuples of str `inputs` and `outputs`, methods start, step, safe_stop, close, "
+        f"got {got}"]
