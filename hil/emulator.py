@@ -107,7 +107,7 @@ class World:
         self.alpha = 1 - math.exp(-tick_ns * 1e-9 / amp_lag_s) if amp_lag_s > 0 else 1.0
         self.kt = kt
         n = sc.run.stop_ns // tick_ns + 1
-        self.table = sc.schedule().table(tick_ns, n)
+        self.table = sc.schedule().stream(tick_ns, n)  # a chunk at a time, any length
         self.fmu = None
         self.reset()
 
