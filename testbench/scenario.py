@@ -355,6 +355,10 @@ def _controller(t: Table, dt_ns: int | None) -> ControllerConfig | None:
         kind = None
     step_rate = 1e9 / dt_ns if dt_ns else None
     rate = t.number("rate_hz", step_rate, gt=0.0)
+    if rate is not None and rate < 1 / _schedule.MAX_TIME_S:
+        c.bad("controller.rate_hz", f"a rate of at least {1 / _schedule.MAX_TIME_S:g} Hz (a "
+              f"period of at most {_schedule.MAX_TIME_S:g} s)", repr(rate))
+        rate = None
     divider = None
     if rate is not None and step_rate is not None:
         divider = round(step_rate / rate)

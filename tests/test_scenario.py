@@ -662,3 +662,11 @@ def test_a_window_past_a_shortened_run_is_accepted_and_not_evaluated(tmp_path):
     assert [w.split(": ")[1] for w in skipped] == ["criteria[0]", "criteria[1]", "criteria[2]"]
     assert "its window [10, 40] s reaches past the run (the run ends at t=20 s)" in skipped[1]
     assert "its 30 s window is longer than the run (the run ends at t=20 s)" in skipped[2]
+
+
+def test_a_controller_rate_below_one_per_1e9_s_is_bad_input(tmp_path):
+    # 1e-300 Hz made a divider of 1e303 steps, whose period overflowed a float (exit 1)
+    assert problems(write(tmp_path, BASE), sets=["controller.rate_hz=1e-300"],
+                    require_plant=False) == [
+        "--set: controller.rate_hz: expected a rate of at least 1e-09 Hz (a period of at most "
+        "1e+09 s), got 1e-300"]
