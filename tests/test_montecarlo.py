@@ -28,6 +28,15 @@ from testbench.scenario import load_scenario
 
 LQR = "scenarios/leg_disturbance.toml"
 SHORT = ["run.stop_time=1"]
+# 1 s of leg_disturbance: its three recoveries (pulses from 17 s on) are not evaluated, so no
+# run is a plain pass (issue 18); every criterion that is evaluated passes
+RECOVERIES = ("recovers_after_0.2Nm_ccw", "recovers_after_0.1Nm_ccw", "recovers_after_0.5Nm_cw")
+
+
+def only_unevaluated_fail(sample: dict) -> bool:
+    return sample["outcome"] == "criteria_failed" and bool(sample["criteria"]) and all(
+        c["passed"] or (not c["evaluated"] and c["name"] in RECOVERIES)
+        for c in sample["criteria"])
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +107,9 @@ def test_cli_json_report_and_exit_codes(leg, capsys, tmp_path):
         md = {m.name: m.metadata for m in make_reader(f).iter_metadata()}["run"]
     assert json.loads(md["resolved.plant.M1"]) == rep["samples"][1]["params"]["M1"]
     assert json.loads(md["controller.design_params"])["M1"] == derive.PARAMS["M1"]
-    assert code == 0 and rep["passed"] == 2 and rep["failed"] == 0 and rep["faults"] == 0
+    assert code == 1 and rep["passed"] == 0 and rep["failed"] == 2 and rep["faults"] == 0
+    assert rep["failures_by_criterion"] == {n: 2 for n in RECOVERIES}
+    assert all(only_unevaluated_fail(s) for s in rep["samples"])
     assert {"scenario", "runs", "passed", "failed", "faults", "spread", "params", "seed",
             "samples", "worst"} <= set(rep)
     assert rep["params"] == ["M1"] and rep["spread"] == 0.05 and rep["seed"] == 0
@@ -112,7 +123,8 @@ def test_cli_json_report_and_exit_codes(leg, capsys, tmp_path):
     code = cli.main(["montecarlo", LQR, "--runs", "2", "--workers", "1", "--params", "M1",
                      "--set", SHORT[0], "--set", "criteria[1].limit_nm=0.001", "--json"])
     rep = json.loads(capsys.readouterr().out)
-    assert code == 1 and rep["passed"] == 0 and rep["failures_by_criterion"] == {"peak_torque": 2}
+    assert code == 1 and rep["passed"] == 0
+    assert rep["failures_by_criterion"] == {"peak_torque": 2, **{n: 2 for n in RECOVERIES}}
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -161,7 +173,7 @@ def test_a_dask_cluster_runs_the_same_samples_as_the_process_pool(leg, capsys, t
     code_pool = cli.main([*argv, "--workers", "2"])
     pool = json.loads(capsys.readouterr().out)
     dask_rep = json.loads(out_dask.out)
-    assert code_dask == code_pool == 0, out_dask.err
+    assert code_dask == code_pool == 1, out_dask.err  # 1 s: the recoveries not evaluated
     strip = lambda s: {k: v for k, v in s.items() if k != "wall_s"}  # noqa: E731
     assert [strip(s) for s in dask_rep["samples"]] == [strip(s) for s in pool["samples"]]
     assert strip(dask_rep) == {**strip(pool), "samples": dask_rep["samples"],
@@ -170,7 +182,7 @@ def test_a_dask_cluster_runs_the_same_samples_as_the_process_pool(leg, capsys, t
     # the runs really were the draws, and really ran: each its own trajectory
     drawn = plan(LQR, runs=3, spread=0.05, params=["M1", "M2", "Lc2"], seed=5, sets=SHORT)
     assert [s["params"] for s in dask_rep["samples"]] == [j.params for j in drawn.jobs]
-    assert all(s["outcome"] == "passed" and s["criteria"] for s in dask_rep["samples"])
+    assert all(only_unevaluated_fail(s) for s in dask_rep["samples"])
     assert len({s["max_dev_deg"]["plant.theta2"] for s in dask_rep["samples"]}) == 3
 
 

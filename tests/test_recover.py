@@ -26,7 +26,7 @@ from mcap.writer import Writer
 from testbench import review, review_read
 from testbench.cli import main
 from testbench.recover import recover
-from test_review import edge_system, foreign_mcap, leg_run, write_steps
+from test_review import edge_system, foreign_mcap, leg_run, passed_what_it_covers, write_steps
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -93,7 +93,7 @@ def all_messages(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
 def sim(fmu_path, tmp_path_factory):
     fmu_path("Leg")
     out = tmp_path_factory.mktemp("recover") / "sim.mcap"
-    assert leg_run(out).outcome == "passed"
+    assert passed_what_it_covers(leg_run(out))
     return out
 
 
