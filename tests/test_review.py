@@ -181,7 +181,8 @@ def test_review_json_of_a_real_run(sim, capsys):
     assert code == 0 and err == ""
     assert rep["scenario"] == "scenarios/leg_disturbance.toml"
     assert rep["scenario_name"] == "leg_disturbance" and rep["plant"].startswith("fmu:")
-    assert rep["outcome"] == "passed" and rep["exit_code"] == 0 and rep["faults"] == []
+    # 25 s: two recoveries not evaluated (passed_what_it_covers), so not a plain pass
+    assert rep["outcome"] == "criteria_failed" and rep["exit_code"] == 1 and rep["faults"] == []
     assert rep["complete"] and rep["warnings"] == [] and rep["realtime"] is None
     assert rep["duration_s"] == STOP and rep["samples"] == round(STOP * 1000) + 1
     # only the first pulse starts before 25 s
@@ -219,7 +220,7 @@ def test_review_json_of_a_real_run(sim, capsys):
 def test_review_table_and_band_override(sim, capsys):
     assert main(["review", str(sim[0])]) == 0
     out = capsys.readouterr().out
-    for text in ("leg_disturbance", "0.2Nm_ccw", "recovery", "passed", "settle"):
+    for text in ("leg_disturbance", "0.2Nm_ccw", "recovery", "criteria_failed", "settle"):
         assert text in out
     code, rep, _ = review_json(capsys, str(sim[0]), "--band-deg", "2")
     assert rep["band_deg"] == 2.0
