@@ -349,7 +349,8 @@ def _uncovered(cr: Criterion, t_ns: np.ndarray, by_label: Mapping[str, Disturban
                     "nothing to recover from)")
     elif isinstance(cr, MaxDeviation) and cr.window is not None:
         if round(cr.window[1] * 1e9) > last_ns:
-            return f"its window [{cr.window[0]:g}, {cr.window[1]:g}] s reaches past the run ({last})"
+            return (f"its window [{cr.window[0]:g}, {cr.window[1]:g}] s reaches past the run "
+                    f"({last})")
     elif isinstance(cr, Settle):
         if round(cr.window_s * 1e9) > last_ns - int(t_ns[0]):
             return f"its {cr.window_s:g} s window is longer than the run ({last})"
