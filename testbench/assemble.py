@@ -25,11 +25,12 @@ from .algorithm import Algorithm
 from .criteria import check_signals, evaluate
 from .errors import InputError, Problem
 from .fmu import FmuComponent
-from .observer import Event, RunInfo
+from .observer import Event, RunInfo, recording_problem
 from .provenance import provenance
 from .scenario import Scenario
+from .schedule import Externals
 from .sensors import Encoders
-from .system import System
+from .system import COMPONENT_EXPECTED, System, component_problem
 
 STATE_PARAMS = ("theta1_0", "theta2_0", "omega1_0", "omega2_0")
 
@@ -41,7 +42,7 @@ class Assembly:
     algorithm: Algorithm
     equilibrium: dict[str, float]  # signal -> rad
     teq: float
-    externals: np.ndarray
+    externals: np.ndarray | Externals  # row k: the external inputs during step k
     edges: list[tuple[int, Event]]
     info: RunInfo
     clock: object = None  # a RealtimeClock for a serial plant; None: simulation time
@@ -128,8 +129,19 @@ def assemble(sc: Scenario, hil: str | None = None,
         raise InputError([replace(p, file="--set") if p.field in set_keys else p
                           for p in e.problems]) from None
     except Exception as e:  # a user's factory failing is still a scenario problem
-        raise InputError(Problem(sc.path, "controller", f"a controller built by {sc.controller.type}",
-                                 f"{type(e).__name__}: {e}")) from None
+        period = (f"{ctx.dt_s:g} s, run.step {run.step:g} s x {sc.controller.divider}"
+                  if sc.controller.divider > 1 else f"{ctx.dt_s:g} s = run.step")
+        msg = " ".join(str(e).split()) or "no message"  # one line, whatever the library wrote
+        raise InputError(Problem(sc.path, "controller", f"a controller built by "
+                                 f"{sc.controller.type} (controller period {period})",
+                                 f"{type(e).__name__}: {msg[:300]}")) from None
+    not_one = component_problem(controller)
+    if not_one is not None:
+        typed_by = "--set" if any(s.partition("=")[0].strip() == "controller.type"
+                                  for s in sc.sets) else sc.path
+        raise InputError(Problem(typed_by, "controller.type", f"a factory that returns "
+                                 f"{COMPONENT_EXPECTED}", f"{sc.controller.type} returned "
+                                 f"{not_one}"))
     plant = build_plant(sc, theta1o, th2o, hil)
     components = []
     connections = []
@@ -162,12 +174,16 @@ def assemble(sc: Scenario, hil: str | None = None,
     equilibrium = {"plant.theta1": theta1o, "plant.theta2": th2o,
                    "encoder.theta1": theta1o, "encoder.theta2": th2o}
     problems = check_signals(sc.criteria, system.signal_names, equilibrium, sc.path)
+    set_keys = {s.partition("=")[0].strip() for s in sc.sets}
+    too_long = recording_problem(run.n_steps, system.size, run.dt_ns, "--set" if set_keys
+                                 & {"run.stop_time", "run.step"} else sc.path)
+    problems += [too_long] if too_long else []
     if problems:
         raise InputError(problems)
     dividers = {"controller": sc.controller.divider, "encoder": sc.controller.divider}
     algorithm = Algorithm(system, run.dt_ns, run.algorithm, dividers)
     schedule = sc.schedule()
-    table = schedule.table(run.dt_ns, run.n_steps)
+    table = schedule.stream(run.dt_ns, run.n_steps)  # a chunk at a time: any run length
     edges = schedule.events(run.dt_ns, run.n_steps)
     md = run_metadata(sc, plant, th2o, teq)
     if design_params is not None:

@@ -99,7 +99,9 @@ def cmd_run(args) -> int:
             e = InputError([replace(p, file="--plant") if (p.file, p.field) == ("--set",
                             "run.plant") else p for p in e.problems])
         return _bad_input(e, args, base)
+    _warn(sc.warnings)
     out = Path(args.out) if args.out else Path("runs") / f"{sc.run.name}.mcap"
+    args.log_probe = None if out.exists() else out  # an empty file to remove if interrupted
     observers = []
     try:  # the logger opens its file only when the run starts: check that it can, here
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -128,8 +130,10 @@ def cmd_run(args) -> int:
     if not args.quiet and sys.stderr.isatty():
         observers.append(_Progress(sc.run.n_steps))
     _log.info("%s", asm.system.connection_table())  # shown with -v
+    getattr(args, "release_signals", lambda: None)()  # from here the run loop takes them
     res = run(asm.algorithm, sc.run.n_steps, asm.info, observers, asm.externals, asm.edges,
               asm.evaluate, clock=asm.clock)
+    args.log_probe, args.log_done = None, str(out)  # the run has written its log
     for o in observers:
         if isinstance(o, _Progress):
             o.close()
@@ -146,7 +150,8 @@ def cmd_run(args) -> int:
               "steps": res.steps, "sim_time_s": res.sim_time_s, "wall_s": round(res.wall_s, 4),
               "realtime_factor": _finite(round(res.realtime_factor, 2)), "log": str(out),
               "criteria": [r.to_json() for r in res.criteria], "signals": signals,
-              "realtime": res.realtime}
+              "realtime": res.realtime, "warnings": list(sc.warnings),
+              "criteria_not_evaluated": [r.name for r in res.criteria if not r.evaluated]}
     if args.json:
         emit_json(report)
     elif not args.quiet:
@@ -156,11 +161,13 @@ def cmd_run(args) -> int:
 
 def _print_run(report: dict, res) -> None:
     w = sys.stderr.write
-    w(f"{report['scenario']}: {report['outcome']} (exit {report['exit_code']})\n")
+    skipped = report["criteria_not_evaluated"]
+    note = f": {len(skipped)} of {len(res.criteria)} criteria not evaluated" if skipped else ""
+    w(f"{report['scenario']}: {report['outcome']} (exit {report['exit_code']}){note}\n")
     w(f"  {report['steps']} steps, {report['sim_time_s']:.3f} s simulated in "
       f"{report['wall_s']:.2f} s wall ({report['realtime_factor']}x real time)\n")
     for r in res.criteria:
-        mark = "PASS" if r.passed else "FAIL"
+        mark = "PASS" if r.passed else "FAIL" if r.evaluated else "NOT EVALUATED"
         w(f"  [{mark}] {r.name}: {r.message}\n")
     if report["fault"]:
         w(f"  fault: {fault_text(report['fault'])}\n")
@@ -180,6 +187,11 @@ def fault_text(f: dict) -> str:
     if f.get("message"):
         out += f": {f['message']}"
     return out
+
+
+def _warn(warnings) -> None:
+    for m in warnings:
+        _log.warning("%s", m)
 
 
 def _bad_input(e: InputError, args, base: dict) -> int:
@@ -219,18 +231,25 @@ class _Progress:
 
 # -------------------------------------------------------------------- validate
 def cmd_validate(args) -> int:
+    from .criteria import outside_run
+
     worst = 0
     results = []
     for path in args.scenarios:
         try:
             sc = _load(path, list(args.set or []))
             asm = _assemble(sc)
-            results.append({"scenario": path, "valid": True, "problems": []})
+            skipped = outside_run(sc.criteria, sc.disturbances, sc.run.stop_time)
+            warnings = list(getattr(sc, "warnings", ()))
+            results.append({"scenario": path, "valid": True, "problems": [],
+                            "warnings": warnings, "criteria_not_evaluated": list(skipped)})
             if args.expand:
                 results[-1]["expanded"] = _expanded(sc, asm)
             if not args.json:
-                print(f"{path}: ok ({asm.scenario.run.n_steps} steps, "
-                      f"{len(asm.scenario.criteria)} criteria)", file=sys.stderr)
+                _warn(warnings)
+                note = f", {len(skipped)} of them not evaluated in this run" if skipped else ""
+                print(f"{path}: ok ({sc.run.n_steps} steps, {len(sc.criteria)} criteria"
+                      f"{note})", file=sys.stderr)
                 _log.info("%s", asm.system.connection_table())  # shown with -v
                 if args.expand:
                     from .general_expand import to_toml
@@ -242,7 +261,8 @@ def cmd_validate(args) -> int:
         except InputError as e:
             worst = EXIT_BAD_INPUT
             results.append({"scenario": path, "valid": False,
-                             "problems": [str(p) for p in e.problems]})
+                             "problems": [str(p) for p in e.problems], "warnings": [],
+                             "criteria_not_evaluated": []})
             for line in str(e).splitlines():
                 print(f"error: {line}", file=sys.stderr)
     if args.json:
@@ -429,15 +449,109 @@ def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
     logging.captureWarnings(True)
 
 
+class _Deferred:
+    """SIGINT and SIGTERM only noted while a command sets up (imports, loading, assembling).
+
+    A KeyboardInterrupt raised inside an import can leave a module half-imported (numpy then
+    refuses to load again, and a later import fails with an ImportError traceback), so a
+    signal is acted on at :meth:`release`, a clean point: it raises KeyboardInterrupt there. A
+    second signal raises at once, for a set-up that hangs. An ignored signal (a background
+    job's SIGINT) stays ignored.
+    """
+
+    def __init__(self):
+        import signal
+
+        self.noted: list[int] = []
+        self.previous: dict = {}
+
+        def handler(signum, frame):
+            if self.noted:
+                raise KeyboardInterrupt
+            self.noted.append(signum)
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self.previous[sig] = signal.signal(sig, handler)
+            except ValueError:  # not the main thread
+                pass
+
+    def release(self, act: bool = True) -> None:
+        """Restore the handlers; raise KeyboardInterrupt if a signal came meanwhile."""
+        import signal
+
+        for sig, h in self.previous.items():
+            signal.signal(sig, h)
+        self.previous = {}
+        if act and self.noted:
+            self.noted = []
+            raise KeyboardInterrupt
+
+
+def _terminate_as_interrupt() -> None:
+    """SIGTERM takes Ctrl-C's path (KeyboardInterrupt, exit 130) from here on; a run
+    installs its own handlers for both (testbench/runner.py) while it runs."""
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+            signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread (main() called from a thread)
+        pass
+
+
+def _interrupted(args, argv: list[str] | None) -> int:
+    """Report an interrupt that came outside a run: what was (or was not) written."""
+    probe = getattr(args, "log_probe", None)
+    done = getattr(args, "log_done", None)
+    if probe is not None:  # the empty file that checked --out was writable: not a log
+        try:
+            if probe.stat().st_size == 0:
+                probe.unlink()
+        except OSError:
+            pass
+    if done:
+        message = f"interrupted after the run: its log {done} is complete"
+    elif args is None or getattr(args, "command", None) == "run":
+        message = "interrupted before the run started: no log written"
+    else:
+        message = f"interrupted ({args.command})"
+    print(message, file=sys.stderr)
+    wants_json = getattr(args, "json", False) if args is not None else \
+        "--json" in (sys.argv[1:] if argv is None else argv)
+    if wants_json:
+        emit_json({"outcome": "interrupted", "exit_code": EXIT_INTERRUPTED, "log": done,
+                   "message": message})
+    return EXIT_INTERRUPTED
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(argv)
-    args = parser.parse_args(argv)
+    _terminate_as_interrupt()
+    deferred = _Deferred()  # `run` releases it just before its loop, `validate` at its end
+    args = None
+    try:
+        parser = build_parser(argv)  # imports the verb's module: a signal may come meanwhile
+        args = parser.parse_args(argv)
+        if args.command in ("run", "validate"):
+            args.release_signals = deferred.release
+        else:
+            deferred.release()
+    except KeyboardInterrupt:
+        deferred.release(act=False)
+        return _interrupted(args, argv)
+    except SystemExit:  # --help, --version, a usage error
+        deferred.release(act=False)
+        raise
     root = logging.getLogger()
     level, handlers = root.level, list(root.handlers)
     setup_logging(getattr(args, "verbose", False), getattr(args, "quiet", False))
     try:
-        return _dispatch(args)
+        return _dispatch(args, deferred, argv)
     finally:  # called in-process (tests, scripts): leave logging as it was
         root.setLevel(level)
         for h in root.handlers[:]:
@@ -446,9 +560,10 @@ def main(argv: list[str] | None = None) -> int:
         logging.captureWarnings(False)
 
 
-def _dispatch(args: argparse.Namespace) -> int:
+def _dispatch(args: argparse.Namespace, deferred: _Deferred, argv: list[str]) -> int:
     try:
         code = args.func(args)
+        deferred.release(act=False)  # the command finished and reported what it did
     except InputError as e:
         for line in str(e).splitlines():
             print(f"error: {line}", file=sys.stderr)
@@ -456,13 +571,13 @@ def _dispatch(args: argparse.Namespace) -> int:
             emit_json({"outcome": "bad_input", "exit_code": EXIT_BAD_INPUT, "message": str(e)})
         code = EXIT_BAD_INPUT
     except KeyboardInterrupt:  # before or after a run (a run reports its own interrupt)
-        print("interrupted", file=sys.stderr)
-        if getattr(args, "json", False):
-            emit_json({"outcome": "interrupted", "exit_code": EXIT_INTERRUPTED})
-        code = EXIT_INTERRUPTED
+        deferred.release(act=False)
+        code = _interrupted(args, argv)
     except BenchError as e:
         print(f"error: {e}", file=sys.stderr)
         code = e.exit_code
+    finally:
+        deferred.release(act=False)  # idempotent: the handlers as they were
     return code
 
 

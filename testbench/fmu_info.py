@@ -61,6 +61,7 @@ def describe(path: str) -> dict[str, Any]:
 
         comp = FmuComponent(component_name(md, path), path)
         master["inputs"], master["outputs"] = list(comp.inputs), list(comp.outputs)
+        master["interface"] = comp.interface
     except InputError as e:
         master.update(runnable=False, problem="; ".join(f"{p.field + ': ' if p.field else ''}"
                                                          f"expected {p.expected}, got {p.found}"
@@ -143,7 +144,9 @@ def _print(d: dict[str, Any]) -> None:
     for k, v in rows:
         w(f"  {k + ':':<21}{v}\n")
     m = d["master"]
-    w("\nThe master: " + ("runs it as a co-simulation component" if m["runnable"]
+    how = ("as a co-simulation component" if m.get("interface") == "cs" else
+           "as model exchange, integrated inside its component (RK4 sub-steps)")
+    w("\nThe master: " + (f"runs it {how}" if m["runnable"]
                           else f"cannot run it ({m['problem']})") + "\n")
     w(f"  bus inputs:  {', '.join(m['inputs']) or 'none'}\n")
     w(f"  bus outputs: {', '.join(m['outputs']) or 'none'}\n")

@@ -74,7 +74,7 @@ class GeneralAssembly:
     scenario: "GeneralScenario"
     system: System
     algorithm: Algorithm
-    externals: np.ndarray  # (n_steps, n_external): the undriven inputs, step by step
+    externals: "_schedule.Externals"  # the undriven inputs, row k for step k, streamed
     edges: list[tuple[int, Event]]
     info: RunInfo
     equilibrium: dict[str, float]
@@ -99,6 +99,7 @@ class GeneralScenario:
     source: bytes
     assembly: GeneralAssembly | None = field(default=None, repr=False)
     general: bool = True
+    warnings: tuple[str, ...] = ()  # accepted but worth saying (a pulse cut off by the stop)
 
     def expanded(self) -> dict[str, Any]:
         """The system in the general form (``validate --expand``)."""
@@ -222,14 +223,10 @@ def load_general(doc: dict[str, Any], base_dir: str | Path, source: str,
         raise InputError(c.problems)
     sc = GeneralScenario(source, run, {n: b.describe() for n, b in built.items()},
                          tuple(wires), externals, disturbances, crits, tuple(sets),
-                         source_bytes)
+                         source_bytes, warnings=tuple(c.warnings))
     algorithm = Algorithm(system, run.dt_ns, run.algorithm, dividers)
-    schedule = _schedule.Schedule(disturbances, tuple(externals))
-    table = schedule.table(run.dt_ns, run.n_steps)
-    touched = {d.input for d in disturbances}
-    for j, (name, value) in enumerate(externals.items()):
-        if name not in touched:
-            table[:, j] = value
+    schedule = _schedule.Schedule(disturbances, tuple(externals), externals)
+    table = schedule.stream(run.dt_ns, run.n_steps)  # memory does not grow with the run
     edges = schedule.events(run.dt_ns, run.n_steps)
     info = RunInfo(source, run.dt_ns, run.stop_ns, _metadata(sc, built),
                    ((Path(source).name, source_bytes),) if source_bytes else ())

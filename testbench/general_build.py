@@ -24,7 +24,8 @@ from .errors import InputError
 from .fields import Checker, Table, show
 from .general_ports import KINDS, Ports, fmu_ports, python_ports
 
-COMPONENT_KEYS = ("fmu", "controller", "parameters", "start", "divider", "step")
+COMPONENT_KEYS = ("fmu", "controller", "parameters", "start", "divider", "step", "interface",
+                  "max_step")
 _NAME = re.compile(r"^[A-Za-z_][\w-]*$")
 _CONTROLLER = re.compile(r"^[A-Za-z_][\w-]*$|^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
 _ELEMENT = re.compile(r"^(?P<base>.+?)\[(?P<i>\d+)\]$")
@@ -44,6 +45,8 @@ class Built:
         self.path: Path | None = None
         self.parameters: dict[str, Any] = {}
         self.start: dict[str, Any] = {}
+        self.interface: str | None = None  # "cs" | "me"; None: the adapter's default
+        self.max_step: float | None = None
         self._divider: int | None = 1
 
     def field(self, key: str) -> str:
@@ -86,6 +89,10 @@ class Built:
             d["path"] = str(self.path)
         d["parameters"] = dict(self.parameters)
         d["start"] = dict(self.start)
+        if self.component is not None and getattr(self.component, "interface", None):
+            d["interface"] = self.component.interface
+        if self.max_step is not None:
+            d["max_step"] = self.max_step
         return d
 
     def close(self) -> None:
@@ -194,8 +201,14 @@ def _build_fmu(b: Built, base_dir: Path, c: Checker, short: dict[str, Any]) -> N
                 (b.parameters if sub == "parameters" else b.start)[key] = value
             else:
                 c.bad(f, f"a {v.type} value for {key}", show(value))
+    # co-simulation (the default when the FMU has it) or model exchange, integrated inside
+    # the component with RK4 sub-steps of at most max_step (README, "FMUs the master runs")
+    interface = b.t.string("interface", None, ("cs", "me"))
+    max_step = b.t.number("max_step", None, gt=0.0)
+    b.interface, b.max_step = interface, max_step
     try:  # the adapter sets both before initialisation
-        comp = FmuComponent(b.name, path, parameters=b.parameters, start=b.start)
+        comp = FmuComponent(b.name, path, parameters=b.parameters, start=b.start,
+                            interface=interface, max_step=max_step)
     except InputError as e:
         for p in e.problems:
             what = f" ({p.field})" if p.field else ""

@@ -412,16 +412,29 @@ def test_info_lists_variables_and_what_the_master_does(tmp_path):
 
 
 @needs_ref
-def test_a_model_exchange_only_fmu_is_described_and_refused(tmp_path):
+def test_a_model_exchange_only_fmu_runs_as_model_exchange(tmp_path):
+    """An FMU without CoSimulation: `info` says the master integrates it (model exchange,
+    RK4 inside the component), and `run` gives fmpy's model-exchange trajectory. Tolerance
+    1e-4: fmpy's CVode runs at relative tolerance 1e-5 (its default in simulate_fmu), here
+    set to 1e-8, against our RK4 at its default sub-steps (error O(h⁴), far below that on this
+    |x| ≤ 2.1 oscillator over 5 s), so the bound is a loose one on both."""
     me = _edited(FMI2 / "VanDerPol.fmu", tmp_path / "VanDerPolME.fmu",
                  lambda xml: xml[:xml.index(b"<CoSimulation")]
                  + xml[xml.index(b"</CoSimulation>") + len(b"</CoSimulation>"):])
     d = json.loads(_cli("info", str(me), "--json").stdout)
-    assert d["kinds"] == ["ME"] and d["master"]["runnable"] is False
-    assert "model exchange" in d["master"]["problem"]
-    r = _cli("run", str(me), "--json", "--out", str(tmp_path / "me.mcap"))
-    assert r.returncode == 2 and "VanDerPolME.fmu" in json.loads(r.stdout)["message"]
-    assert "Traceback" not in r.stderr
+    assert d["kinds"] == ["ME"] and d["master"]["runnable"] is True
+    assert d["master"]["interface"] == "me"
+    out = tmp_path / "me.mcap"
+    r = _cli("run", str(me), "--json", "--out", str(out), "--stop-time", "5", "--step", "0.01")
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    import fmpy
+
+    ref = fmpy.simulate_fmu(str(me), fmi_type="ModelExchange", stop_time=5.0,
+                            output_interval=0.01, relative_tolerance=1e-8)
+    log = read_log(out)
+    t = log.channels[next(iter(log.channels))].t
+    x0 = np.interp(t, ref["time"], ref["x0"])
+    assert np.max(np.abs(log[f"{next(iter(log.channels))}.x0"] - x0)) < 1e-4
 
 
 def test_docs_cli_md_holds_the_whole_shared_contract():

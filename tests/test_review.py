@@ -49,8 +49,16 @@ def sim(fmu_path, tmp_path_factory):
     fmu_path("Leg")
     out = tmp_path_factory.mktemp("review") / "sim.mcap"
     res = leg_run(out)
-    assert res.outcome == "passed"
+    assert passed_what_it_covers(res)
     return out, res
+
+
+def passed_what_it_covers(res) -> bool:
+    """25 s of leg_disturbance: the recovery from the 17 s pulse passes; those from the 29 s
+    and 35 s pulses are not evaluated (issue 18), so the outcome is criteria_failed."""
+    return res.outcome == "criteria_failed" and [
+        (c.name, c.evaluated) for c in res.criteria if not c.passed] == [
+        ("recovers_after_0.1Nm_ccw", False), ("recovers_after_0.5Nm_cw", False)]
 
 
 def review_json(capsys, *argv: str) -> tuple[int, dict, str]:
@@ -173,7 +181,8 @@ def test_review_json_of_a_real_run(sim, capsys):
     assert code == 0 and err == ""
     assert rep["scenario"] == "scenarios/leg_disturbance.toml"
     assert rep["scenario_name"] == "leg_disturbance" and rep["plant"].startswith("fmu:")
-    assert rep["outcome"] == "passed" and rep["exit_code"] == 0 and rep["faults"] == []
+    # 25 s: two recoveries not evaluated (passed_what_it_covers), so not a plain pass
+    assert rep["outcome"] == "criteria_failed" and rep["exit_code"] == 1 and rep["faults"] == []
     assert rep["complete"] and rep["warnings"] == [] and rep["realtime"] is None
     assert rep["duration_s"] == STOP and rep["samples"] == round(STOP * 1000) + 1
     # only the first pulse starts before 25 s
@@ -211,7 +220,7 @@ def test_review_json_of_a_real_run(sim, capsys):
 def test_review_table_and_band_override(sim, capsys):
     assert main(["review", str(sim[0])]) == 0
     out = capsys.readouterr().out
-    for text in ("leg_disturbance", "0.2Nm_ccw", "recovery", "passed", "settle"):
+    for text in ("leg_disturbance", "0.2Nm_ccw", "recovery", "criteria_failed", "settle"):
         assert text in out
     code, rep, _ = review_json(capsys, str(sim[0]), "--band-deg", "2")
     assert rep["band_deg"] == 2.0
