@@ -135,3 +135,13 @@ class Table:
             return tuple(v)
         self.checker.bad(self.field(key), expected, show(v))
         return None
+
+
+def array_of_tables(c: Checker, raw: dict[str, Any], section: str) -> list[Any]:
+    """``raw[section]``, an array of tables ``[[section]]`` (missing: empty); a problem in
+    ``c`` if it is something else."""
+    items = raw.get(section, [])
+    if not isinstance(items, list):
+        c.bad(section, f"an array of tables [[{section}]]", show(items))
+        return []
+    return items

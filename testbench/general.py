@@ -41,7 +41,7 @@ from . import criteria as _criteria
 from . import schedule as _schedule
 from .algorithm import Algorithm
 from .errors import InputError, Problem
-from .fields import Checker, Table, show
+from .fields import Checker, Table, array_of_tables, show
 from .general_build import build_controllers, parse_components
 from .general_checks import Wire, check_connections, check_cycles, check_steps
 from .observer import Event, RunInfo
@@ -202,10 +202,10 @@ def load_general(doc: dict[str, Any], base_dir: str | Path, source: str,
             if full not in driven:
                 externals[full] = built[name].start_value(i)
     stop = run.stop_time if isinstance(run, GeneralRun) else None
-    d_items = _array(c, doc, "disturbance")
+    d_items = array_of_tables(c, doc, "disturbance")
     disturbances = _schedule.parse_disturbances(d_items, c, tuple(externals), stop)
     complete = disturbances if len(disturbances) == len(d_items) else None
-    crits = _criteria.parse_criteria(_array(c, doc, "criteria"), c, complete, stop)
+    crits = _criteria.parse_criteria(array_of_tables(c, doc, "criteria"), c, complete, stop)
     check_steps(ports, fmu_mds, dt_ns, n_steps, {n: d or 1 for n, d in dividers.items()}, c)
     if isinstance(run, GeneralRun) and run.algorithm == "gauss-seidel" and ports:
         check_cycles(list(ports), ports, wires, c)
@@ -234,19 +234,6 @@ def load_general(doc: dict[str, Any], base_dir: str | Path, source: str,
     return sc
 
 
-def _array(c: Checker, doc: dict[str, Any], section: str) -> list[Any]:
-    items = doc.get(section, [])
-    if not isinstance(items, list):
-        c.bad(section, f"an array of tables [[{section}]]", show(items))
-        return []
-    return items
-
-
-def _whole_ns(seconds: float) -> int | None:
-    n = round(seconds * 1e9)
-    return n if n > 0 and abs(n * 1e-9 - seconds) <= 1e-12 * seconds else None
-
-
 def _run(t: Table, lone_md: Any, default_name: str
          ) -> GeneralRun | tuple[int | None, int | None]:
     """The [run] table; a GeneralRun, or (dt_ns, n_steps) as far as they are valid."""
@@ -255,20 +242,21 @@ def _run(t: Table, lone_md: Any, default_name: str
     de_step = _float(getattr(de, "stepSize", None)) if de is not None else None
     de_stop = _float(getattr(de, "stopTime", None)) if de is not None else None
     hint = " (or a default experiment in the system's one FMU)"
-    step = t.number("step", de_step, gt=0.0) if "step" in t.raw or de_step \
+    step = _schedule.time_number(t, "step", de_step, gt=0.0) if "step" in t.raw or de_step \
         else _required(t, "step", hint)
-    stop = t.number("stop_time", de_stop, gt=0.0) if "stop_time" in t.raw or de_stop \
+    stop = _schedule.time_number(t, "stop_time", de_stop, gt=0.0) \
+        if "stop_time" in t.raw or de_stop \
         else _required(t, "stop_time", hint)
     name = t.string("name", default_name)
     description = t.string("description", "")
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
     dt_ns = n_steps = None
     if step is not None:
-        dt_ns = _whole_ns(step)
+        dt_ns = _schedule.whole_ns(step)
         if dt_ns is None:
             c.bad("run.step", "a whole number of nanoseconds", repr(step))
     if stop is not None and dt_ns is not None:
-        stop_ns = _whole_ns(stop)
+        stop_ns = _schedule.whole_ns(stop)
         if stop_ns is None or stop_ns % dt_ns:
             c.bad("run.stop_time", f"a whole number of steps of {step:g} s", repr(stop))
         else:

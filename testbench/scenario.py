@@ -27,7 +27,7 @@ from typing import Any, Literal
 from . import criteria as _criteria
 from . import schedule as _schedule
 from .errors import InputError, Problem
-from .fields import Checker, Table, show
+from .fields import Checker, Table, array_of_tables, show
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 # "poincare" is read by testbench/poincare.py (biped Poincaré sweep), ignored by runs;
@@ -232,10 +232,10 @@ def _build(raw: dict[str, Any], c: Checker, file: str, plant_inputs: tuple[str, 
     sen = c.table(raw.get("sensors", {}), "sensors", SENSOR_KEYS)
     sensors = SensorConfig(*(sen.number(k, 0.0, ge=0.0) for k in SENSOR_KEYS[:4]),
                            seed=sen.integer("seed", 0, ge=0))
-    items = _array(c, raw, "disturbance")
+    items = array_of_tables(c, raw, "disturbance")
     disturbances = _schedule.parse_disturbances(items, c, plant_inputs, stop)
     complete = disturbances if len(disturbances) == len(items) else None
-    crits = _criteria.parse_criteria(_array(c, raw, "criteria"), c, complete, stop)
+    crits = _criteria.parse_criteria(array_of_tables(c, raw, "criteria"), c, complete, stop)
     if c.problems or run is None or controller is None:
         return None
     scenario = Scenario(file, run, plant, initial, controller, sensors, disturbances, crits,
@@ -253,23 +253,6 @@ def _offset(t: Table, key: str) -> float:
     return 0.0 if v is None else v
 
 
-def _array(c: Checker, raw: dict[str, Any], section: str) -> list[Any]:
-    items = raw.get(section, [])
-    if not isinstance(items, list):
-        c.bad(section, f"an array of tables [[{section}]]", show(items))
-        return []
-    return items
-
-
-def _whole_ns(seconds: float) -> int | None:
-    """``seconds`` as a whole positive number of nanoseconds, None if it is not one (or is
-    not finite, or is beyond MAX_TIME_S)."""
-    if not (math.isfinite(seconds) and 0 < seconds <= _schedule.MAX_TIME_S):
-        return None
-    n = round(seconds * 1e9)
-    return n if n > 0 and abs(n * 1e-9 - seconds) <= 1e-12 * seconds else None
-
-
 def _run(t: Table, require_plant: bool
          ) -> tuple[RunConfig | None, int | None, float | None, Path | None]:
     """The [run] table; and the step (ns), the stop time (s) and the FMU path, each when it
@@ -284,11 +267,11 @@ def _run(t: Table, require_plant: bool
     theta1o = t.number("theta1o_deg", 90.0)
     dt_ns = n_steps = None
     if step is not None:
-        dt_ns = _whole_ns(step)
+        dt_ns = _schedule.whole_ns(step)
         if dt_ns is None:
             c.bad("run.step", "a whole number of nanoseconds", repr(step))
     if stop is not None and dt_ns is not None:
-        stop_ns = _whole_ns(stop)
+        stop_ns = _schedule.whole_ns(stop)
         if stop_ns is None or stop_ns % dt_ns:
             c.bad("run.stop_time", f"a whole number of steps of {step:g} s", repr(stop))
         else:

@@ -227,6 +227,15 @@ class Schedule:
         return [(k, ev) for k, _, ev in found]
 
 
+def whole_ns(seconds: float) -> int | None:
+    """``seconds`` as a whole positive number of nanoseconds, None if it is not one (or is
+    not finite, or is beyond MAX_TIME_S)."""
+    if not (math.isfinite(seconds) and 0 < seconds <= MAX_TIME_S):
+        return None
+    n = round(seconds * 1e9)
+    return n if n > 0 and abs(n * 1e-9 - seconds) <= 1e-12 * seconds else None
+
+
 def time_number(t: Table, key: str, default: Any = REQUIRED, *, gt: float | None = None,
                 ge: float | None = None) -> float | None:
     """A time in seconds (``Table.number``) that is also at most MAX_TIME_S."""
