@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from .component import FunctionComponent
 from .errors import InputError, Problem
 from .mcap_log import McapLogger
 from .observer import Event, RunInfo
@@ -225,13 +226,6 @@ def live_observer(addr: LiveAddress, rate_hz: float = DEFAULT_RATE_HZ,
 
 
 # ------------------------------------------------------------------------------- board
-class _Signals:
-    """A component's names only: how the emulated board is laid out on a :class:`System`."""
-
-    def __init__(self, name: str, inputs: tuple[str, ...], outputs: tuple[str, ...]):
-        self.name, self.inputs, self.outputs = name, inputs, outputs
-
-
 class BoardView:
     """``testbench emulate --live``: the board's world as one component ``board`` (inputs
     ``target``, the knee torque the amplifier chases, N.m, zero while disabled, faulted or
@@ -245,8 +239,10 @@ class BoardView:
     OUTPUTS = ("theta1", "theta2", "omega1", "omega2", "applied")
 
     def __init__(self, addr: LiveAddress, rate_hz: float = DEFAULT_RATE_HZ):
-        self.system = System([_Signals("board", self.INPUTS, self.OUTPUTS)],
-                             externals=[f"board.{n}" for n in self.INPUTS])
+        # the board laid out on a System for the logger's channel; never stepped (the
+        # emulator's own loop writes the bus in sample())
+        board = FunctionComponent("board", self.INPUTS, self.OUTPUTS, fn=None)
+        self.system = System([board], externals=[f"board.{n}" for n in self.INPUTS])
         self._obs = live_observer(addr, rate_hz, name="testbench emulate")
         self.url = self._obs.url
         self._bus = self.system.new_bus()

@@ -153,7 +153,8 @@ def test_connection_table_only_with_v(tmp_path, fmu_path):
     err = {}
     for k, p in procs.items():
         err[k] = p.communicate(timeout=600)[1]
-        assert p.returncode == 0, err[k]
+        # a 0.01 s run covers none of the recoveries: not evaluated, so criteria_failed (1)
+        assert p.returncode == (0 if k == "validate" else 1), err[k]
     table = "controller.theta1  <-  encoder.theta1"  # README's `make run` output
     assert table not in err["quiet"] and "driven by" not in err["quiet"], err["quiet"]
     assert table in err["verbose"] and "unused outputs:" in err["verbose"], err["verbose"]

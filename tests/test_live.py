@@ -35,7 +35,8 @@ ROOT = Path(__file__).resolve().parent.parent
 CLI = [sys.executable, "-m", "testbench.cli"]
 LEG = ROOT / "build/fmus/Leg.fmu"
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
-STOP_S = 28  # before the 2nd pulse, after the 1st recovered (exit 0); ~0.7 s wall unloaded
+STOP_S = 28  # after the 1st pulse recovered, before the 2nd: the two later recoveries are not
+# evaluated, so the run exits 1 (criteria_failed) with every evaluated criterion passed
 MIDRUN_AFTER = 20  # client 1's /plant messages before client 2 connects (0.1 s at 200 Hz)
 
 pytestmark = pytest.mark.skipif(not LEG.exists(), reason="build/fmus/Leg.fmu missing: make fmus")
@@ -48,8 +49,12 @@ def _start(out: Path, *extra: str) -> tuple[subprocess.Popen, str, list[str]]:
         [*CLI, "run", "scenarios/leg_disturbance.toml", "--out", str(out), "--live", "0",
          "--live-rate", "200", "--set", f"run.stop_time={STOP_S}", *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    before = []  # the scenario's warnings (a run cut short: pulses never applied) come first
     first = proc.stderr.readline()
-    assert first.startswith("live: ws://127.0.0.1:"), first + proc.stderr.read()
+    while first.startswith("warning: "):
+        before.append(first)
+        first = proc.stderr.readline()
+    assert first.startswith("live: ws://127.0.0.1:"), "".join(before) + first + proc.stderr.read()
     rest: list[str] = []
     threading.Thread(target=lambda: rest.extend(proc.stderr), daemon=True).start()
     return proc, first.split()[1], rest
@@ -129,7 +134,7 @@ def test_live_clients_see_the_log(tmp_path):
     proc, url, stderr = _start(out)
     try:
         first, second, third, seen_before = asyncio.run(_three_clients(url))
-        assert proc.wait(timeout=120) == 0, "".join(stderr)
+        assert proc.wait(timeout=120) == 1, "".join(stderr)  # 2 criteria not evaluated (above)
     finally:
         proc.kill()
     topics, bodies, counts = _log(out)

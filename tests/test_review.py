@@ -212,8 +212,11 @@ def test_review_json_of_a_real_run(sim, capsys):
         math.degrees(log["plant.theta1"][last].mean()), abs=1e-4)
     assert rep["settle"]["deg"]["theta2"] == pytest.approx(
         math.degrees(log["plant.theta2"][last].mean()), abs=1e-4)
-    # the paper's leg settles at θ2 = −3.15° (Fig. 6); the model's equilibrium is −3.139°
-    assert rep["settle"]["deg"]["theta2"] == pytest.approx(-3.15, abs=0.02)
+    # after its recovery the leg stays inside the scenario's ±0.1° band around the model's
+    # equilibrium (−3.139°; the paper's leg settled at −3.15°, Fig. 6), so the settle mean
+    # does too. Where in the band depends on the quantised limit cycle, and so on the BLAS
+    # kernel that rounded the Kalman gain (−3.118° under Prescott, −3.15° under SkylakeX)
+    assert rep["settle"]["deg"]["theta2"] == pytest.approx(math.degrees(eq2), abs=d["band_deg"])
     assert [c["name"] for c in rep["criteria"]] == [c.name for c in res.criteria]
 
 
