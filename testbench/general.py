@@ -250,17 +250,7 @@ def _run(t: Table, lone_md: Any, default_name: str
     name = t.string("name", default_name)
     description = t.string("description", "")
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
-    dt_ns = n_steps = None
-    if step is not None:
-        dt_ns = _schedule.whole_ns(step)
-        if dt_ns is None:
-            c.bad("run.step", "a whole number of nanoseconds", repr(step))
-    if stop is not None and dt_ns is not None:
-        stop_ns = _schedule.whole_ns(stop)
-        if stop_ns is None or stop_ns % dt_ns:
-            c.bad("run.stop_time", f"a whole number of steps of {step:g} s", repr(stop))
-        else:
-            n_steps = stop_ns // dt_ns
+    dt_ns, n_steps = _schedule.step_count(c, step, stop)
     if None in (name, description, algorithm, dt_ns, n_steps):
         return dt_ns, n_steps
     return GeneralRun(name, description, step, stop, algorithm, dt_ns, n_steps)

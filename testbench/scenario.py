@@ -265,17 +265,7 @@ def _run(t: Table, require_plant: bool
     stop = _schedule.time_number(t, "stop_time", gt=0.0)
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
     theta1o = t.number("theta1o_deg", 90.0)
-    dt_ns = n_steps = None
-    if step is not None:
-        dt_ns = _schedule.whole_ns(step)
-        if dt_ns is None:
-            c.bad("run.step", "a whole number of nanoseconds", repr(step))
-    if stop is not None and dt_ns is not None:
-        stop_ns = _schedule.whole_ns(stop)
-        if stop_ns is None or stop_ns % dt_ns:
-            c.bad("run.stop_time", f"a whole number of steps of {step:g} s", repr(stop))
-        else:
-            n_steps = stop_ns // dt_ns
+    dt_ns, n_steps = _schedule.step_count(c, step, stop)
     kind = target = path = None
     if url is not None:
         kind, sep, target = url.partition(":")

@@ -236,6 +236,24 @@ def whole_ns(seconds: float) -> int | None:
     return n if n > 0 and abs(n * 1e-9 - seconds) <= 1e-12 * seconds else None
 
 
+def step_count(c: Checker, step: float | None, stop: float | None
+               ) -> tuple[int | None, int | None]:
+    """``[run] step`` and ``stop_time`` (s) as (dt_ns, n_steps), each None where it is not a
+    whole number of nanoseconds, or of steps (the problem goes to ``c``)."""
+    dt_ns = n_steps = None
+    if step is not None:
+        dt_ns = whole_ns(step)
+        if dt_ns is None:
+            c.bad("run.step", "a whole number of nanoseconds", repr(step))
+    if stop is not None and dt_ns is not None:
+        stop_ns = whole_ns(stop)
+        if stop_ns is None or stop_ns % dt_ns:
+            c.bad("run.stop_time", f"a whole number of steps of {step:g} s", repr(stop))
+        else:
+            n_steps = stop_ns // dt_ns
+    return dt_ns, n_steps
+
+
 def time_number(t: Table, key: str, default: Any = REQUIRED, *, gt: float | None = None,
                 ge: float | None = None) -> float | None:
     """A time in seconds (``Table.number``) that is also at most MAX_TIME_S."""
