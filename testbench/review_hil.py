@@ -88,9 +88,10 @@ def clock_stats(clock: ChannelData, dt_ns: int | None) -> dict[str, Any]:
     The clock component is stepped inside step j, so the log row after step j holds the
     lateness of step j and the compute time of the step before it: rows 2.. are the steps
     run after step 0 (row 0 is the start, row 1 the first step's zeros; ``steps`` counts
-    them). The last step's figures never reach the log, so these can differ from the run's
-    own by that one step. Slots the ``skip`` policy skipped have no row: the next row's
-    ``skipped`` counts them, and they are lost steps."""
+    them). The last step's figures never reach the log, nor do slots the ``skip`` policy
+    skipped after the last step that ran (no row follows them), so these can differ from
+    the run's own by that one step and those slots. Slots the ``skip`` policy skipped have
+    no row: the next row's ``skipped`` counts them, and they are lost steps."""
     late = clock.outputs["lateness_us"][2:]
     over = clock.outputs["overruns"]
     skipped = _skipped(clock)[2:]

@@ -225,7 +225,12 @@ def test_a_stall_of_the_board_is_one_run_of_lost_steps(built, hil_toml, tmp_path
     assert held, found
     lost = clock_stats(data.channels["clock"], 1_000_000)["lost_steps"]
     assert sum(s.steps for s in found) == lost
-    assert 0 <= rt["lost_steps"] - lost <= 1  # the last step is not logged
+    # what the channel cannot hold: the last step's figures, and the slots skipped after the
+    # last step that ran (a hold-up in the run's last periods: no step follows to log them;
+    # 4 such slots once on a loaded CI machine)
+    tail = rt["skipped_steps"] - clock_stats(data.channels["clock"], 1_000_000)["skipped_steps"]
+    assert tail >= 0 and (tail == 0 or policy == "skip"), (tail, rt)
+    assert 0 <= rt["lost_steps"] - tail - lost <= 1
     # every slot ran (one log row, one exchange) or was skipped
     ran = 2000 - rt["skipped_steps"]
     assert len(data.channels["plant"].t_ns) == ran + 1
