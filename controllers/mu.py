@@ -55,6 +55,7 @@ filter does at its first measurement.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from dataclasses import dataclass
@@ -229,6 +230,13 @@ class MuController:
         self._y = np.zeros(2)
         self._out = np.zeros(1)
 
+    def fresh(self) -> "MuController":
+        """A controller sharing this one's (read-only) matrices with its own state."""
+        c = copy.copy(self)
+        c._x, c._y, c._out = np.zeros_like(self._x), np.zeros(2), np.zeros(1)
+        c._started = False
+        return c
+
     def linear(self):
         """The unsaturated controller, y → u at its period (``controllers/linear_loop.py``)."""
         return self.Ad, self.Bd, self.Cd, self.Dd, self.Ts
@@ -284,16 +292,32 @@ def make_mu(ctx: ControllerContext, params: dict) -> MuController:
     path = Path(fname)
     if not path.is_absolute() and not path.exists():
         path = REPO / path
-    f = load(path)
-    if abs(f.theta1o - ctx.theta1o) > 1e-6:
-        raise InputError(Problem(str(path), "equilibrium.theta1o",
-                                 f"the scenario's theta1o = {ctx.theta1o:.6f} rad",
-                                 f"{f.theta1o:.6f} rad (redesign with synth --theta1-deg)"))
-    c = MuController(ctx.name, f, ctx.dt_s, float(limit), antiwindup)
-    if c.M is None:
-        raise InputError(Problem(str(path), "controller", "a controller that stabilises the "
-                                 "leg linearised at its equilibrium", "an unstable loop"))
-    return c
+    try:
+        st = path.stat()
+        key = (str(path.resolve()), st.st_mtime_ns, st.st_size, ctx.name, ctx.dt_s,
+               ctx.theta1o, float(limit), antiwindup)
+    except OSError:
+        key = None  # load() reports the file
+    proto = _BUILT.get(key) if key is not None else None
+    if proto is None:
+        f = load(path)
+        if abs(f.theta1o - ctx.theta1o) > 1e-6:
+            raise InputError(Problem(str(path), "equilibrium.theta1o",
+                                     f"the scenario's theta1o = {ctx.theta1o:.6f} rad",
+                                     f"{f.theta1o:.6f} rad (redesign with synth --theta1-deg)"))
+        proto = MuController(ctx.name, f, ctx.dt_s, float(limit), antiwindup)
+        if proto.M is None:
+            raise InputError(Problem(str(path), "controller", "a controller that stabilises "
+                                     "the leg linearised at its equilibrium", "an unstable loop"))
+        if key is not None:
+            _BUILT[key] = proto
+    return proto.fresh()
+
+
+#: built controllers by (file, mtime, size, name, period, theta1o, limit, antiwindup): the
+#: discretisation and release gain are pure functions of these, and a sweep (montecarlo,
+#: leg_survival) builds the same controller once per run
+_BUILT: dict[tuple, MuController] = {}
 
 
 def write(path: str | Path, K: control.StateSpace, equilibrium: dict, meta: dict) -> Path:

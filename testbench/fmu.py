@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import ctypes
 import logging
-import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -41,7 +40,8 @@ from fmpy.fmi3 import FMU3Model, FMU3Slave, fmi3IntermediateUpdateCallback, \
     fmi3LogMessageCallback, fmi3ValueReference
 
 from .errors import ComponentError, InputError, Problem
-from .fmu_archive import Interface, extract_fmu, open_fmu, resource_location
+from .fmu_archive import Interface, acquire_extraction, open_fmu, release_extraction, \
+    resource_location
 from .fmu_vars import Signal, TypedIO, check_values, info, select, start_values
 
 log = logging.getLogger("testbench.fmu")
@@ -154,7 +154,7 @@ class FmuComponent:
     # --------------------------------------------------------------- lifecycle
     def start(self, t0_ns: int) -> np.ndarray:
         fmu, md = self.fmu, self.model_description
-        self._unzip = extract_fmu(fmu)
+        self._unzip = acquire_extraction(fmu)
         cls = {(2, "cs"): FMU2Slave, (2, "me"): FMU2Model, (3, "cs"): FMU3Slave,
                (3, "me"): FMU3Model}[fmu.version, fmu.interface]
         try:
@@ -393,7 +393,7 @@ class FmuComponent:
             except Exception:
                 pass
         if self._unzip:
-            shutil.rmtree(self._unzip, ignore_errors=True)
+            release_extraction(self._unzip)
             self._unzip = None
 
     def set_real(self, names: Sequence[str], values: Sequence[float]) -> None:

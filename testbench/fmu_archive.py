@@ -14,6 +14,10 @@ class or machine, not a shared object, truncated). :func:`extract_fmu` then unpa
 
 from __future__ import annotations
 
+import atexit
+import ctypes
+import os
+import shutil
 import struct
 import sys
 import tempfile
@@ -84,6 +88,19 @@ def open_fmu(path: str | Path, interface: Interface | None = None) -> FmuFile:
     chooses co-simulation when the FMU has it, else model exchange. Every problem found
     is raised at once as one InputError naming the file."""
     path = Path(path)
+    if _FREE is not None and path.is_file():  # a sweep: the same file checked once
+        st = path.stat()
+        key = (str(path.resolve()), st.st_mtime_ns, st.st_size, interface)
+        if key not in _OPENED:
+            _OPENED[key] = _open_fmu(path, interface)
+        return _OPENED[key]
+    return _open_fmu(path, interface)
+
+
+_OPENED: dict[tuple, FmuFile] = {}  # reuse_extractions(): files already checked
+
+
+def _open_fmu(path: Path, interface: Interface | None) -> FmuFile:
     where = str(path)
     if not path.is_file():
         raise InputError(Problem(where, "", "an FMU file (run `make` to build it)",
@@ -220,6 +237,89 @@ def extract_fmu(fmu: FmuFile) -> str:
     return folder
 
 
+#: reuse_extractions(): (file, mtime, size) -> extracted folders not in use (None: off)
+_FREE: dict[tuple, list[str]] | None = None
+_MADE: dict[str, tuple[tuple, Any]] = {}  # folder -> (its key, its library held loaded)
+_CLEANUP_PID: int | None = None
+
+
+def reuse_extractions(on: bool = True) -> None:
+    """For sweeps (testbench/montecarlo.py, testbench/poincare.py): in this process, a
+    folder that :func:`release_extraction` gets back is kept, with its shared library held
+    loaded, and :func:`acquire_extraction` hands it to the next component of the same FMU
+    file (same path, mtime and size) instead of unzipping and loading it again. Components
+    alive at the same time still get folders (and library copies) of their own, as with
+    :func:`extract_fmu`. The folders are removed when the process exits."""
+    global _FREE
+    if on and _FREE is None:
+        _FREE = {}
+    elif not on and _FREE is not None:
+        free, _FREE = _FREE, None
+        for folders in free.values():
+            for folder in folders:
+                _remove(folder)
+
+
+def acquire_extraction(fmu: FmuFile) -> str:
+    """An extracted folder of ``fmu`` for one component: a kept one (reuse_extractions())
+    or a new one; give it back with :func:`release_extraction`."""
+    if _FREE is None:
+        return extract_fmu(fmu)
+    _own()
+    st = fmu.path.stat()
+    key = (str(fmu.path.resolve()), st.st_mtime_ns, st.st_size)
+    free = _FREE.get(key)
+    if free:
+        return free.pop()
+    folder = extract_fmu(fmu)
+    try:  # held: the component's dlclose then leaves it loaded for the next one
+        lib = ctypes.CDLL(str(Path(folder, fmu.binary)))
+    except OSError:
+        lib = None  # the component's own load reports it
+    _MADE[folder] = (key, lib)
+    return folder
+
+
+def release_extraction(folder: str) -> None:
+    """Done with a folder from :func:`acquire_extraction`: kept for reuse, else removed."""
+    if _FREE is not None:
+        _own()
+        made = _MADE.get(folder)
+        if made is not None and made[1] is not None:
+            _FREE.setdefault(made[0], []).append(folder)
+            return
+    _remove(folder)
+
+
+def _remove(folder: str) -> None:
+    _MADE.pop(folder, None)
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+def _own() -> None:
+    """First use in this process (a forked pool worker inherits its parent's tables, whose
+    folders are the parent's): start empty, and remove this process's kept folders at its
+    exit (a pool worker's exit runs multiprocessing's finalizers, not atexit)."""
+    global _CLEANUP_PID
+    if _CLEANUP_PID == os.getpid():
+        return
+    _CLEANUP_PID = os.getpid()
+    _MADE.clear()
+    if _FREE is not None:
+        _FREE.clear()
+    from multiprocessing.util import Finalize
+
+    Finalize(None, _remove_all, exitpriority=0)
+    atexit.register(_remove_all)
+
+
+def _remove_all() -> None:
+    for folder in list(_MADE):
+        _remove(folder)
+    if _FREE is not None:
+        _FREE.clear()
+
+
 def resource_location(folder: str, version: int) -> bytes | None:
     """What the FMU is told of its ``resources/`` folder. FMI 2 (fmuResourceLocation): a
     file URI of the folder (RFC 3986, percent-encoded, as fmpy passes it). FMI 3
@@ -233,5 +333,5 @@ def resource_location(folder: str, version: int) -> bytes | None:
     return (str(res) + ("\\" if sys.platform.startswith("win") else "/")).encode()
 
 
-__all__ = ["FmuFile", "Interface", "extract_fmu", "open_fmu", "resource_location",
-           "unsafe_entries"]
+__all__ = ["FmuFile", "Interface", "acquire_extraction", "extract_fmu", "open_fmu",
+           "release_extraction", "resource_location", "reuse_extractions", "unsafe_entries"]

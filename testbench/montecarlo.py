@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from .errors import EXIT_BAD_INPUT, EXIT_CRITERIA, EXIT_INTERRUPTED, EXIT_PASSED, InputError, Problem
-from .sweep import progress_bar, run_all
+from .sweep import pool, progress_bar, run_all
 
 #: the leg's masses, inertias and lengths (plant_models/leg/derive.py PARAMS less n and g)
 PHYSICAL = ("L1", "Lc1x", "Lc1y", "Lc2", "M1", "M2", "I1", "I2", "Im")
@@ -105,9 +105,11 @@ def run_one(job: Job) -> dict[str, Any]:
     without ``linear()``). Bad input in one sample is that sample's outcome.
     """
     from .assemble import assemble
+    from .fmu_archive import reuse_extractions
     from .runner import run
     from .scenario import load_scenario
 
+    reuse_extractions()  # the FMU unzipped and loaded once per process, not once per run
     t0 = time.perf_counter()
     base = {"index": job.index, "params": dict(job.params), "outcome": "bad_input",
             "exit_code": EXIT_BAD_INPUT, "fault": None, "criteria": [], "max_dev_deg": {},
@@ -148,6 +150,21 @@ def run_one(job: Job) -> dict[str, Any]:
             "final_dev_deg": final_dev, "first": first, "fell_at_s": fell,
             "linear_growth_rad_s": growth, "steps": res.steps,
             "wall_s": round(time.perf_counter() - t0, 3), "log": job.out}
+
+
+def warm(job: Job) -> None:
+    """Load what every run of ``job``'s scenario needs, in this process (before a pool forks:
+    testbench.sweep.pool): the modules, the checked FMU, the built controller. Bad input is
+    left for the runs to report."""
+    from .assemble import assemble
+    from .fmu_archive import reuse_extractions
+    from .scenario import load_scenario
+
+    reuse_extractions()
+    try:
+        _linear_growth(assemble(load_scenario(job.scenario, job.sets), design_params=job.design))
+    except InputError:
+        pass
 
 
 def _linear_growth(asm) -> float | None:
@@ -393,10 +410,13 @@ def cmd_montecarlo(args) -> int:
                                  repr(args.params)))
     p = plan(args.scenario, args.runs, args.spread, names, args.seed, list(args.set or []),
              args.out_dir, args.design)
-    bar = progress_bar(len(p.jobs), "monte carlo", args.quiet)
     t0 = time.perf_counter()
+    prepare = lambda: warm(p.jobs[0])  # noqa: E731
+    if args.scheduler is None and workers > 1 and len(p.jobs) > 1:
+        pool(workers, prepare)  # forked before the progress bar's thread starts
+    bar = progress_bar(len(p.jobs), "monte carlo", args.quiet)
     try:
-        samples = run_all(run_one, p.jobs, workers, args.scheduler, bar)
+        samples = run_all(run_one, p.jobs, workers, args.scheduler, bar, prepare)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         if args.json:

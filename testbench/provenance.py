@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import platform
 import subprocess
 from importlib import metadata as importlib_metadata
@@ -13,7 +14,10 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("fmpy", "numpy", "scipy", "mcap")
 
 
+@functools.lru_cache(maxsize=1)
 def git_revision() -> str:
+    """``git describe --always --dirty`` of this checkout, once per process (a sweep's runs
+    would otherwise start a git subprocess each)."""
     try:
         out = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"],
                              capture_output=True, text=True, timeout=5)
@@ -24,7 +28,12 @@ def git_revision() -> str:
 
 def provenance(packages: tuple[str, ...] = PACKAGES) -> dict[str, str]:
     """``git_revision``, ``version.testbench``, ``python`` and ``version.<package>`` for each
-    of ``packages``."""
+    of ``packages`` (read once per process: installed versions do not change under a run)."""
+    return dict(_provenance(tuple(packages)))
+
+
+@functools.lru_cache(maxsize=8)
+def _provenance(packages: tuple[str, ...]) -> dict[str, str]:
     md = {"git_revision": git_revision(), "version.testbench": __version__,
           "python": platform.python_version()}
     for pkg in packages:

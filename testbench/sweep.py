@@ -6,12 +6,21 @@ over a ProcessPoolExecutor (``workers > 1``), or over a dask.distributed cluster
 ``testbench montecarlo`` and ``bench/leg_survival.py``; :func:`progress_bar` is the shared
 progress display. Jobs and results must pickle; each job carries absolute paths, so a worker
 started in another directory runs the same files.
+
+The process pool is made once per process and worker count and kept for later sweeps
+(:func:`pool`; the biped's Poincaré sweep runs twice on it). On Linux its workers are forked
+after ``prepare`` ran here: the imports (numpy, scipy, control, fmpy, the controllers) and
+per-process caches it fills (a built controller, a checked FMU) are paid once, not once per
+worker; each task then costs a pickled job and a pickled result.
 """
 
 from __future__ import annotations
 
+import atexit
+import multiprocessing
 import sys
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from .errors import InputError, Problem
@@ -22,14 +31,47 @@ CONNECT_TIMEOUT_S = 5.0
 WORKER_WAIT_S = 30.0
 
 
+_POOLS: dict[int, ProcessPoolExecutor] = {}
+
+
+def pool(workers: int, prepare: Callable[[], None] | None = None) -> ProcessPoolExecutor:
+    """This process's pool of ``workers`` processes, made on first use and kept (shut down
+    at exit). ``prepare`` runs here first, so forked workers start with what it loaded."""
+    p = _POOLS.get(workers)
+    if p is None:
+        if prepare is not None:
+            prepare()
+        ctx = (multiprocessing.get_context("fork")
+               if "fork" in multiprocessing.get_all_start_methods() else None)
+        p = _POOLS[workers] = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        # start the workers now (the fork happens before a progress bar's thread exists)
+        for f in [p.submit(int, 0) for _ in range(workers)]:
+            f.result()
+    return p
+
+
+def _drop_pool(workers: int) -> None:
+    p = _POOLS.pop(workers, None)
+    if p is not None:
+        p.shutdown(wait=True, cancel_futures=True)
+
+
+@atexit.register
+def _shutdown_pools() -> None:
+    for w in list(_POOLS):
+        _drop_pool(w)
+
+
 def run_all(fn: Callable[[Any], dict], jobs: Sequence[Any], workers: int = 1,
             scheduler: str | None = None,
-            on_done: Callable[[dict], None] | None = None) -> list[dict]:
+            on_done: Callable[[dict], None] | None = None,
+            prepare: Callable[[], None] | None = None) -> list[dict]:
     """``fn`` over ``jobs``, results in job order; ``on_done`` sees each as it completes.
 
-    ``workers == 1`` runs in this process; more, a ProcessPoolExecutor; ``scheduler``, a
-    dask.distributed Client at that address (its workers need this checkout importable).
-    The only code that knows the executor: another backend drops in here.
+    ``workers == 1`` runs in this process; more, this process's kept pool (:func:`pool`,
+    ``prepare`` run before it forks); ``scheduler``, a dask.distributed Client at that
+    address (its workers need this checkout importable). The only code that knows the
+    executor: another backend drops in here.
     """
     results: list[dict | None] = [None] * len(jobs)
 
@@ -62,17 +104,23 @@ def run_all(fn: Callable[[Any], dict], jobs: Sequence[Any], workers: int = 1,
         for i, job in enumerate(jobs):
             done(i, fn(job))
     else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed as cf_completed
+        from concurrent.futures import as_completed as cf_completed
+        from concurrent.futures.process import BrokenProcessPool
 
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            futs = {pool.submit(fn, job): i for i, job in enumerate(jobs)}
-            try:
-                for f in cf_completed(futs):
-                    done(futs[f], f.result())
-            except BaseException:
-                for f in futs:
-                    f.cancel()
-                raise
+        executor = pool(workers, prepare)
+        futs: dict = {}
+        try:
+            futs = {executor.submit(fn, job): i for i, job in enumerate(jobs)}
+            for f in cf_completed(futs):
+                done(futs[f], f.result())
+        except BaseException as e:
+            # an interrupt or a failed task: nothing more of this sweep runs; a pool whose
+            # worker died is replaced next time
+            for f in futs:
+                f.cancel()
+            if not isinstance(e, Exception) or isinstance(e, BrokenProcessPool):
+                _drop_pool(workers)
+            raise
     return results  # type: ignore[return-value]
 
 
