@@ -28,10 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,7 @@ from plant_models.biped import derive
 from .algorithm import Algorithm
 from .errors import InputError, Problem
 from .fmu import FmuComponent
+from .fmu_archive import reuse_extractions
 from .system import System
 
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
@@ -86,6 +88,7 @@ def one_step(s: Setup, omega: float, x_minus: np.ndarray | None = None) -> Step:
     if given: testbench/optimize_gait.py starts on the polynomial outputs' manifold). ``extra``
     holds y_half (max |y| at the first sample with θ1 ≥ θ1d/2), force_ratio and swing_foot_vz
     of the impact that ends the step; on no_impact, energy_J is ∫u² over time_limit."""
+    reuse_extractions()  # a sweep: the FMU unzipped and loaded once per process
     phys = {k: float(v) for k, v in s.plant_params.items() if k in derive.PARAMS}
     xm = derive.sigma(omega, s.theta1d, s.theta3d) if x_minus is None else x_minus
     xp = derive.impact(xm, phys)["x_plus"]
@@ -103,21 +106,23 @@ def one_step(s: Setup, omega: float, x_minus: np.ndarray | None = None) -> Step:
     alg = Algorithm(system, s.dt_ns, dividers={"controller": s.divider})
     bus = system.new_bus()
     sl = system.slot
-    i_th = [sl[f"plant.{n}"] for n in STATES[:3]]
+    i_th0, i_th1, i_th2 = (sl[f"plant.{n}"] for n in STATES[:3])
     i_imp, i_wm, i_ti = sl["plant.impacts"], sl["plant.omega1_minus"], sl["plant.t_impact"]
     i_u = [sl["controller.u1"], sl["controller.u2"]]
     i_y = [sl["controller.y1"], sl["controller.y2"]]
     dt = s.dt_ns * 1e-9
     n_max = int(math.ceil(s.time_limit / dt))
     theta1_start = float(xp[0])
+    behind, half, pi = theta1_start - 1e-3, 0.5 * s.theta1d, math.pi
     peak, energy = 0.0, 0.0
     i_fr, i_vz = sl["plant.force_ratio"], sl["plant.swing_foot_vz"]
+    i_u0, i_u1 = i_u
     y_half = math.nan
     try:
         alg.start(bus, 0)
         for k in range(n_max):
             alg.step(k, bus)
-            u1, u2 = bus[i_u[0]], bus[i_u[1]]
+            u1, u2 = bus[i_u0], bus[i_u1]
             peak = max(peak, abs(u1), abs(u2))
             if bus[i_imp] >= 1:
                 t_imp = float(bus[i_ti])
@@ -131,10 +136,12 @@ def one_step(s: Setup, omega: float, x_minus: np.ndarray | None = None) -> Step:
                             {"y_half": y_half, "force_ratio": float(bus[i_fr]),
                              "swing_foot_vz": float(bus[i_vz]), "lam_raw": lam})
             energy += (u1 * u1 + u2 * u2) * dt
-            th = bus[i_th]
-            if y_half != y_half and th[0] >= 0.5 * s.theta1d:
+            th0 = bus[i_th0]
+            if y_half != y_half and th0 >= half:
                 y_half = max(abs(bus[i_y[0]]), abs(bus[i_y[1]]))
-            if np.any(np.abs(th) >= math.pi) or th[0] < theta1_start - 1e-3:
+            # scalar tests, per step (np.any over a fancy-indexed copy cost more than them)
+            if (abs(th0) >= pi or abs(bus[i_th1]) >= pi or abs(bus[i_th2]) >= pi
+                    or th0 < behind):
                 return Step(omega, None, "fell", energy_J=energy, extra={"t": (k + 1) * dt})
         return Step(omega, None, "no_impact", energy_J=energy)
     finally:
@@ -148,26 +155,48 @@ def lam(s: Setup, omega: float) -> float | None:
     return one_step(s, omega).lam
 
 
-def fixed_points(s: Setup, samples: list[Step]) -> list[dict]:
-    out = []
+def _point(job: tuple[Setup, float]) -> Step:
+    """One sweep point, for testbench.sweep.run_all (a pool worker)."""
+    return one_step(*job)
+
+
+def _root(job: tuple[Setup, float, float, float]) -> float:
+    """ω* in a bracket (a, b) where δλ changes sign (δλ(a) = da), by brentq (xtol 1e-6)."""
+    s, a, b, da = job
+
+    def f(w):
+        v = lam(s, w)
+        if v is None:
+            raise ValueError(f"lambda undefined at {w} inside a defined bracket")
+        return v - w
+
+    return a if da == 0 else brentq(f, a, b, xtol=1e-6)
+
+
+def fixed_points(s: Setup, samples: list[Step], workers: int = 1) -> list[dict]:
+    """Each sign change of δλ refined (brentq inside one bracket is sequential; brackets, and
+    the three runs per fixed point, go over ``workers`` processes)."""
+    from .sweep import run_all
+
+    brackets = []
     for a, b in zip(samples, samples[1:]):
         if a.lam is None or b.lam is None:
             continue
         da, db = a.lam - a.omega, b.lam - b.omega
         if da == 0 or da * db < 0:
-            def f(w):
-                v = lam(s, w)
-                if v is None:
-                    raise ValueError(f"lambda undefined at {w} inside a defined bracket")
-                return v - w
-            w = a.omega if da == 0 else brentq(f, a.omega, b.omega, xtol=1e-6)
-            h = 5e-3
-            lp, lm = lam(s, w + h), lam(s, w - h)
-            slope = (lp - lm) / (2 * h) if lp is not None and lm is not None else math.nan
-            st = one_step(s, w)
-            out.append({"omega": w, "slope": slope, "stable": bool(abs(slope) < 1),
-                        "period_s": st.period_s, "peak_torque": st.peak_torque,
-                        "energy_J": st.energy_J})
+            brackets.append((s, a.omega, b.omega, da))
+    roots = (run_all(_root, brackets, workers) if len(brackets) > 1 else
+             [_root(j) for j in brackets])
+    h = 5e-3
+    runs = run_all(_point, [(s, w + d) for w in roots for d in (h, -h, 0.0)], workers)
+    out = []
+    for i, w in enumerate(roots):
+        plus, minus, st = runs[3 * i: 3 * i + 3]
+        lp, lm = plus.lam, minus.lam
+        slope = (lp - lm) / (2 * h) if lp is not None and lm is not None else math.nan
+        out.append({"omega": w, "slope": slope, "stable": bool(abs(slope) < 1),
+                    "period_s": st.period_s, "peak_torque": st.peak_torque,
+                    "energy_J": st.energy_J})
     return out
 
 
@@ -222,8 +251,15 @@ def load_setup(path: str, sets: list[str], overrides: dict) -> Setup:
     return setup
 
 
-def sweep(s: Setup, progress: bool = False) -> dict:
+def sweep(s: Setup, progress: bool = False, workers: int = 1) -> dict:
+    """λ at ``s.points`` values of ω1⁻ and the fixed points, over ``workers`` processes
+    (1: in this process; testbench.sweep's kept pool otherwise). Every point is an
+    independent run, so the result does not depend on ``workers``."""
+    from .sweep import pool, run_all
+
     omegas = np.linspace(s.omega_min, s.omega_max, s.points)
+    if workers > 1:
+        pool(workers, lambda: _warm(s))  # forked before the progress bar's thread starts
     bar = None
     if progress:
         from rich.progress import Progress
@@ -231,20 +267,22 @@ def sweep(s: Setup, progress: bool = False) -> dict:
         bar = Progress(transient=True)
         task = bar.add_task("poincare sweep", total=len(omegas))
         bar.start()
-    samples = []
     try:
-        for w in omegas:
-            samples.append(one_step(s, float(w)))
-            if bar:
-                bar.update(task, advance=1)
+        samples = run_all(_point, [(s, float(w)) for w in omegas], workers,
+                          on_done=(lambda _r: bar.update(task, advance=1)) if bar else None)
     finally:
         if bar:
             bar.stop()
     defined = [x.omega for x in samples if x.lam is not None]
-    fps = fixed_points(s, samples)
+    fps = fixed_points(s, samples, workers)
     return {"samples": [[x.omega, x.lam, x.reason] for x in samples],
             "domain": [min(defined), max(defined)] if defined else None,
             "fixed_points": fps, "_steps": samples}
+
+
+def _warm(s: Setup) -> None:
+    """Imports and the checked FMU in this process, before a pool forks (testbench.sweep)."""
+    one_step(replace(s, time_limit=s.dt_ns * 1e-9), s.omega_min)
 
 
 def plot(result: dict, path: str) -> None:
@@ -320,6 +358,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="PNG", help="draw λ and δλ (paper Fig. 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes for the sweep's points (default os.cpu_count(); 1: none)")
     p.set_defaults(func=run_poincare)
     return p
 
@@ -328,8 +368,11 @@ def run_poincare(args: argparse.Namespace) -> int:
     setup = load_setup(args.scenario, list(args.set or []),
                        {"omega_min": args.omega_min, "omega_max": args.omega_max,
                         "points": args.points})
+    if args.workers is not None and args.workers < 1:
+        raise InputError(Problem("--workers", "", "a whole number >= 1", repr(args.workers)))
     t0 = time.perf_counter()
-    res = sweep(setup, progress=not args.quiet and sys.stderr.isatty())
+    res = sweep(setup, progress=not args.quiet and sys.stderr.isatty(),
+                workers=args.workers or os.cpu_count() or 1)
     wall = time.perf_counter() - t0
     res.pop("_steps")
     if args.plot:

@@ -1,0 +1,171 @@
+"""Sweep speed (issue 17 §3 "Sweeps" and "Scale-out"), every number measured in this one run:
+
+1. ``testbench montecarlo scenarios/leg_mu_disturbance.toml --runs N`` on 2 workers (a
+   subprocess, as a user runs it: start-up, imports, pool, planning included) against fmpy's
+   bare loop (fmi2SetReal / fmi2DoStep / fmi2GetReal on reused ctypes arrays, bench/leg_master.py's
+   "bare fmpy loop") over the same N × 50000 plant steps on one core. The bare loop is timed on
+   ``--bare-steps`` steps before and as many after the Monte Carlo (the load drifts) and scaled
+   to N × 50000: its cost per step is flat. Target (issue 17): ratio < 0.7 at N = 200.
+2. The biped's 100-point Poincaré sweep (bench/biped_poincare.py's, with the fixed-point
+   refinement), on 2 workers and, with ``--serial``, on 1. Target: < 10 s.
+3. The same Monte Carlo (``--dask-runs`` runs) on a dask.distributed LocalCluster of 1 and of 2
+   worker processes (one thread each), through ``--scheduler``'s code path
+   (testbench.sweep.run_all): wall times, the speed-up and the speed-up per worker.
+
+    .venv/bin/python bench/sweeps.py [--runs 200] [--bare-steps 1000000] [--dask-runs 20]
+        [--serial] [--skip montecarlo,poincare,dask] [--json]
+
+The machine is shared: the load average (``uptime``) is printed before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fmpy import extract, read_model_description  # noqa: E402
+from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference  # noqa: E402
+
+MC_SCENARIO = "scenarios/leg_mu_disturbance.toml"
+PC_SCENARIO = "scenarios/biped_poincare.toml"
+LEG = ROOT / "build/fmus/Leg.fmu"
+DT = 1e-3
+STEPS_PER_RUN = 50_000  # leg_mu_disturbance: 50 s at 1 ms
+
+
+def load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def bare_loop(n: int) -> float:
+    """Seconds per step of fmpy's bare co-simulation loop on Leg.fmu (one core)."""
+    md = read_model_description(str(LEG))
+    unzip = extract(str(LEG))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bare")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    vin = (fmi2ValueReference * 3)(*[vrs[x] for x in ("tau_knee", "d1", "d2")])
+    vout = (fmi2ValueReference * 5)(*[vrs[x] for x in ("theta1", "theta2", "omega1", "omega2",
+                                                      "com_x")])
+    bin_, bout = (fmi2Real * 3)(1.3347, 0.0, 0.0), (fmi2Real * 5)()
+    comp = s.component
+    t0 = time.perf_counter()
+    for k in range(n):
+        s.fmi2SetReal(comp, vin, 3, bin_)
+        s.fmi2DoStep(comp, k * DT, DT, 1)
+        s.fmi2GetReal(comp, vout, 5, bout)
+    el = time.perf_counter() - t0
+    s.terminate()
+    s.freeInstance()
+    import shutil
+
+    shutil.rmtree(unzip, ignore_errors=True)
+    return el / n
+
+
+def montecarlo_cli(runs: int, workers: int) -> tuple[float, dict]:
+    """Wall seconds of the montecarlo command (subprocess) and its JSON report."""
+    cmd = [str(ROOT / ".venv/bin/testbench"), "montecarlo", MC_SCENARIO, "--runs", str(runs),
+           "--workers", str(workers), "--json", "--quiet"]
+    t0 = time.perf_counter()
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if out.returncode not in (0, 1):
+        raise SystemExit(f"{' '.join(cmd)}: exit {out.returncode}\n{out.stderr}")
+    return wall, json.loads(out.stdout)
+
+
+def montecarlo_dask(runs: int, workers: int) -> float:
+    """Wall seconds of the Monte Carlo on a fresh LocalCluster of ``workers`` processes
+    (cluster start-up excluded: a real cluster is already up; worker imports included)."""
+    from dask.distributed import LocalCluster
+
+    from testbench.montecarlo import plan, run_one
+    from testbench.sweep import run_all
+
+    p = plan(MC_SCENARIO, runs, 0.05)
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        t0 = time.perf_counter()
+        run_all(run_one, p.jobs, scheduler=cluster.scheduler_address)
+        return time.perf_counter() - t0
+
+
+def poincare(workers: int) -> tuple[float, list]:
+    from testbench.poincare import load_setup, sweep
+
+    s = load_setup(PC_SCENARIO, [], {"points": 100})
+    t0 = time.perf_counter()
+    r = sweep(s, workers=workers)
+    return time.perf_counter() - t0, [(f["omega"], f["slope"]) for f in r["fixed_points"]]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=int, default=200)
+    ap.add_argument("--bare-steps", type=int, default=1_000_000)
+    ap.add_argument("--dask-runs", type=int, default=20)
+    ap.add_argument("--serial", action="store_true", help="also the Poincaré sweep on 1 worker")
+    ap.add_argument("--skip", default="", help="comma-separated: montecarlo, poincare, dask")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    skip = {x.strip() for x in a.skip.split(",") if x.strip()}
+    out: dict = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                 "load_before": load()}
+    say = (lambda *_: None) if a.json else print
+    say(f"load average before: {out['load_before']}")
+    if "montecarlo" not in skip:
+        steps = a.runs * STEPS_PER_RUN
+        b1 = bare_loop(a.bare_steps)
+        wall, rep = montecarlo_cli(a.runs, 2)
+        b2 = bare_loop(a.bare_steps)
+        per_step = (b1 + b2) / 2
+        bare_s = per_step * steps
+        out["montecarlo"] = {"runs": a.runs, "plant_steps": steps, "wall_s": round(wall, 2),
+                             "report_wall_s": rep["wall_s"], "passed": rep["passed"],
+                             "bare_us_per_step": [round(b1 * 1e6, 3), round(b2 * 1e6, 3)],
+                             "bare_s": round(bare_s, 2), "ratio": round(wall / bare_s, 3)}
+        say(f"montecarlo {MC_SCENARIO} --runs {a.runs} --workers 2: {wall:.1f} s wall "
+            f"({rep['passed']}/{a.runs} passed; report wall_s {rep['wall_s']})")
+        say(f"fmpy bare loop, one core: {b1 * 1e6:.2f} / {b2 * 1e6:.2f} µs/step (before/after) "
+            f"-> {bare_s:.1f} s for the same {steps:.3g} plant steps")
+        say(f"  ratio montecarlo / bare loop: {wall / bare_s:.3f} (target < 0.7)")
+    if "poincare" not in skip:
+        w2, fp2 = poincare(2)
+        out["poincare"] = {"points": 100, "workers_2_s": round(w2, 2), "fixed_points": fp2}
+        say(f"poincare {PC_SCENARIO}, 100 points + refinement, 2 workers: {w2:.1f} s "
+            f"(target < 10 s); fixed points {fp2}")
+        if a.serial:
+            w1, fp1 = poincare(1)
+            out["poincare"].update(workers_1_s=round(w1, 2), same=fp1 == fp2)
+            say(f"  1 worker: {w1:.1f} s (speed-up {w1 / w2:.2f}); same fixed points: "
+                f"{fp1 == fp2}")
+    if "dask" not in skip:
+        d1 = montecarlo_dask(a.dask_runs, 1)
+        d2 = montecarlo_dask(a.dask_runs, 2)
+        out["dask"] = {"runs": a.dask_runs, "workers_1_s": round(d1, 2),
+                       "workers_2_s": round(d2, 2), "speedup": round(d1 / d2, 3),
+                       "per_worker": round(d1 / d2 / 2, 3)}
+        say(f"dask LocalCluster, montecarlo --runs {a.dask_runs}: 1 worker {d1:.1f} s, "
+            f"2 workers {d2:.1f} s: speed-up {d1 / d2:.2f} ({d1 / d2 / 2:.2f} per worker)")
+    out["load_after"] = load()
+    say(f"load average after: {out['load_after']}")
+    if a.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
