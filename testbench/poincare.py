@@ -160,22 +160,29 @@ def _point(job: tuple[Setup, float]) -> Step:
     return one_step(*job)
 
 
-def _root(job: tuple[Setup, float, float, float]) -> float:
-    """ω* in a bracket (a, b) where δλ changes sign (δλ(a) = da), by brentq (xtol 1e-6)."""
-    s, a, b, da = job
+def _root(job: tuple[Setup, Step, Step]) -> tuple[float, dict[float, Step]]:
+    """ω* in the bracket (a, b) of two sweep samples where δλ changes sign, by brentq (xtol
+    1e-6), and every step it ran, by ω. brentq's first two evaluations are the bracket's ends,
+    whose steps the sweep already ran: they are taken from it (the same run, deterministic)."""
+    s, a, b = job
+    ran = {a.omega: a, b.omega: b}
 
     def f(w):
-        v = lam(s, w)
-        if v is None:
+        st = ran.get(w)
+        if st is None:
+            st = ran[w] = one_step(s, w)
+        if st.lam is None:
             raise ValueError(f"lambda undefined at {w} inside a defined bracket")
-        return v - w
+        return st.lam - w
 
-    return a if da == 0 else brentq(f, a, b, xtol=1e-6)
+    w = a.omega if a.lam - a.omega == 0 else brentq(f, a.omega, b.omega, xtol=1e-6)
+    return w, ran
 
 
 def fixed_points(s: Setup, samples: list[Step], workers: int = 1) -> list[dict]:
     """Each sign change of δλ refined (brentq inside one bracket is sequential; brackets, and
-    the three runs per fixed point, go over ``workers`` processes)."""
+    the runs per fixed point that brentq did not already make, go over ``workers``
+    processes)."""
     from .sweep import run_all
 
     brackets = []
@@ -184,15 +191,19 @@ def fixed_points(s: Setup, samples: list[Step], workers: int = 1) -> list[dict]:
             continue
         da, db = a.lam - a.omega, b.lam - b.omega
         if da == 0 or da * db < 0:
-            brackets.append((s, a.omega, b.omega, da))
+            brackets.append((s, a, b))
     roots = (run_all(_root, brackets, workers) if len(brackets) > 1 else
              [_root(j) for j in brackets])
     h = 5e-3
-    runs = run_all(_point, [(s, w + d) for w in roots for d in (h, -h, 0.0)], workers)
+    wanted = [w + d for w, _ in roots for d in (h, -h, 0.0)]
+    known = {}
+    for _, ran in roots:
+        known.update(ran)
+    todo = [w for w in dict.fromkeys(wanted) if w not in known]
+    known.update(zip(todo, run_all(_point, [(s, w) for w in todo], workers)))
     out = []
-    for i, w in enumerate(roots):
-        plus, minus, st = runs[3 * i: 3 * i + 3]
-        lp, lm = plus.lam, minus.lam
+    for w, _ in roots:
+        lp, lm, st = known[w + h].lam, known[w - h].lam, known[w + 0.0]
         slope = (lp - lm) / (2 * h) if lp is not None and lm is not None else math.nan
         out.append({"omega": w, "slope": slope, "stable": bool(abs(slope) < 1),
                     "period_s": st.period_s, "peak_torque": st.peak_torque,
