@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from testbench.poincare import load_setup, one_step, sweep
+from rigs.biped.poincare import load_setup, one_step, sweep
 
 SCENARIO = "scenarios/biped_poincare.toml"
 

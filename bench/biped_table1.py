@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from controllers.hzd import psi_alpha  # noqa: E402
 from plant_models.biped import biped_numeric as gen  # noqa: E402
 from plant_models.biped import derive, paper  # noqa: E402
-from testbench.optimize_gait import PAPER, sigma_a  # noqa: E402
+from rigs.biped.optimize_gait import PAPER, sigma_a  # noqa: E402
 
 TH1D, TH3D, W = math.pi / 8, math.pi / 6, 1.55
 B = np.array([[-1, 0], [0, -1], [1, 1.0]])

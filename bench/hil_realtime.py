@@ -63,8 +63,8 @@ from hil_setup import CLI, ROOT, bench_hil_toml, emulator
 
 sys.path.insert(0, str(ROOT))  # this checkout's testbench, not an installed one
 
-from testbench import review_hil  # noqa: E402
-from testbench.logread import read_log  # noqa: E402
+from testbench.log import review_hil  # noqa: E402
+from testbench.log.logread import read_log  # noqa: E402
 
 
 def _cpu_s() -> float:
@@ -150,7 +150,7 @@ def rep_dt_ns(stdout: str) -> int:
 
 
 def stall_counts(found: list) -> dict:
-    """The runs of consecutive lost steps (testbench/review_hil.py stalls) in numbers."""
+    """The runs of consecutive lost steps (testbench/log/review_hil.py stalls) in numbers."""
     runs = np.array([s.steps for s in found], dtype=int)
     if not runs.size:
         return {"stalls": 0, "longest": 0, "at_s": 0.0, "short": 0, "long": 0}

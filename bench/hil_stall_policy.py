@@ -35,7 +35,7 @@ from hil_setup import CLI, ROOT, bench_hil_toml, emulator
 
 sys.path.insert(0, str(ROOT))  # this checkout's testbench, not an installed one
 
-from testbench.logread import read_log  # noqa: E402
+from testbench.log.logread import read_log  # noqa: E402
 
 SCENARIO = ROOT / "scenarios/leg_disturbance.toml"
 BAND_DEG = 0.1  # the scenario's recovery band

@@ -35,9 +35,9 @@ from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference  # noqa: E402
 
 from plant_models.build import ensure_built  # noqa: E402
 from testbench.algorithm import Algorithm  # noqa: E402
-from testbench.assemble import assemble  # noqa: E402
+from rigs.leg.assemble import assemble  # noqa: E402
 from testbench.fmu import FmuComponent  # noqa: E402
-from testbench.mcap_log import McapLogger  # noqa: E402
+from testbench.log.mcap_log import McapLogger  # noqa: E402
 from testbench.observer import RunInfo  # noqa: E402
 from testbench.runner import run  # noqa: E402
 from testbench.scenario import load_scenario  # noqa: E402

@@ -108,7 +108,7 @@ def loop_cost(n: int = 20000) -> None:
 
     from testbench.component import FunctionComponent
     from testbench.live import LiveAddress, live_observer
-    from testbench.mcap_log import McapLogger
+    from testbench.log.mcap_log import McapLogger
     from testbench.observer import RunInfo
     from testbench.realtime import QueuedObserver
     from testbench.system import System

@@ -25,9 +25,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from mcap.writer import CompressionType, Writer  # noqa: E402
 
 from testbench.component import FunctionComponent  # noqa: E402
-from testbench.logread import read_log  # noqa: E402
-from testbench.mcap_log import DEFAULT_CHUNK_SIZE, McapLogger, _template  # noqa: E402
-from testbench.mcap_writer import _compressor  # noqa: E402
+from testbench.log.logread import read_log  # noqa: E402
+from testbench.log.mcap_log import DEFAULT_CHUNK_SIZE, McapLogger, _template  # noqa: E402
+from testbench.log.mcap_writer import _compressor  # noqa: E402
 from testbench.observer import RunInfo  # noqa: E402
 from testbench.system import System  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""Our MCAP writer (testbench/mcap_writer.py) against foxglove-sdk's, on the leg log.
+"""Our MCAP writer (testbench/log/mcap_writer.py) against foxglove-sdk's, on the leg log.
 
     .venv/bin/python bench/mcap_writers.py [--log RUN.mcap] [--repeat 3]
 
@@ -37,8 +37,8 @@ sys.path.insert(0, str(ROOT))
 
 from mcap.reader import make_reader  # noqa: E402
 
-from testbench.mcap_log import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_NS, _template  # noqa: E402
-from testbench.mcap_writer import McapWriter  # noqa: E402
+from testbench.log.mcap_log import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_NS, _template  # noqa: E402
+from testbench.log.mcap_writer import McapWriter  # noqa: E402
 
 
 def read(path: Path) -> dict:
@@ -188,7 +188,7 @@ def main() -> None:
             runs["sdk"].append(write_sdk(log, tmp / "sdk.mcap", topics, schemas))
         (ours, ours_cpu), (sdk, sdk_cpu) = (min(runs["ours"]), min(runs["sdk"]))
         fmt, dumps = encode_cost(log)
-        print(f"ours (testbench/mcap_writer.py): {ours / n * 1e6:6.2f} µs/message wall, "
+        print(f"ours (testbench/log/mcap_writer.py): {ours / n * 1e6:6.2f} µs/message wall, "
               f"{ours_cpu / n * 1e6:6.2f} CPU, {os.path.getsize(tmp / 'ours.mcap') / 1e6:.2f} MB")
         print(f"foxglove-sdk open_mcap:          {sdk / n * 1e6:6.2f} µs/message wall, "
               f"{sdk_cpu / n * 1e6:6.2f} CPU, {os.path.getsize(tmp / 'sdk.mcap') / 1e6:.2f} MB"

@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/review_speed.py [--hours H] [--keep PATH] [--log EXISTING.mcap]
 
-The log is written by the real :class:`testbench.mcap_log.McapLogger` (lz4, its default
+The log is written by the real :class:`testbench.log.mcap_log.McapLogger` (lz4, its default
 chunking) on the leg's real layout: encoder, controller and plant components with the signal
 names a ``testbench run`` of scenarios/leg_disturbance.toml logs, the run metadata that
 review reads (equilibrium, scenario, criteria band), disturbance edges in ``/events`` (a
@@ -13,7 +13,7 @@ Printed, all measured in this run: the time to write the log (not part of the ta
 log's size, the time of ``review.load`` (the fast reader) and of the whole in-process review
 (load + metrics), the end-to-end ``testbench review --json`` subprocess, and the ratio
 review_time / log_duration (target: 60 s for 3600 s, i.e. < 0.0167). For scale, it also
-times ``testbench.logread.read_log`` (json per message through mcap.reader) on a one-minute
+times ``testbench.log.logread.read_log`` (json per message through mcap.reader) on a one-minute
 log and extrapolates.
 """
 
@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from testbench.component import FunctionComponent  # noqa: E402
-from testbench.mcap_log import McapLogger  # noqa: E402
+from testbench.log.mcap_log import McapLogger  # noqa: E402
 from testbench.observer import Event, RunInfo  # noqa: E402
 from testbench.system import System  # noqa: E402
 
@@ -44,7 +44,7 @@ PERIOD_S = 60  # one pulse per minute
 
 
 def leg_system() -> System:
-    """The component and signal names of a real leg run (see testbench/assemble.py)."""
+    """The component and signal names of a real leg run (see rigs/leg/assemble.py)."""
     zero = lambda n: (lambda t, u: [0.0] * n)  # noqa: E731 - never stepped here
     enc = FunctionComponent("encoder", ["theta1", "theta2"], ["theta1", "theta2"], zero(2))
     ctrl = FunctionComponent("controller", ["theta1", "theta2"], ["tau"], zero(1))
@@ -120,8 +120,8 @@ def main() -> None:
     ap.add_argument("--keep", help="write the synthetic log here and keep it")
     ap.add_argument("--log", help="review this existing log instead of writing one")
     args = ap.parse_args()
-    from testbench import review
-    from testbench.logread import read_log
+    from testbench.log import review
+    from testbench.log.logread import read_log
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(args.log or args.keep or Path(tmp) / "hour.mcap")

@@ -98,7 +98,7 @@ class World:
     def __init__(self, scenario_path: str, sets: list[str], tick_ns: int = TICK_NS,
                  amp_lag_s: float = 2e-4, kt: float = 0.1):
         from plant_models.leg import derive
-        from testbench.assemble import _physical, build_plant
+        from rigs.leg.assemble import _physical, build_plant
         from testbench.scenario import load_scenario
 
         sc = load_scenario(scenario_path, sets)

@@ -68,13 +68,13 @@ def _assemble(sc, hil: str | None = None):
         if hil:
             raise InputError("--hil: a general-form scenario has no serial plant")
         return sc.assembly
-    from .assemble import assemble
+    from rigs.leg.assemble import assemble
 
     return assemble(sc, hil)
 
 
 def cmd_run(args) -> int:
-    from .mcap_log import McapLogger
+    from .log.mcap_log import McapLogger
     from .runner import run
 
     sets = list(args.set or [])
@@ -294,19 +294,19 @@ LAZY_VERBS: dict[str, tuple[str, str, str]] = {
     "emulate": ("hil.commands", "add_parsers", "serve the drive/encoder board protocol on a "
                 "pty, with the plant FMU behind it in real time"),
     "hil": ("hil.commands", "add_parsers", "HIL set-up commands"),
-    "analyze": ("testbench.analyze", "add_parser", "linearise a plant at an equilibrium: "
+    "analyze": ("rigs.leg.analyze", "add_parser", "linearise a plant at an equilibrium: "
                 "poles, zeros, limits (paper §2–3)"),
-    "poincare": ("testbench.poincare", "add_parser", "biped: Poincaré map λ(ω1⁻), fixed "
+    "poincare": ("rigs.biped.poincare", "add_parser", "biped: Poincaré map λ(ω1⁻), fixed "
                  "points, stability"),
-    "biped-plots": ("testbench.biped_plots", "add_parser", "biped: limit cycle and θ, u plots "
+    "biped-plots": ("rigs.biped.plots", "add_parser", "biped: limit cycle and θ, u plots "
                     "from a log"),
-    "optimize-gait": ("testbench.optimize_gait", "add_parser", "biped: minimise the step "
+    "optimize-gait": ("rigs.biped.optimize_gait", "add_parser", "biped: minimise the step "
                       "energy over the output coefficients (eqs. 22-24) under c1-c4"),
     "montecarlo": ("testbench.montecarlo", "add_parser", "robustness: many runs of a scenario "
                    "with the plant's parameters drawn within ±spread"),
-    "review": ("testbench.review", "add_parser", "summarise a run log: disturbances, "
+    "review": ("testbench.log.review", "add_parser", "summarise a run log: disturbances, "
                "recovery, settle, sim vs HIL"),
-    "recover": ("testbench.review", "add_parser", "rewrite a truncated log (kill -9, power "
+    "recover": ("testbench.log.review", "add_parser", "rewrite a truncated log (kill -9, power "
                 "cut) as a valid MCAP file"),
     "info": ("testbench.fmu_info", "add_parser", "describe an FMU: variables, kinds, default "
              "experiment, and what the master does with it"),

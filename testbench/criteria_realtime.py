@@ -19,7 +19,7 @@ own stalls outlast ``link.host_watchdog_ms`` a sound link would be reported lost
 
 Usage: ``results = evaluate_realtime(limits, clock.figures(), source)``, one
 :class:`~testbench.criteria.CriterionResult` per limit that is set, appended to the
-scenario's (testbench/assemble.py does this for every run on a ``serial:`` plant).
+scenario's (rigs/leg/assemble.py does this for every run on a ``serial:`` plant).
 """
 
 from __future__ import annotations

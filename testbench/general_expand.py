@@ -1,7 +1,7 @@
 """A built system written out in the general form, for ``testbench validate --expand``.
 
 :func:`expand` turns any :class:`~testbench.system.System` (a general-form scenario's, or the
-leg's and biped's as :mod:`testbench.assemble` builds them) into a JSON-able dict:
+leg's and biped's as :mod:`rigs.leg.assemble` builds them) into a JSON-able dict:
 ``components`` (each with ``fmu`` and its ``parameters``, ``controller``, or the Python class,
 plus its bus ``inputs``, ``outputs`` and ``divider``), ``connections`` (``from``/``to``),
 ``external_inputs`` (what drives each input no connection drives: disturbances by label, or

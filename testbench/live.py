@@ -1,7 +1,7 @@
 """The live view: a run served over the Foxglove WebSocket protocol as it happens.
 
 ``testbench run SCENARIO --live [HOST:]PORT`` adds a :class:`LiveServer` beside the MCAP
-logger. It *is* the logger (:class:`~testbench.mcap_log.McapLogger`) with another sink: the
+logger. It *is* the logger (:class:`~testbench.log.mcap_log.McapLogger`) with another sink: the
 schemas, channels and message bodies it sends are made by the logger's own code, so they are
 the log's by construction (``/<component>``, ``/events``, and ``/clock`` on a real-time run).
 Only the destination differs: a :class:`FoxgloveSink` hands each body to a foxglove-sdk
@@ -39,7 +39,7 @@ import numpy as np
 
 from .component import FunctionComponent
 from .errors import InputError, Problem
-from .mcap_log import McapLogger
+from .log.mcap_log import McapLogger
 from .observer import Event, RunInfo
 from .system import System
 
@@ -102,7 +102,7 @@ def url(host: str, port: int) -> str:
 
 # -------------------------------------------------------------------------------- sink
 class FoxgloveSink:
-    """The part of :class:`~testbench.mcap_writer.McapWriter`'s interface the logger uses,
+    """The part of :class:`~testbench.log.mcap_writer.McapWriter`'s interface the logger uses,
     over foxglove-sdk channels of one Context. Schema text is ``json.dumps(schema)``, as in
     the file; metadata and attachments have no place in the WebSocket protocol and are
     dropped."""

@@ -104,7 +104,7 @@ def run_one(job: Job) -> dict[str, Any]:
     (``controllers/linear_loop.py``; > 0: unstable before any disturbance; None: a controller
     without ``linear()``). Bad input in one sample is that sample's outcome.
     """
-    from .assemble import assemble
+    from rigs.leg.assemble import assemble
     from .runner import run
     from .scenario import load_scenario
 
@@ -121,7 +121,7 @@ def run_one(job: Job) -> dict[str, Any]:
     growth = _linear_growth(asm)
     observers = []
     if job.out:
-        from .mcap_log import McapLogger
+        from .log.mcap_log import McapLogger
 
         Path(job.out).parent.mkdir(parents=True, exist_ok=True)
         observers.append(McapLogger(Path(job.out)))
@@ -154,7 +154,7 @@ def _linear_growth(asm) -> float | None:
     """The loop's growth rate on this run's leg (``controllers/linear_loop.py``), rad/s."""
     from controllers.linear_loop import growth_rate
 
-    from .assemble import _physical
+    from rigs.leg.assemble import _physical
 
     if "plant.theta1" not in asm.equilibrium:  # not the leg
         return None

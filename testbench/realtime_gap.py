@@ -14,7 +14,7 @@ state thus spans the real elapsed time at its own period; where the leg moved li
 the gap, it ends exactly where stepping every period would have left it. The periods
 replayed are bounded by the clock's ``skip_limit``.
 
-Usage: ``controller = GapStepper(controller)`` (testbench/assemble.py does this on a
+Usage: ``controller = GapStepper(controller)`` (rigs/leg/assemble.py does this on a
 ``serial:`` plant). Other attributes (``linear()``, ``design``...) are the wrapped one's.
 """
 

@@ -30,9 +30,9 @@ from .errors import InputError, Problem
 from .fields import Checker, Table, array_of_tables, show
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-# "poincare" is read by testbench/poincare.py (biped Poincaré sweep), ignored by runs;
-# "walk" by testbench/assemble_biped.py (biped walking run), "optimize" by
-# testbench/optimize_gait.py (biped output optimisation, paper §VI)
+# "poincare" is read by rigs/biped/poincare.py (biped Poincaré sweep), ignored by runs;
+# "walk" by rigs/biped/assemble.py (biped walking run), "optimize" by
+# rigs/biped/optimize_gait.py (biped output optimisation, paper §VI)
 SECTIONS = ("run", "plant", "initial", "controller", "sensors", "disturbance", "criteria",
             "poincare", "walk", "optimize")
 LIST_SECTIONS = ("disturbance", "criteria")

@@ -90,7 +90,7 @@ def hil_error_and_bound(sim, hil_log, hil_toml,
     is ``scenario``'s controller (as assembled for the run) with the linearised leg."""
     from hil.bound import hil_bound_series
     from hil.config import load_hil
-    from testbench.assemble import assemble
+    from rigs.leg.assemble import assemble
     from testbench.scenario import load_scenario
 
     a, b = sim, hil_log

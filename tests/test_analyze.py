@@ -1,6 +1,6 @@
 """``testbench analyze leg`` against independent computations.
 
-Oracles, each computed here without testbench.analyze:
+Oracles, each computed here without rigs.leg.analyze:
 - ``derive.linearize``: the full symbolic Jacobian of the sympy model (analyze lambdifies only
   H and ∂G/∂θ), rel 1e-10 (both double precision from the same expressions);
 - the paper's own (correct) sub-expressions in ``plant_models/leg/paper.py``: h11, h12, Δ, the
@@ -14,7 +14,7 @@ Oracles, each computed here without testbench.analyze:
 - eq. (10) on the closed loops: scipy quad on S = 1/(1 − G1 K_eq), K_eq = K1/(1 − G2 K2), built
   here from separate plant and controller responses, and the Poisson–Jensen sum over the RHP
   poles of the θ2-only loop computed here (tolerance: the grid's own estimate, stated in
-  testbench/analyze_loop.py, plus quad's 1e-8); the LQR controller's state space against the
+  rigs/leg/analyze_loop.py, plus quad's 1e-8); the LQR controller's state space against the
   LqrController component stepped on the same inputs (rel 1e-12).
 """
 
@@ -32,8 +32,8 @@ from scipy.linalg import solve_continuous_are
 
 from plant_models.leg import derive as D
 from plant_models.leg import paper
-from testbench import analyze as AN
-from testbench.analyze_fmu import TOLERANCE, check_fmu
+from rigs.leg import analyze as AN
+from rigs.leg.analyze_fmu import TOLERANCE, check_fmu
 from testbench.errors import InputError
 
 NUM = {D.P[k]: v for k, v in D.PARAMS.items()}
@@ -345,7 +345,7 @@ def test_fmu_failures_are_typed_errors(r90, leg_fmu, tmp_path):
 
 from controllers import lqr as LQR  # noqa: E402
 from controllers import mu as MU  # noqa: E402
-from testbench import analyze_loop as AL  # noqa: E402
+from rigs.leg import analyze_loop as AL  # noqa: E402
 
 
 def _frd(A, B, C, D, s):

@@ -1,4 +1,4 @@
-"""The torque limit on the linearised leg (testbench/analyze_limit.py): the recoverable-set LP,
+"""The torque limit on the linearised leg (rigs/leg/analyze_limit.py): the recoverable-set LP,
 the least peak torque of a pulse, and the check that tells a linear design's failure from a
 saturation (anti-windup) one."""
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from controllers import lqr, mu
-from testbench import analyze_limit as al
-from testbench.analyze_loop import lqr_controller
+from rigs.leg import analyze_limit as al
+from rigs.leg.analyze_loop import lqr_controller
 
 TS = 0.001  # the leg scenarios' controller period
 

@@ -1,4 +1,4 @@
-"""The HZD controller (controllers/hzd.py) and the Poincaré procedure (testbench/poincare.py).
+"""The HZD controller (controllers/hzd.py) and the Poincaré procedure (rigs/biped/poincare.py).
 
 Oracles: the generated model (derive.rhs) for the computed-torque identity ÿ = Ψ; the paper
 (§V, Fig. 2) for λ near its fixed point ~1.6 rad/s, within 0.02 rad/s (the paper reads it off
@@ -18,7 +18,7 @@ from controllers.registry import ControllerContext, resolve
 from plant_models.biped import derive
 from testbench.cli import main
 from testbench.errors import InputError
-from testbench.poincare import load_setup, one_step
+from rigs.biped.poincare import load_setup, one_step
 
 SCENARIO = "scenarios/biped_poincare.toml"
 
@@ -66,7 +66,7 @@ def test_observer_tracks_the_velocity_from_the_angles_and_through_an_impact():
     st = one_step(s, 1.6)
     assert st.reason == "ok" and abs(st.lam - 1.601) < 2e-3
     from testbench.fmu import FmuComponent
-    from testbench.poincare import STATES
+    from rigs.biped.poincare import STATES
 
     xp = derive.impact(derive.sigma(1.6, math.pi / 8, math.pi / 6), {})["x_plus"]
     plant = FmuComponent("plant", s.fmu, {f"{n}_0": float(v) for n, v in zip(STATES, xp)},

@@ -14,7 +14,7 @@ import pytest
 from plant_models.biped import biped_numeric as gen
 from plant_models.biped import derive
 from testbench.cli import main
-from testbench.optimize_gait import PAPER, Problem6, load, optimize, original_a, sigma_a, z_scale
+from rigs.biped.optimize_gait import PAPER, Problem6, load, optimize, original_a, sigma_a, z_scale
 
 SCENARIO = "scenarios/biped_poincare.toml"
 # the optimum of `testbench optimize-gait scenarios/biped_poincare.toml` (19 SLSQP iterations,

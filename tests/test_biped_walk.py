@@ -1,6 +1,6 @@
 """`testbench run scenarios/biped_walk.toml`: the walk on the master, impact events in the MCAP
 log, the convergence criterion, the plots; bad input. Oracle for convergence: the fixed point
-of λ found independently by testbench/poincare.py (one step from Δ(σ(ω)))."""
+of λ found independently by rigs/biped/poincare.py (one step from Δ(σ(ω)))."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import json
 import pytest
 
 from testbench.cli import main
-from testbench.logread import read_log
+from testbench.log.logread import read_log
 
 SCENARIO = "scenarios/biped_walk.toml"
 SHORT = ["--set", "run.stop_time=3.5", "--set", "walk.steps=4", "--set", "walk.tol=0.03"]

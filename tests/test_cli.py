@@ -1,9 +1,9 @@
 """The ``testbench`` command line as users script it: real subprocesses, the real Leg FMU,
-the MCAP logs read back through ``mcap.reader.make_reader`` and ``testbench.logread``.
+the MCAP logs read back through ``mcap.reader.make_reader`` and ``testbench.log.logread``.
 
 Oracles: the contract in ../shared/CLI.md (exit codes, the fields of ``run --json``, one JSON
 object on stdout whatever the outcome), the bad-input message form of DESIGN.md
-(``file: field: expected ..., got ...``), the MCAP layout of testbench/mcap_log.py (one message
+(``file: field: expected ..., got ...``), the MCAP layout of testbench/log/mcap_log.py (one message
 per component channel at t0 and one per completed step, log_time = k * dt_ns), and the
 scenario files themselves (step 1 ms, so 3 s is exactly 3000 steps). Every number compared is
 an exact integer, or a float that must round-trip bit for bit.
@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from testbench.logread import read_log
+from testbench.log.logread import read_log
 
 ROOT = Path(__file__).resolve().parents[1]
 DISTURBANCE = "scenarios/leg_disturbance.toml"
@@ -511,8 +511,8 @@ def test_user_controller_fault_is_exit_3_with_a_finished_log(work):
 def test_user_controller_fault_safe_stops_the_plant_fmu(work, monkeypatch, tmp_path):
     """The same scenario in-process, to watch the real FMU component's safe_stop and close
     (FmuComponent.safe_stop is a no-op for a simulated plant, so a subprocess can't see it)."""
-    from testbench.assemble import assemble
-    from testbench.mcap_log import McapLogger
+    from rigs.leg.assemble import assemble
+    from testbench.log.mcap_log import McapLogger
     from testbench.runner import run
     from testbench.scenario import load_scenario
 
@@ -666,7 +666,7 @@ def test_signal_during_a_long_run_is_exit_130_with_a_finished_log(tmp_path, fmu_
 def test_a_serial_plant_that_cannot_open_is_link_lost_with_one_json_object(tmp_path):
     """A port that does not exist fails in start(): still exit 4, one JSON object, and a log
     that reads back with the fault in it (the recorder has no samples at all)."""
-    from testbench.logread import read_log
+    from testbench.log.logread import read_log
 
     log = tmp_path / "r.mcap"
     r = subprocess.run([sys.executable, "-m", "testbench.cli", "run", "scenarios/leg_settle.toml",

@@ -307,7 +307,7 @@ def test_review_plot_draws_band_deadline_and_torque_limit(tmp_path, leg_logs):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from testbench import review, review_plot
+    from testbench.log import review, review_plot
 
     d, reports = leg_logs
     log, plant = review.load(d / "a.mcap")
@@ -342,7 +342,7 @@ def test_review_plot_draws_band_deadline_and_torque_limit(tmp_path, leg_logs):
 def test_against_compares_like_with_like(leg_logs):
     """Sim against HIL: the sim's angles are its encoder's (quantised to the [sensors]
     resolution); two sims compare their true angles (the CLI says which)."""
-    from testbench import review
+    from testbench.log import review
 
     d, _ = leg_logs
     log, plant = review.load(d / "a.mcap")
@@ -377,7 +377,7 @@ def test_poincare_plot_marks_falls_and_annotates_the_fixed_point(tmp_path, fmu_p
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from testbench import poincare
+    from rigs.biped import poincare
 
     fmu_path("Biped")
     png = tmp_path / "p.png"

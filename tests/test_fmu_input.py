@@ -25,7 +25,7 @@ from mcap.reader import make_reader
 from testbench.errors import InputError
 from testbench.fmu import FmuComponent
 from testbench.fmu_archive import _host_elf, extract_fmu, open_fmu, resource_location
-from testbench.mcap_log import McapLogger
+from testbench.log.mcap_log import McapLogger
 from testbench.observer import RunInfo
 from testbench.runner import run
 from testbench.algorithm import Algorithm

@@ -23,7 +23,7 @@ import pytest
 
 from testbench.errors import InputError
 from testbench.general import load_general
-from testbench.logread import read_log
+from testbench.log.logread import read_log
 
 from fmu_refs import REFERENCE
 

@@ -30,7 +30,7 @@ from hil import odrive as o
 from hil.component import link_budget_s
 from hil.config import load_hil
 from testbench.errors import ComponentError, InputError
-from testbench.logread import read_log
+from testbench.log.logread import read_log
 
 from tests.hil_compare import CLI, ROOT, SCEN, hil_error_and_bound, relax, run_cli
 from tests.hil_compare import Emulator as _Emulator

@@ -290,7 +290,7 @@ def test_realtime_criteria_judge_the_clock_figures():
 def controllers(fmu_path):
     """The shipped LQR (leg_settle) and μ controller (leg_mu_settle), as a HIL run builds
     them (1 kHz, θ1o = 90°)."""
-    from testbench.assemble import assemble
+    from rigs.leg.assemble import assemble
     from testbench.scenario import load_scenario
 
     fmu_path("Leg")

@@ -41,8 +41,8 @@ from hil import protocol as p
 from hil.component import HilPlant
 from hil.config import load_hil
 from testbench.errors import ComponentError, InputError, LinkError
-from testbench.logread import read_log
-from testbench.review_hil import clock_stats, stalls
+from testbench.log.logread import read_log
+from testbench.log.review_hil import clock_stats, stalls
 
 from tests.hil_compare import (CLI, ROOT, SCEN, Emulator, hil_error_and_bound, relax,
                                run_cli)

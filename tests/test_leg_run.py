@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from testbench.assemble import assemble
-from testbench.mcap_log import McapLogger
+from rigs.leg.assemble import assemble
+from testbench.log.mcap_log import McapLogger
 from testbench.runner import run
 from testbench.scenario import load_scenario
 

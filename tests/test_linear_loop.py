@@ -20,7 +20,7 @@ import scipy.linalg
 from controllers import mu, mu_synthesis as ms
 from controllers.linear_loop import CP, growth_rate, leg_zoh, loop_matrix
 from plant_models.leg import derive
-from testbench.assemble import assemble
+from rigs.leg.assemble import assemble
 from testbench.montecarlo import Job, run_one
 from testbench.scenario import load_scenario
 

@@ -22,8 +22,8 @@ import pytest
 from mcap.reader import make_reader
 
 from testbench.component import FunctionComponent
-from testbench.logread import read_log
-from testbench.mcap_log import DEFAULT_MAX_CHUNK_NS, McapLogger
+from testbench.log.logread import read_log
+from testbench.log.mcap_log import DEFAULT_MAX_CHUNK_NS, McapLogger
 from testbench.observer import Event, Recorder, RunInfo
 from testbench.system import System
 
@@ -303,7 +303,7 @@ def test_hard_kill_loses_well_under_a_second(tmp_path):
         import os, sys
         sys.path[:0] = [{str(Path(__file__).parent)!r}, {os.getcwd()!r}]
         from test_mcap_log import make_system, run
-        from testbench.mcap_log import DEFAULT_MAX_CHUNK_NS, McapLogger
+        from testbench.log.mcap_log import DEFAULT_MAX_CHUNK_NS, McapLogger
         run(make_system(), [McapLogger({str(path)!r})], n={steps}, finish=False)
         os._exit(0)
     """)

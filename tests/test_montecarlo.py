@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 
 from plant_models.leg import derive
 from testbench import cli
-from testbench.assemble import assemble
+from rigs.leg.assemble import assemble
 from testbench.errors import InputError
 from testbench.montecarlo import plan, run_one
 from testbench.sweep import check_workers, run_all

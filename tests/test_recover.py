@@ -25,9 +25,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from testbench import review, review_read
+from testbench.log import review, review_read
 from testbench.cli import main
-from testbench.recover import recover
+from testbench.log.recover import recover
 from test_review import edge_system, foreign_mcap, leg_run, passed_what_it_covers, write_steps
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -453,11 +453,11 @@ def test_kill_9_of_a_hil_run_loses_at_most_the_open_chunk(fmu_path, tmp_path):
     """A HIL run against ``testbench emulate --pty``, killed with SIGKILL mid-chunk: the
     emulator counted every command the host sent (one per executed step), the recovered
     log has one plant message per logged step (plus t0). What is lost is the chunk that
-    was open (testbench.mcap_log: at most DEFAULT_CHUNK_SIZE bytes of records, or
+    was open (testbench.log.mcap_log: at most DEFAULT_CHUNK_SIZE bytes of records, or
     DEFAULT_MAX_CHUNK_NS of log time, whichever closes it first) and whatever the log
     writer thread (realtime.QueuedObserver) had not taken yet; the test allows two
     chunks' worth of steps for both. Measured here: 20-63 steps of a ~200-step chunk."""
-    from testbench.mcap_log import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_NS
+    from testbench.log.mcap_log import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_NS
 
     from tests.hil_compare import CLI, SCEN, Emulator
 

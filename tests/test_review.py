@@ -1,7 +1,7 @@
 """``testbench review``: the summary, the overlay, the plot, biped steps, and bad input.
 
 Oracles: the run's own criteria (testbench.criteria, evaluated by the runner on the in-memory
-recorder, not on the log) for recovery times; ``testbench.logread.read_log`` (json.loads per
+recorder, not on the log) for recovery times; ``testbench.log.logread.read_log`` (json.loads per
 message through mcap.reader: an independent, slow reader) for every number the fast reader
 parses, bit for bit; numpy on read_log's arrays for peaks, settle values and differences;
 synthetic logs written with the real McapLogger where the answer is known in closed form
@@ -21,11 +21,11 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from testbench import review, review_read
+from testbench.log import review, review_read
 from testbench.cli import main
 from testbench.component import FunctionComponent
-from testbench.logread import read_log
-from testbench.mcap_log import McapLogger
+from testbench.log.logread import read_log
+from testbench.log.mcap_log import McapLogger
 from testbench.observer import Event, RunInfo
 from testbench.system import System
 
@@ -34,7 +34,7 @@ STOP = 25.0
 
 
 def leg_run(out: Path, sets=()):
-    from testbench.assemble import assemble
+    from rigs.leg.assemble import assemble
     from testbench.runner import run
     from testbench.scenario import load_scenario
 
@@ -359,7 +359,7 @@ def biped_log(path: Path, omega_star: float, rho: float, w0: float, steps: int) 
 
 def test_biped_steps_periods_and_poincare_convergence(tmp_path, capsys):
     """Unverified against a real Biped.fmu log (that FMU has not landed): the output names
-    are the ones the biped issue documents, see testbench/review_biped.py."""
+    are the ones the biped issue documents, see rigs/biped/review.py."""
     path = tmp_path / "walk.mcap"
     seq = biped_log(path, 1.6, 0.45, 1.9, 12)
     png = tmp_path / "walk.png"
@@ -501,7 +501,7 @@ def test_a_real_biped_walk_log(fmu_path, tmp_path, capsys):
     if not scenario.exists():
         pytest.skip("scenarios/biped_walk.toml has not landed")
     fmu_path("Biped")
-    from testbench.assemble import assemble
+    from rigs.leg.assemble import assemble
     from testbench.runner import run
     from testbench.scenario import load_scenario
 
@@ -569,7 +569,7 @@ def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
         assert rt[key] == value, key
     ran = 2000 - run_rt["skipped_steps"]  # a stall of this machine may skip slots
     assert rt["links"]["plant"]["exchanges"] == ran
-    from testbench.review_hil import CLOCK, clock_stats
+    from testbench.log.review_hil import CLOCK, clock_stats
 
     data = review_read.read(hil).data
     clock = next(c for c in data.channels.values() if all(k in c.outputs for k in CLOCK))

@@ -1,10 +1,10 @@
 """The run loop's single fault path, with mock components and the real MCAP logger.
 
 Every log is read back through the real reader (``mcap.reader.make_reader`` for the footer,
-summary and per-channel counts; ``testbench.logread.read_log`` for the content). Oracles:
+summary and per-channel counts; ``testbench.log.logread.read_log`` for the content). Oracles:
 DESIGN.md's fault path (any fault -> safe_stop on every component -> the fault is logged ->
 the MCAP file is finished -> components are closed), the exit codes of CLI.md, and the
-logger's promise (testbench/mcap_log.py): one message per component channel at t0 and one
+logger's promise (testbench/log/mcap_log.py): one message per component channel at t0 and one
 per completed step, log_time = t_ns. All counts and times are exact integers.
 """
 
@@ -22,8 +22,8 @@ from testbench.component import FunctionComponent
 from testbench.criteria import CriterionResult
 from testbench.errors import (EXIT_CRITERIA, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_LINK,
                               EXIT_PASSED, ComponentError, LinkError)
-from testbench.logread import read_log
-from testbench.mcap_log import McapLogger
+from testbench.log.logread import read_log
+from testbench.log.mcap_log import McapLogger
 from testbench.observer import Event, RunInfo
 from testbench.runner import run
 from testbench.system import System

@@ -1,5 +1,5 @@
 """SIGINT and SIGTERM at every moment of ``testbench run``: real subprocesses, the real Leg FMU,
-the logs read back with ``testbench.logread``.
+the logs read back with ``testbench.log.logread``.
 
 Oracles: ../shared/CLI.md (exit 130 "interrupted"; with ``--json`` one JSON object on stdout
 whatever the outcome) and the brief's promise: no traceback, and a readable log, or none and
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from testbench.logread import read_log
+from testbench.log.logread import read_log
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 300  # start-up imports take seconds on a loaded 2-core machine

@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 from testbench.errors import InputError
-from testbench.logread import read_log
+from testbench.log.logread import read_log
 from testbench.ssp import read_ssp
 from testbench.ssp_write import export_ssp
 

@@ -8,7 +8,7 @@ builds the chunk, message, attachment and metadata indexes, the statistics and t
 every schema and channel, every message of every chunk that passes its size and CRC check,
 every message outside chunks, the metadata and the attachments. A record that fails its
 check (damage, not a tear) is skipped: the walk picks up at the next plausible record
-(:mod:`testbench.mcap_scan`; the intact summary's chunk index, schemas and channels help),
+(:mod:`testbench.log.mcap_scan`; the intact summary's chunk index, schemas and channels help),
 and ``damaged`` says per skipped span what it held, by channel and time range. The walk
 ends where nothing readable follows (the tear). From an uncompressed torn chunk it also
 keeps the complete message records before the tear, and counts them apart: no CRC vouches
@@ -36,8 +36,8 @@ from mcap.data_stream import ReadDataStream
 from mcap.records import Attachment, Channel, Header, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from . import __version__
-from .errors import EXIT_PASSED, InputError
+from .. import __version__
+from ..errors import EXIT_PASSED, InputError
 from .mcap_losses import Losses, describe
 from .mcap_scan import Resync, Summary, footer_state, message_index, read_summary
 from .mcap_scan import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,

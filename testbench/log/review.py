@@ -6,8 +6,8 @@ For a leg log: scenario, plant, duration, outcome, faults; for each disturbance 
 values (mean of the last ``--settle-s`` seconds; the paper reports θ1 89.78°, θ2 −3.15°);
 real-time statistics for HIL runs. ``--against OTHER.mcap`` compares two runs on scenario
 time (RMS and max difference per signal), ``--plot PNG`` draws them
-(:mod:`testbench.review_plot`). Biped logs get the step analysis of
-:mod:`testbench.review_biped`.
+(:mod:`testbench.log.review_plot`). Biped logs get the step analysis of
+:mod:`rigs.biped.review`.
 
 Definitions (the same as :mod:`testbench.criteria`, whose recovery rule is reused):
 
@@ -32,15 +32,15 @@ from typing import Any
 
 import numpy as np
 
-from .criteria import Recovery, evaluate
-from .errors import EXIT_PASSED, InputError
+from ..criteria import Recovery, evaluate
+from ..errors import EXIT_PASSED, InputError
 from .logread import ChannelData
 from .mcap_losses import describe
 from .review_hil import (ANGLES, CLOCK, TORQUES, compare, is_hil, realtime_stats,
                          torque_names)
 from .review_hil import num as _num
 from .review_read import ReadLog, read
-from .schedule import Disturbance
+from ..schedule import Disturbance
 
 _log = logging.getLogger(__name__)
 
@@ -53,7 +53,7 @@ def is_plant(channel, schema: dict[str, Any] | None) -> set[str] | bool:
     """The channel that carries the robot's angles and the torque applied to it: the FMU
     plant, or a HIL device (the encoder channel has the angles but no torque input).
     Returns the fields review uses (only those are parsed), or False."""
-    from . import review_biped
+    from rigs.biped import review as review_biped
 
     try:
         outputs = schema["properties"]["outputs"]["properties"]
@@ -72,7 +72,7 @@ def is_plant(channel, schema: dict[str, Any] | None) -> set[str] | bool:
 
 def load(path: str | Path, signals: list | None = None,
          need_plant: bool = True) -> tuple[ReadLog, ChannelData | None]:
-    """Read the plant channel (and the ``signals``, see :mod:`testbench.review_signals`) and
+    """Read the plant channel (and the ``signals``, see :mod:`testbench.log.review_signals`) and
     the events of ``path`` (bad input: InputError). Without ``need_plant`` the plant is
     None when the log has none, or none with a readable sample (a run that faulted at
     step 0, a log of another system)."""
@@ -412,7 +412,7 @@ def run_review(args: argparse.Namespace) -> int:
                              **compare(plant, other)}
         if not olog.data.complete:
             report["warnings"].append(f"{args.against}: truncated ({olog.data.error})")
-    from . import review_biped
+    from rigs.biped import review as review_biped
 
     biped = review_biped.analyze(plant) if plant is not None else None
     if biped is not None:

@@ -5,7 +5,7 @@ The biped system, in Gauss-Seidel order::
     controller (hzd: plant angles [and, simulation only, velocities] -> u1, u2)
     plant      (Biped.fmu: u1, u2 -> state, impact outputs at t_{k+1})
 
-A scenario is a biped one when its controller is ``hzd`` (testbench/assemble.py dispatches
+A scenario is a biped one when its controller is ``hzd`` (rigs/leg/assemble.py dispatches
 here). Its ``[walk]`` section:
 
 - ``omega_start`` (rad/s, default 1.9): the run starts at Δ(σ(omega_start)), i.e. just after
@@ -13,7 +13,7 @@ here). Its ``[walk]`` section:
 - ``theta3_offset`` (rad, default 0): added to the torso angle of that start (off Z);
 - ``steps`` (default 20): impacts the run must reach;
 - ``tol`` (rad/s, default 1e-3): |ω1⁻ at the last impact − ω*| must be at most this. ω* is
-  found independently after the run: the root of λ(ω) − ω (testbench/poincare.py, one step
+  found independently after the run: the root of λ(ω) − ω (rigs/biped/poincare.py, one step
   from Δ(σ(ω)) on the master, brentq to 1e-6) within ``bracket`` (default [1.4, 1.8]).
   1e-3 rad/s: λ′ ≈ 0.55, so 20 steps shrink a 0.3 rad/s start error to ~1e-5; the observer
   and the sampled controller move ω* by ~4e-5 (plant/observer) — the tolerance sits a
@@ -37,13 +37,13 @@ import numpy as np
 from controllers.registry import ControllerContext, resolve
 from plant_models.biped import derive
 
-from .algorithm import Algorithm
-from .criteria import CriterionResult, check_signals, evaluate
-from .errors import InputError, Problem
-from .fmu import FmuComponent
-from .observer import Event, RunInfo
-from .scenario import Scenario, apply_sets
-from .system import System
+from testbench.algorithm import Algorithm
+from testbench.criteria import CriterionResult, check_signals, evaluate
+from testbench.errors import InputError, Problem
+from testbench.fmu import FmuComponent
+from testbench.observer import Event, RunInfo
+from testbench.scenario import Scenario, apply_sets
+from testbench.system import System
 
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 IMPACT_OUTPUTS = ("impacts", "t_impact", "omega1_minus", "force_ratio", "swing_foot_vz")
@@ -147,7 +147,7 @@ def fixed_point(sc: Scenario, walk: Walk) -> float:
     """ω*: root of λ(ω) − ω on the master (poincare.one_step) inside walk.bracket."""
     from scipy.optimize import brentq
 
-    from .poincare import Setup, lam
+    from rigs.biped.poincare import Setup, lam
 
     theta1d = float(sc.plant_params.get("theta1d", math.pi / 8))
     ctl = dict(sc.controller.params)
@@ -231,7 +231,7 @@ def assemble_biped(sc: Scenario) -> BipedAssembly:
         raise InputError(Problem(sc.path, "disturbance", "no [[disturbance]] (the biped FMU "
                                  "has no disturbance inputs)", f"{len(sc.disturbances)} given"))
     algorithm = Algorithm(system, run.dt_ns, run.algorithm, {"controller": sc.controller.divider})
-    from .assemble import run_metadata
+    from rigs.leg.assemble import run_metadata
 
     md = run_metadata(sc, plant, math.nan, math.nan)
     for k in ("equilibrium.theta1o", "equilibrium.theta2o", "equilibrium.teq"):

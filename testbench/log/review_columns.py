@@ -6,7 +6,7 @@ number's end and the next colon are the same in every message, and the colons al
 every number: one compare, a few index operations and one ``np.fromstring`` per batch,
 instead of a ``json.loads`` per message. Each batch is checked against ``json.loads`` of its
 first and last message, and falls back to that per message when anything does not fit (keys
-with escapes or colons, another writer's layout). Used by :mod:`testbench.review_read`.
+with escapes or colons, another writer's layout). Used by :mod:`testbench.log.review_read`.
 """
 
 from __future__ import annotations

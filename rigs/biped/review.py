@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .logread import ChannelData
+from testbench.log.logread import ChannelData
 
 COUNTER = ("impacts", "impact_count", "impact_counter", "n_impacts")
 T_IMPACT = ("t_impact", "t_last_impact", "last_impact_time", "impact_time")

@@ -14,8 +14,8 @@ import sys
 
 import numpy as np
 
-from .errors import InputError
-from .logread import read_log
+from testbench.errors import InputError
+from testbench.log.logread import read_log
 
 
 def walk_data(path: str) -> dict:

@@ -36,7 +36,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from . import __version__
+from .. import __version__
 
 Compression = Literal["lz4", "zstd", "none"]
 

@@ -1,4 +1,4 @@
-"""Read a run log written by :class:`testbench.mcap_log.McapLogger` back into arrays.
+"""Read a run log written by :class:`testbench.log.mcap_log.McapLogger` back into arrays.
 
 A finished file is read through ``mcap.reader.make_reader`` (summary and indexes). A file
 without its footer (the process was killed) is read linearly up to its last complete chunk,
@@ -18,7 +18,7 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
-from .observer import Event
+from ..observer import Event
 
 _MAGIC = b"\x89MCAP0\r\n"
 

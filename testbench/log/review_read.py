@@ -1,17 +1,17 @@
 """Read a testbench MCAP log fast and tolerantly, for ``testbench review`` and ``recover``.
 
-Why not :func:`testbench.logread.read_log`: it decodes every message with ``json.loads``
+Why not :func:`testbench.log.logread.read_log`: it decodes every message with ``json.loads``
 through ``mcap.reader``, ~160 s per hour of 1 kHz leg log (3 channels, 10.8 million
 messages), against ~9 s here (bench/review_speed.py measures both). Here the file is walked once at the top level
 (a few records per 32 KiB chunk); each chunk is CRC-checked and decompressed; the Message
 Index records that follow it give, per channel, the offset and log time of every message;
 batches of ~4 MB of chunks, once their indexes are checked against the data, go to
-:class:`testbench.review_columns.Columns`, which parses the numbers of a channel with numpy.
+:class:`testbench.log.review_columns.Columns`, which parses the numbers of a channel with numpy.
 Only the channels (and fields) asked for are parsed; the others are counted.
 
 The walk also reads files without a footer (killed runs) and damaged files: a record that
 fails its CRC or its parse is skipped and the walk resumes at the next plausible record
-(:mod:`testbench.mcap_scan`, which also says what the skipped span held: ``ReadLog.damaged``);
+(:mod:`testbench.log.mcap_scan`, which also says what the skipped span held: ``ReadLog.damaged``);
 it stops where nothing readable follows (the tear), and says where. A chunk without a complete set of message
 indexes (the kill tore them, or another writer left them out) is walked record by record.
 
@@ -40,7 +40,7 @@ from .mcap_scan import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, O
                         OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Resync, Summary,
                         Torn, bad, decompress_chunk, footer_state, message_index, open_log,
                         read_summary)
-from .observer import Event
+from ..observer import Event
 from .review_columns import MSG_FIXED as _MSG_FIXED
 from .review_columns import Columns as _Columns
 from .review_columns import u16 as _u16

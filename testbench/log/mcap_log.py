@@ -10,7 +10,7 @@ Layout of the file:
 - every RunInfo attachment (the scenario file).
 
 Non-finite values are written as JSON ``null``; the schemas allow it. Read a log back with
-:func:`testbench.logread.read_log`.
+:func:`testbench.log.logread.read_log`.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from .mcap_writer import Compression, McapWriter
-from .observer import Event, RunInfo
-from .system import System
+from ..observer import Event, RunInfo
+from ..system import System
 
 _log = logging.getLogger(__name__)
 

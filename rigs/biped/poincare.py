@@ -40,10 +40,10 @@ from scipy.optimize import brentq
 from controllers.registry import ControllerContext, resolve
 from plant_models.biped import derive
 
-from .algorithm import Algorithm
-from .errors import InputError, Problem
-from .fmu import FmuComponent
-from .system import System
+from testbench.algorithm import Algorithm
+from testbench.errors import InputError, Problem
+from testbench.fmu import FmuComponent
+from testbench.system import System
 
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 POINCARE_KEYS = ("omega_min", "omega_max", "points", "y_tol", "time_limit")
@@ -83,7 +83,7 @@ class Step:
 
 def one_step(s: Setup, omega: float, x_minus: np.ndarray | None = None) -> Step:
     """Run the closed loop on the master from Δ(σ(ω)) until the next impact (from Δ(x_minus)
-    if given: testbench/optimize_gait.py starts on the polynomial outputs' manifold). ``extra``
+    if given: rigs/biped/optimize_gait.py starts on the polynomial outputs' manifold). ``extra``
     holds y_half (max |y| at the first sample with θ1 ≥ θ1d/2), force_ratio and swing_foot_vz
     of the impact that ends the step; on no_impact, energy_J is ∫u² over time_limit."""
     phys = {k: float(v) for k, v in s.plant_params.items() if k in derive.PARAMS}
@@ -176,7 +176,7 @@ def fixed_points(s: Setup, samples: list[Step]) -> list[dict]:
 
 def load_setup(path: str, sets: list[str], overrides: dict) -> Setup:
     """The scenario through the shared loader (run, plant, controller, --set), plus [poincare]."""
-    from .scenario import apply_sets, load_scenario
+    from testbench.scenario import apply_sets, load_scenario
 
     sc = load_scenario(path, sets)
     raw = tomllib.loads(Path(path).read_text())

@@ -21,16 +21,16 @@ import numpy as np
 from controllers.registry import ControllerContext, resolve
 from plant_models.leg import derive
 
-from .algorithm import Algorithm
-from .criteria import check_signals, evaluate
-from .errors import InputError, Problem
-from .fmu import FmuComponent
-from .observer import Event, RunInfo, recording_problem
-from .provenance import provenance
-from .scenario import Scenario
-from .schedule import Externals
-from .sensors import Encoders
-from .system import COMPONENT_EXPECTED, System, component_problem
+from testbench.algorithm import Algorithm
+from testbench.criteria import check_signals, evaluate
+from testbench.errors import InputError, Problem
+from testbench.fmu import FmuComponent
+from testbench.observer import Event, RunInfo, recording_problem
+from testbench.provenance import provenance
+from testbench.scenario import Scenario
+from testbench.schedule import Externals
+from rigs.leg.sensors import Encoders
+from testbench.system import COMPONENT_EXPECTED, System, component_problem
 
 STATE_PARAMS = ("theta1_0", "theta2_0", "omega1_0", "omega2_0")
 
@@ -53,7 +53,7 @@ class Assembly:
         limits = getattr(self.clock, "limits", None)
         # a HIL run: what the clock held (testbench/criteria_realtime.py)
         if limits is not None and self.clock.started:
-            from .criteria_realtime import evaluate_realtime
+            from testbench.criteria_realtime import evaluate_realtime
 
             source = self.system.component("plant").cfg.path
             results += evaluate_realtime(limits, self.clock.figures() | {
@@ -106,8 +106,8 @@ def assemble(sc: Scenario, hil: str | None = None,
     initial state and the criteria's equilibrium always come from ``sc.plant_params``: the
     perturbed leg starts balanced at its own equilibrium and must return to it.
     """
-    if sc.controller.type == "hzd":  # the biped (testbench/assemble_biped.py)
-        from .assemble_biped import assemble_biped
+    if sc.controller.type == "hzd":  # the biped (rigs/biped/assemble.py)
+        from rigs.biped.assemble import assemble_biped
         return assemble_biped(sc)
     run = sc.run
     theta1o = math.radians(run.theta1o_deg)
@@ -147,9 +147,9 @@ def assemble(sc: Scenario, hil: str | None = None,
     connections = []
     clock = None
     if run.plant_kind == "serial":  # real time; the clock's per-step figures are logged
-        from .realtime import ClockStats, RealtimeClock
+        from testbench.realtime import ClockStats, RealtimeClock
 
-        from .realtime_gap import GapStepper
+        from testbench.realtime_gap import GapStepper
 
         cfg = plant.cfg  # the limits: the profile the host calibration picks at clock start
         clock = RealtimeClock(run.dt_ns, run.n_steps, cfg.strict.overrun_limit, cfg.spin_us,

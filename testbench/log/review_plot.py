@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 from .logread import ChannelData
 
 _BINS = 3000  # envelope bins: more than the pixels across a 12-inch figure at 150 dpi
@@ -80,7 +80,7 @@ def recovery_marks(report: dict[str, Any], plant: ChannelData, run: dict[str, st
     ``band_around = "rest"`` the mean over criteria.REST_WINDOW_S before the start), the
     band's half-width and the deadline (None when no recovery criterion names it; the
     review's band then, as ``review`` reports it)."""
-    from .criteria import REST_WINDOW_S
+    from ..criteria import REST_WINDOW_S
 
     recov = [c for c in _criteria(run) if c.get("kind") == "recovery"]
     dist = report["disturbances"]

@@ -1,7 +1,7 @@
 """Find the readable records of a damaged MCAP file: the summary and resynchronisation.
 
-Used by the two readers that walk a file front to back (:mod:`testbench.review_read` and
-:mod:`testbench.recover`). A record that fails its check (a chunk whose CRC or decompression
+Used by the two readers that walk a file front to back (:mod:`testbench.log.review_read` and
+:mod:`testbench.log.recover`). A record that fails its check (a chunk whose CRC or decompression
 fails, a record that cannot be parsed, a length that runs past the end of the file) no
 longer ends the walk:
 
@@ -15,7 +15,7 @@ longer ends the walk:
   indexed record, whichever comes first.
 
 Also the record helpers both walkers share (:func:`open_log` with its bad-input checks,
-:func:`chunk_header`, :func:`decompress_chunk`); :mod:`testbench.mcap_losses` keeps the
+:func:`chunk_header`, :func:`decompress_chunk`); :mod:`testbench.log.mcap_losses` keeps the
 account of what was skipped. A span the walker skips is *damage*; what follows the last
 readable record with nothing plausible after it is the *tear* of a file that was cut
 (kill -9, power cut).
@@ -34,7 +34,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.records import (AttachmentIndex, Channel, ChunkIndex, MetadataIndex, Schema,
                           Statistics)
 
-from .errors import InputError
+from ..errors import InputError
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX = range(1, 8)

@@ -9,13 +9,13 @@ Given θ1o, :func:`analyze_leg` computes
   g = −∂G/∂θ(θo) (the paper's sign: h ẍ − g x = t). Only H and ∂G/∂θ are lambdified; tests
   check the result against ``derive.linearize``'s full symbolic Jacobian;
 - A, B, E against central differences of the FMU's model-exchange derivatives
-  (:mod:`testbench.analyze_fmu`);
+  (:mod:`rigs.leg.analyze_fmu`);
 - open-loop poles; G1 = x1/u and G2 = x2/u with zeros, poles, gains and the Freudenberg–Looze
-  right-hand side (eq. 10), each checked against the closed form (:mod:`testbench.analyze_tf`);
+  right-hand side (eq. 10), each checked against the closed form (:mod:`rigs.leg.analyze_tf`);
 - eq. (6) h11 g12 − h12 g11 and the ranks of the controllability and observability matrices
   (C = [[1,0,0,0],[0,1,0,0]]);
 - the same quantities from the paper's printed formulas, so the errata show as numbers;
-- eq. (10) on closed loops (:mod:`testbench.analyze_loop`, which says which S and why): the
+- eq. (10) on closed loops (:mod:`rigs.leg.analyze_loop`, which says which S and why): the
   μ controller file (default ``controllers/designs/leg_mu.json``, ``--controller FILE``) on
   the continuous loop and the default LQR design on its sampled loop; LHS, RHS, LHS ≥ RHS.
 
@@ -47,16 +47,16 @@ from typing import Any
 import numpy as np
 
 from plant_models.leg import derive
-from testbench.analyze_fmu import FmuCheck, check_fmu
-from testbench.analyze_loop import LoopFL, closed_loop_fl
-from testbench.analyze_tf import (C_OUT, STATES, TransferSummary, cpx, frozen,
+from rigs.leg.analyze_fmu import FmuCheck, check_fmu
+from rigs.leg.analyze_loop import LoopFL, closed_loop_fl
+from rigs.leg.analyze_tf import (C_OUT, STATES, TransferSummary, cpx, frozen,
                                   paper_comparison, siso_summary, table_json)
 from testbench.errors import EXIT_CRITERIA, EXIT_PASSED, InputError, Problem
 
 _log = logging.getLogger(__name__)
 
-CACHE_DIR = Path(__file__).resolve().parent.parent / "build" / "cache"
-MU_FILE = Path(__file__).resolve().parent.parent / "controllers" / "designs" / "leg_mu.json"
+CACHE_DIR = Path(__file__).resolve().parents[2] / "build" / "cache"
+MU_FILE = Path(__file__).resolve().parents[2] / "controllers" / "designs" / "leg_mu.json"
 
 
 @dataclass(frozen=True)
@@ -82,7 +82,7 @@ class LegAnalysis:
     paper_printed: dict[str, Any] = field(default_factory=dict)
     paper_corrected: dict[str, Any] = field(default_factory=dict)
     closed_loop_fl: tuple[LoopFL, ...] = ()
-    torque_limit: dict[str, Any] | None = None  # testbench.analyze_limit.limit_report
+    torque_limit: dict[str, Any] | None = None  # rigs.leg.analyze_limit.limit_report
 
     @property
     def fmu_matches(self) -> bool | None:
@@ -305,11 +305,11 @@ def analyze_leg(theta1o_deg: float = 90.0, params: dict | None = None,
 
 def torque_limit_report(theta1o: float, p: dict[str, float], teq: float, A, B, E,
                         controller_file: str | Path | None) -> dict[str, Any]:
-    """testbench.analyze_limit on the μ file (Tustin at the leg scenarios' 1 ms, as
+    """rigs.leg.analyze_limit on the μ file (Tustin at the leg scenarios' 1 ms, as
     controllers/mu.py runs it; skipped when designed for another θ1o) and the default LQR."""
     from controllers import lqr, mu
-    from testbench.analyze_limit import LinearLeg, limit_report
-    from testbench.analyze_loop import LQR_PERIOD_S, lqr_controller
+    from rigs.leg.analyze_limit import LinearLeg, limit_report
+    from rigs.leg.analyze_loop import LQR_PERIOD_S, lqr_controller
 
     Ts = LQR_PERIOD_S
     loops: dict[str, tuple] = {}
@@ -364,7 +364,7 @@ def run_analyze(args: argparse.Namespace) -> int:
         print(json.dumps({"outcome": "passed" if code == EXIT_PASSED else "criteria_failed",
                           "exit_code": code, **result.to_json()}, indent=2, allow_nan=False))
     else:
-        from testbench.analyze_report import render
+        from rigs.leg.analyze_report import render
 
         render(result)
     if not result.self_consistent:

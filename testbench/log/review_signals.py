@@ -1,9 +1,9 @@
 """``testbench review RUN.mcap --signals a.x,b.y [--plot P.png] [--csv OUT.csv]`` on any log.
 
 A signal is ``COMPONENT.VARIABLE``: an output of the component's channel ``/COMPONENT``, or
-its input when it has no output of that name (as :class:`testbench.logread.LogData` reads
+its input when it has no output of that name (as :class:`testbench.log.logread.LogData` reads
 it). Only the channels and fields named are parsed (:func:`select` for
-:func:`testbench.review_read.read`). Units come from the channel's JSON schema when it states
+:func:`testbench.log.review_read.read`). Units come from the channel's JSON schema when it states
 them (``"unit"`` on the field's property, as the logger writes them from the FMU).
 
 * :func:`stats`: per signal its unit, sample count, first and last time, min, max, final;
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 from .review_read import ReadLog, component_schema
 
 Signal = tuple[str, str]  # (component, variable)

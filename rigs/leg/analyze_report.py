@@ -9,10 +9,10 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from testbench.analyze_tf import PAPER_KEYS
+from rigs.leg.analyze_tf import PAPER_KEYS
 
 if TYPE_CHECKING:
-    from testbench.analyze import LegAnalysis
+    from rigs.leg.analyze import LegAnalysis
 
 
 def _f(x, digits: int = 6) -> str:
@@ -120,7 +120,7 @@ def render(r: LegAnalysis, console: Console | None = None) -> None:
 
 
 def render_limit(r: LegAnalysis, console: Console) -> None:
-    """The torque limit on the linearised leg (testbench.analyze_limit)."""
+    """The torque limit on the linearised leg (rigs.leg.analyze_limit)."""
     lim = r.torque_limit
     if not lim:
         return
@@ -140,7 +140,7 @@ def render_limit(r: LegAnalysis, console: Console) -> None:
 
 
 def render_loops(r: LegAnalysis, console: Console) -> None:
-    """Eq. (10) on the closed loops (testbench.analyze_loop says which S and why)."""
+    """Eq. (10) on the closed loops (rigs.leg.analyze_loop says which S and why)."""
     if not r.closed_loop_fl:
         return
     t = Table(title="Eq. (10) on the closed loop: S = e1/d1 (eq. 9), both angles fed back")
@@ -165,4 +165,4 @@ def render_loops(r: LegAnalysis, console: Console) -> None:
     console.print("Eq. (10)'s RHS is the Poisson–Jensen sum with q = p1, p2, which holds for a "
                   "controller that measures θ1 only. With θ2 fed back too, K_eq = K1/(1 − G2 K2) "
                   "cancels p1, p2 in G1 K_eq and the zeros of S are the unstable poles of the "
-                  "θ2-only loop: LHS ≥ RHS is then not guaranteed (testbench/analyze_loop.py).")
+                  "θ2-only loop: LHS ≥ RHS is then not guaranteed (rigs/leg/analyze_loop.py).")

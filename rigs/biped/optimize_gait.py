@@ -9,7 +9,7 @@ outputs (23)–(24) with coefficients a = (a1_0..a1_3, a2_0..a2_3); start: the o
     c3 = |F_T/F_N| − μ         c4 = −ż2⁺ (the new swing foot leaves the ground)
 
 c2 as printed (‖y‖ ≤ 0) cannot hold for a sampled controller (|y| ~ 1e-5 rad): it is relaxed
-to the "settled" tolerance ``y_tol`` of testbench/poincare.py (1e-3 rad). μ (``mu``) is not
+to the "settled" tolerance ``y_tol`` of rigs/biped/poincare.py (1e-3 rad). μ (``mu``) is not
 given by the paper: default 0.7, a dry rubber sole on a hard floor (section [optimize]).
 
 σ_a (``start = "zero_dynamics"``, the default): the pre-impact state on S ∩ Z of the outputs
@@ -49,8 +49,8 @@ import numpy as np
 
 from plant_models.biped import derive
 
-from .errors import InputError, Problem
-from .poincare import Setup, load_setup, one_step
+from testbench.errors import InputError, Problem
+from rigs.biped.poincare import Setup, load_setup, one_step
 
 Start = Literal["zero_dynamics", "sigma"]
 STARTS = ("zero_dynamics", "sigma")
@@ -288,7 +288,7 @@ def _options(path: str, raw: dict, problems: list[Problem]) -> Options:
 def load(path: str, sets: list[str]) -> tuple[Setup, Options]:
     """The poincare setup (time_limit 2 s: T̂ of eq. 22) and the [optimize] options; bad input
     of both parts is reported together, each problem naming the file and the field."""
-    from .scenario import apply_sets
+    from testbench.scenario import apply_sets
 
     problems = []
     try:

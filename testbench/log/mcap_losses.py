@@ -1,8 +1,8 @@
 """What the spans a walk of a damaged MCAP file skipped held, per channel.
 
-The walkers (:mod:`testbench.review_read`, :mod:`testbench.recover`) call
+The walkers (:mod:`testbench.log.review_read`, :mod:`testbench.log.recover`) call
 :meth:`Losses.kept` for what they keep, :meth:`Losses.skip` for each span
-:class:`testbench.mcap_scan.Resync` made them skip and :meth:`Losses.indexed` for the
+:class:`testbench.log.mcap_scan.Resync` made them skip and :meth:`Losses.indexed` for the
 Message Index records of a lost chunk; :meth:`Losses.report` says per span and channel how
 many messages were lost and when (exactly from those indexes, confirmed by the summary's
 statistics when it survives; else between the messages kept around the span).

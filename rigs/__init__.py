@@ -1,0 +1,1 @@
+"""Rigs: one package per robot (its wiring, sensors, scenario sections, studies, CLI verbs)."""

@@ -1,0 +1,1 @@
+"""The one-legged robot's rig: its wiring (assemble), encoders (sensors), studies (analyze*)."""
