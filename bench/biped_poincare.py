@@ -14,7 +14,7 @@ import argparse
 import os
 import time
 
-from testbench.poincare import load_setup, one_step, sweep
+from rigs.biped.poincare import load_setup, one_step, sweep
 
 SCENARIO = "scenarios/biped_poincare.toml"
 

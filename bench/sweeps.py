@@ -104,7 +104,7 @@ def montecarlo_dask(runs: int, workers: int) -> float:
 
 
 def poincare(workers: int) -> tuple[float, list]:
-    from testbench.poincare import load_setup, sweep
+    from rigs.biped.poincare import load_setup, sweep
 
     s = load_setup(PC_SCENARIO, [], {"points": 100})
     t0 = time.perf_counter()

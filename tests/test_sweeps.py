@@ -25,8 +25,8 @@ from plant_models.leg import derive
 from testbench import fmu_archive, sweep
 from testbench.fmu import FmuComponent
 from testbench.montecarlo import plan, run_one
-from testbench.poincare import load_setup
-from testbench.poincare import sweep as poincare_sweep
+from rigs.biped.poincare import load_setup
+from rigs.biped.poincare import sweep as poincare_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 MU = "scenarios/leg_mu_disturbance.toml"
@@ -97,7 +97,7 @@ def test_parallel_poincare_sweep_equals_the_serial_one(fmu_path):
     (fp,) = parallel["fixed_points"]
     # brentq stops with ω* within xtol = 1e-6 of the root; δλ' = λ' − 1 (about −0.45 here)
     # keeps |δλ(ω*)| below |λ' − 1| · 1e-6 (plus the one-step rounding, ~1e-12)
-    from testbench.poincare import lam
+    from rigs.biped.poincare import lam
 
     assert abs(lam(s, fp["omega"]) - fp["omega"]) <= abs(fp["slope"] - 1) * 1e-6 + 1e-9
     assert fp["stable"] and 0 < fp["slope"] < 1

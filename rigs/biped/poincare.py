@@ -41,11 +41,11 @@ from scipy.optimize import brentq
 from controllers.registry import ControllerContext, resolve
 from plant_models.biped import derive
 
-from .algorithm import Algorithm
-from .errors import InputError, Problem
-from .fmu import FmuComponent
-from .fmu_archive import reuse_extractions
-from .system import System
+from testbench.algorithm import Algorithm
+from testbench.errors import InputError, Problem
+from testbench.fmu import FmuComponent
+from testbench.fmu_archive import reuse_extractions
+from testbench.system import System
 
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 POINCARE_KEYS = ("omega_min", "omega_max", "points", "y_tol", "time_limit")
@@ -85,7 +85,7 @@ class Step:
 
 def one_step(s: Setup, omega: float, x_minus: np.ndarray | None = None) -> Step:
     """Run the closed loop on the master from Δ(σ(ω)) until the next impact (from Δ(x_minus)
-    if given: testbench/optimize_gait.py starts on the polynomial outputs' manifold). ``extra``
+    if given: rigs/biped/optimize_gait.py starts on the polynomial outputs' manifold). ``extra``
     holds y_half (max |y| at the first sample with θ1 ≥ θ1d/2), force_ratio and swing_foot_vz
     of the impact that ends the step; on no_impact, energy_J is ∫u² over time_limit."""
     reuse_extractions()  # a sweep: the FMU unzipped and loaded once per process
@@ -183,7 +183,7 @@ def fixed_points(s: Setup, samples: list[Step], workers: int = 1) -> list[dict]:
     """Each sign change of δλ refined (brentq inside one bracket is sequential; brackets, and
     the runs per fixed point that brentq did not already make, go over ``workers``
     processes)."""
-    from .sweep import run_all
+    from testbench.sweep import run_all
 
     brackets = []
     for a, b in zip(samples, samples[1:]):
@@ -216,7 +216,7 @@ def fixed_points(s: Setup, samples: list[Step], workers: int = 1) -> list[dict]:
 
 def load_setup(path: str, sets: list[str], overrides: dict) -> Setup:
     """The scenario through the shared loader (run, plant, controller, --set), plus [poincare]."""
-    from .scenario import apply_sets, load_scenario
+    from testbench.scenario import apply_sets, load_scenario
 
     sc = load_scenario(path, sets)
     raw = tomllib.loads(Path(path).read_text())
@@ -266,7 +266,7 @@ def sweep(s: Setup, progress: bool = False, workers: int = 1) -> dict:
     """λ at ``s.points`` values of ω1⁻ and the fixed points, over ``workers`` processes
     (1: in this process; testbench.sweep's kept pool otherwise). Every point is an
     independent run, so the result does not depend on ``workers``."""
-    from .sweep import pool, run_all
+    from testbench.sweep import pool, run_all
 
     omegas = np.linspace(s.omega_min, s.omega_max, s.points)
     if workers > 1:
