@@ -13,7 +13,11 @@
    (testbench.sweep.run_all): wall times, the speed-up and the speed-up per worker.
 
     .venv/bin/python bench/sweeps.py [--runs 200] [--bare-steps 1000000] [--dask-runs 20]
-        [--serial] [--skip montecarlo,poincare,dask] [--json]
+        [--serial] [--skip montecarlo,poincare,dask] [--before CHECKOUT [--before-runs 10]] [--json]
+
+``--before CHECKOUT`` (another checkout, e.g. ``git worktree add --detach /tmp/old main`` with
+its ``build`` linked to this one's): the Monte Carlo of ``--before-runs`` runs with that
+checkout's code and with this one's, interleaved twice, and whether the samples are the same.
 
 The machine is shared: the load average (``uptime``) is printed before and after.
 """
@@ -87,6 +91,18 @@ def montecarlo_cli(runs: int, workers: int) -> tuple[float, dict]:
     return wall, json.loads(out.stdout)
 
 
+def montecarlo_at(root: Path, runs: int) -> tuple[float, list]:
+    """The montecarlo command on ``root``'s code (this venv): wall s and samples less wall_s."""
+    code = ("import sys; sys.path.insert(0, %r); from testbench.cli import main; "
+            "sys.exit(main(['montecarlo', %r, '--runs', %r, '--workers', '2', '--json', "
+            "'--quiet']))" % (str(root), MC_SCENARIO, str(runs)))
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    samples = json.loads(out.stdout)["samples"]
+    return wall, [{k: v for k, v in x.items() if k != "wall_s"} for x in samples]
+
+
 def montecarlo_dask(runs: int, workers: int) -> float:
     """Wall seconds of the Monte Carlo on a fresh LocalCluster of ``workers`` processes
     (cluster start-up excluded: a real cluster is already up; worker imports included)."""
@@ -119,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dask-runs", type=int, default=20)
     ap.add_argument("--serial", action="store_true", help="also the Poincaré sweep on 1 worker")
     ap.add_argument("--skip", default="", help="comma-separated: montecarlo, poincare, dask")
+    ap.add_argument("--before", type=Path, help="an older checkout to compare with")
+    ap.add_argument("--before-runs", type=int, default=10)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     skip = {x.strip() for x in a.skip.split(",") if x.strip()}
@@ -160,6 +178,18 @@ def main(argv: list[str] | None = None) -> int:
                        "per_worker": round(d1 / d2 / 2, 3)}
         say(f"dask LocalCluster, montecarlo --runs {a.dask_runs}: 1 worker {d1:.1f} s, "
             f"2 workers {d2:.1f} s: speed-up {d1 / d2:.2f} ({d1 / d2 / 2:.2f} per worker)")
+    if a.before is not None:
+        walls: dict = {"before": [], "after": []}
+        seen = []
+        for _ in range(2):
+            for name, root in (("before", a.before.resolve()), ("after", ROOT)):
+                w, samples = montecarlo_at(root, a.before_runs)
+                walls[name].append(round(w, 1))
+                seen.append(samples)
+        same = all(x == seen[0] for x in seen)
+        out["before_after"] = {"runs": a.before_runs, **walls, "same_samples": same}
+        say(f"montecarlo --runs {a.before_runs}, interleaved: before {walls['before']} s, "
+            f"after {walls['after']} s; same samples: {same}")
     out["load_after"] = load()
     say(f"load average after: {out['load_after']}")
     if a.json:
