@@ -101,3 +101,13 @@ def test_parallel_poincare_sweep_equals_the_serial_one(fmu_path):
 
     assert abs(lam(s, fp["omega"]) - fp["omega"]) <= abs(fp["slope"] - 1) * 1e-6 + 1e-9
     assert fp["stable"] and 0 < fp["slope"] < 1
+
+
+def test_poincare_workers_below_one_is_bad_input(fmu_path):
+    fmu_path("Biped")
+    out = subprocess.run([str(Path(sys.executable).parent / "testbench"), "poincare",
+                          "scenarios/biped_poincare.toml", "--workers", "0", "--quiet"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 2, out.stderr
+    assert "--workers" in out.stderr and "a whole number >= 1" in out.stderr
+    assert "Traceback" not in out.stderr
