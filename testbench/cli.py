@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from . import rig as _rig
 from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, BenchError, InputError
 
 _log = logging.getLogger(__name__)
@@ -63,12 +64,13 @@ def _load(path: str, sets: list[str]):
 
 
 def _assemble(sc, hil: str | None = None):
-    """The runnable assembly of a loaded scenario (a general one is built when loaded)."""
+    """The runnable assembly of a loaded scenario (a general one is built when loaded; a rig
+    scenario by its rig, testbench/rig.py)."""
     if getattr(sc, "general", False):
         if hil:
             raise InputError("--hil: a general-form scenario has no serial plant")
         return sc.assembly
-    from rigs.leg.assemble import assemble
+    from .rig import assemble
 
     return assemble(sc, hil)
 
@@ -125,8 +127,7 @@ def cmd_run(args) -> int:
         observers.append(live)
         print(f"live: {live.url} (Foxglove: Open connection, Foxglove WebSocket)",
               file=sys.stderr, flush=True)
-    if hasattr(asm, "extra_observers"):  # e.g. the biped's impact events (assemble_biped)
-        observers += asm.extra_observers(list(observers))
+    observers += asm.extra_observers(list(observers))  # e.g. the biped's impact events
     if not args.quiet and sys.stderr.isatty():
         observers.append(_Progress(sc.run.n_steps))
     _log.info("%s", asm.system.connection_table())  # shown with -v
@@ -273,7 +274,7 @@ def cmd_validate(args) -> int:
 
 def _expanded(sc, asm) -> dict:
     """The system in the general form (validate --expand): a general scenario's own
-    description; for a leg or biped one, the System assemble() built, with its controller."""
+    description; for a rig's, the System its assemble built, with its controller."""
     if getattr(sc, "general", False):
         return sc.expanded()
     from .general_expand import expand
@@ -289,19 +290,9 @@ def _expanded(sc, asm) -> dict:
 # sympy or matplotlib: that module is imported only when its verb is on the command line, so
 # `testbench --help`, `run` and `validate` start without them (bench/cli_startup.py).
 # verb -> (module, its function that adds the verb's parsers, the summary `testbench --help`
-# shows; tests/test_cli_output.py checks that it is the module's own help text).
-LAZY_VERBS: dict[str, tuple[str, str, str]] = {
-    "emulate": ("hil.commands", "add_parsers", "serve the drive/encoder board protocol on a "
-                "pty, with the plant FMU behind it in real time"),
-    "hil": ("hil.commands", "add_parsers", "HIL set-up commands"),
-    "analyze": ("rigs.leg.analyze", "add_parser", "linearise a plant at an equilibrium: "
-                "poles, zeros, limits (paper §2–3)"),
-    "poincare": ("rigs.biped.poincare", "add_parser", "biped: Poincaré map λ(ω1⁻), fixed "
-                 "points, stability"),
-    "biped-plots": ("rigs.biped.plots", "add_parser", "biped: limit cycle and θ, u plots "
-                    "from a log"),
-    "optimize-gait": ("rigs.biped.optimize_gait", "add_parser", "biped: minimise the step "
-                      "energy over the output coefficients (eqs. 22-24) under c1-c4"),
+# shows; tests/test_cli_output.py checks that it is the module's own help text). Each
+# registered rig's verbs (Rig.verbs, testbench/rig.py), then the master's.
+MASTER_VERBS: dict[str, tuple[str, str, str]] = {
     "montecarlo": ("testbench.montecarlo", "add_parser", "robustness: many runs of a scenario "
                    "with the plant's parameters drawn within ±spread"),
     "review": ("testbench.log.review", "add_parser", "summarise a run log: disturbances, "
@@ -312,9 +303,8 @@ LAZY_VERBS: dict[str, tuple[str, str, str]] = {
              "experiment, and what the master does with it"),
     "export-ssp": ("testbench.ssp_write", "add_parser", "write a general-form scenario as an "
                    "SSP package"),
-    "synth": ("controllers.mu_synthesis", "add_parser", "μ-synthesis (D-K iteration) of the "
-              "leg controller (paper §4–5, Fig. 3)"),
 }
+LAZY_VERBS: dict[str, tuple[str, str, str]] = {**_rig.verbs(), **MASTER_VERBS}
 
 
 def _version() -> str:

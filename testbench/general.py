@@ -40,6 +40,7 @@ import numpy as np
 from . import criteria as _criteria
 from . import schedule as _schedule
 from .algorithm import Algorithm
+from .assembly import Assembly
 from .errors import InputError, Problem
 from .fields import Checker, Table, array_of_tables, show
 from .general_build import build_controllers, parse_components
@@ -67,23 +68,7 @@ class GeneralRun:
         return self.dt_ns * self.n_steps
 
 
-@dataclass
-class GeneralAssembly:
-    """What ``testbench run`` hands to :func:`testbench.runner.run`."""
-
-    scenario: "GeneralScenario"
-    system: System
-    algorithm: Algorithm
-    externals: "_schedule.Externals"  # the undriven inputs, row k for step k, streamed
-    edges: list[tuple[int, Event]]
-    info: RunInfo
-    equilibrium: dict[str, float]
-    clock: object = None
-
-    def evaluate(self, recorder, faulted: bool):
-        sc = self.scenario
-        return _criteria.evaluate(sc.criteria, recorder, self.equilibrium, sc.disturbances,
-                                  faulted)
+GeneralAssembly = Assembly  # the one Assembly type (testbench/assembly.py)
 
 
 @dataclass

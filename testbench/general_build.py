@@ -242,9 +242,8 @@ def build_controllers(built: dict[str, Built], dividers: dict[str, int | None],
                       dt_ns: int | None, source: str, c: Checker,
                       short: dict[str, dict[str, Any]]) -> None:
     """Call each controller's factory with its parameters (its step needs ``dt_ns``)."""
-    from controllers.registry import ControllerContext, resolve
-
     from .component import Component
+    from .registry import ControllerContext, resolve
     from .scenario import _param_ok
 
     for name, b in built.items():

@@ -104,7 +104,7 @@ def run_one(job: Job) -> dict[str, Any]:
     (``controllers/linear_loop.py``; > 0: unstable before any disturbance; None: a controller
     without ``linear()``). Bad input in one sample is that sample's outcome.
     """
-    from rigs.leg.assemble import assemble
+    from .rig import assemble
     from .runner import run
     from .scenario import load_scenario
 
@@ -151,16 +151,14 @@ def run_one(job: Job) -> dict[str, Any]:
 
 
 def _linear_growth(asm) -> float | None:
-    """The loop's growth rate on this run's leg (``controllers/linear_loop.py``), rad/s."""
-    from controllers.linear_loop import growth_rate
+    """The loop's growth rate on this run's plant, rad/s, when its rig diagnoses one
+    (``Rig.sweep``; the leg's: rigs/leg/assemble.py, ``controllers/linear_loop.py``)."""
+    from .rig import load
 
-    from rigs.leg.assemble import _physical
-
-    if "plant.theta1" not in asm.equilibrium:  # not the leg
+    rig = getattr(asm.scenario, "rig", None)
+    if rig is None or rig.sweep is None:
         return None
-    rate = growth_rate(asm.system.component("controller"), asm.equilibrium["plant.theta1"],
-                       _physical(asm.scenario.plant_params))
-    return None if rate is None else round(rate, 6)
+    return load(rig.sweep)(asm)
 
 
 def _num(x: float) -> float | None:
@@ -197,10 +195,11 @@ def plan(scenario: str, runs: int, spread: float, params: Sequence[str] | None =
         problems.append(Problem(scenario, "run.plant", "an fmu: plant (a Monte Carlo runs "
                                 "in simulation)", repr(sc.run.plant)))
         raise InputError(problems)
-    if sc.controller.type == "hzd" and design == "nominal":
-        problems.append(Problem(scenario, "controller.type", "a leg controller (the biped's "
-                                "assembly cannot keep its controller on the nominal parameters "
-                                "yet; --design perturbed runs it)", "'hzd'"))
+    if not sc.rig.nominal_design and design == "nominal":
+        problems.append(Problem(scenario, "controller.type", "a leg controller (the "
+                                f"{sc.rig.name}'s assembly cannot keep its controller on the "
+                                "nominal parameters yet; --design perturbed runs it)",
+                                repr(sc.controller.type)))
     fmu = sc.run.plant_path
     reals = {k: v for k, v in _fmu_real_starts(str(fmu), fmu.stat().st_mtime_ns).items()
              if k not in NOT_PERTURBED}

@@ -1,10 +1,12 @@
 """Scenario files: load a TOML scenario, apply ``--set`` overrides, validate every field.
 
-A scenario is data (see ../shared/DESIGN.md): the run (plant URL, step, stop time, algorithm),
-FMU parameter overrides, initial offsets from equilibrium, the controller and its parameters,
-the sensor model, a disturbance schedule (:mod:`testbench.schedule`) and pass/fail criteria
-(:mod:`testbench.criteria`). Angles are in degrees where the key ends in ``_deg``; everything
-else is SI. List entries are named with 0-based indices: ``disturbance[0].amplitude``.
+A scenario is data (see ../shared/DESIGN.md): the run (its rig, plant URL, step, stop time,
+algorithm), FMU parameter overrides, the controller and its parameters, a disturbance schedule
+(:mod:`testbench.schedule`), pass/fail criteria (:mod:`testbench.criteria`), and the sections
+of its rig (testbench/rig.py: e.g. the leg's ``[initial]`` and ``[sensors]``, parsed by the
+rig, in ``Scenario.sections``). The loader knows no robot. Angles are in degrees where the key
+ends in ``_deg``; everything else is SI. List entries are named with 0-based indices:
+``disturbance[0].amplitude``.
 
 Validation collects every problem in the file (and in the ``--set`` overrides, which are
 applied to the raw TOML before validation so the same checks run) and raises one
@@ -20,29 +22,23 @@ import math
 import re
 import tomllib
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
 from . import criteria as _criteria
+from . import rig as _rig
 from . import schedule as _schedule
 from .errors import InputError, Problem
 from .fields import Checker, Table, array_of_tables, show
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-# "poincare" is read by rigs/biped/poincare.py (biped Poincaré sweep), ignored by runs;
-# "walk" by rigs/biped/assemble.py (biped walking run), "optimize" by
-# rigs/biped/optimize_gait.py (biped output optimisation, paper §VI)
-SECTIONS = ("run", "plant", "initial", "controller", "sensors", "disturbance", "criteria",
-            "poincare", "walk", "optimize")
+# the sections every rig scenario has; a rig adds its own (Rig.sections)
+SECTIONS = ("run", "plant", "controller", "disturbance", "criteria")
 LIST_SECTIONS = ("disturbance", "criteria")
-RUN_KEYS = ("name", "description", "plant", "step", "stop_time", "algorithm", "theta1o_deg")
-INITIAL_KEYS = ("theta1_deg", "theta2_deg", "omega1", "omega2")
-SENSOR_KEYS = ("theta1_resolution", "theta2_resolution", "theta1_noise_std",
-               "theta2_noise_std", "seed")
+RUN_KEYS = ("name", "description", "plant", "step", "stop_time", "algorithm", "rig")
 BUILD_HINT = "run `make` or `python -m plant_models.build`"
 _CONTROLLER_TYPE = re.compile(r"^[A-Za-z_][\w-]*$|^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
-MAX_OFFSET_DEG = 180.0  # initial.theta*_deg: at most half a turn either way
 _SET_KEY = re.compile(r"^(?P<section>[A-Za-z_]\w*)(?:\[(?P<index>\d+)\])?\.(?P<key>[\w-]+)$")
 
 
@@ -58,23 +54,20 @@ class RunConfig:
     step: float  # s
     stop_time: float  # s
     algorithm: Literal["gauss-seidel", "jacobi"]
-    theta1o_deg: float
     dt_ns: int
     n_steps: int
+    rig: str = ""  # the rig's name (testbench/rig.py)
+    extra: dict[str, Any] = field(default_factory=dict)  # the rig's [run] keys
 
     @property
     def stop_ns(self) -> int:
         return self.dt_ns * self.n_steps
 
-
-@dataclass(frozen=True)
-class InitialOffsets:
-    """Offsets of the initial state from equilibrium (deg, deg, rad/s, rad/s)."""
-
-    theta1_deg: float = 0.0
-    theta2_deg: float = 0.0
-    omega1: float = 0.0
-    omega2: float = 0.0
+    def __getattr__(self, name: str) -> Any:  # a rig's [run] key: sc.run.theta1o_deg
+        extra = self.__dict__.get("extra") or {}
+        if name in extra:
+            return extra[name]
+        raise AttributeError(f"{type(self).__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -86,24 +79,11 @@ class ControllerConfig:
 
 
 @dataclass(frozen=True)
-class SensorConfig:
-    """Encoder model: quantisation step and Gaussian noise (rad; 0 = none)."""
-
-    theta1_resolution: float = 0.0
-    theta2_resolution: float = 0.0
-    theta1_noise_std: float = 0.0
-    theta2_noise_std: float = 0.0
-    seed: int = 0
-
-
-@dataclass(frozen=True)
 class Scenario:
     path: str
     run: RunConfig
     plant_params: dict[str, float | int | bool]  # FMU parameter overrides
-    initial: InitialOffsets
     controller: ControllerConfig
-    sensors: SensorConfig
     disturbances: tuple[_schedule.Disturbance, ...]
     criteria: tuple[_criteria.Criterion, ...]  # one result each (recovery entries expanded)
     plant_inputs: tuple[str, ...]
@@ -111,6 +91,18 @@ class Scenario:
     source: bytes  # the file exactly as read, for the MCAP attachment
     resolved: dict[str, Any]  # flat "section.key" -> value after defaults and --set
     warnings: tuple[str, ...] = ()  # accepted but worth saying (a pulse cut off by the stop)
+    sections: dict[str, Any] = field(default_factory=dict)  # the rig's, as its parse gave
+    rig_obj: "_rig.Rig | None" = field(default=None, repr=False, compare=False)
+
+    def __getattr__(self, name: str) -> Any:  # a rig's section: sc.initial, sc.sensors
+        sections = self.__dict__.get("sections") or {}
+        if name in sections and name != "run":
+            return sections[name]
+        raise AttributeError(f"{type(self).__name__!r} has no attribute {name!r}")
+
+    @property
+    def rig(self) -> "_rig.Rig":
+        return self.rig_obj
 
     def schedule(self) -> _schedule.Schedule:
         return _schedule.Schedule(self.disturbances, self.plant_inputs)
@@ -122,11 +114,13 @@ class Scenario:
 
 # ------------------------------------------------------------------ loading
 def load_scenario(path: str | Path, sets: Sequence[str] = (),
-                  plant_inputs: Sequence[str] = ("d1", "d2"), *,
+                  plant_inputs: Sequence[str] | None = None, *,
                   require_plant: bool = True, general: bool = False) -> Scenario:
     """Read, override and validate a scenario; raise one InputError listing every problem.
 
-    ``require_plant=False`` accepts an ``fmu:`` plant whose file does not exist yet (its
+    The scenario's rig (``[run] rig``, or the registered rig that claims it: testbench/rig.py)
+    adds its sections and names the plant inputs a disturbance may drive (``plant_inputs``
+    overrides them). ``require_plant=False`` accepts an ``fmu:`` plant whose file does not exist yet (its
     [plant] parameters are then not checked); an existing FMU is always checked.
     ``general=True``: a file in the general form (a ``[components]`` table) is loaded by
     :func:`testbench.general.load_general` and its GeneralScenario returned; otherwise it is
@@ -159,10 +153,13 @@ def load_scenario(path: str | Path, sets: Sequence[str] = (),
         from .general import load_general
 
         return load_general(raw, Path(path).parent, file, sets, source_bytes=source)
-    set_problems, from_set = apply_sets(raw, sets)
+    every_section = SECTIONS + tuple(s for r in _rig.registered().values() for s in r.sections)
+    set_problems, from_set = apply_sets(raw, sets, every_section)
+    rig = _rig.pick(raw, file, "run.rig" in from_set)
     checker = Checker(file, from_set)
     checker.problems.extend(set_problems)
-    scenario = _build(raw, checker, file, tuple(plant_inputs), tuple(sets), source,
+    inputs = rig.plant_inputs if plant_inputs is None else tuple(plant_inputs)
+    scenario = _build(raw, checker, file, rig, tuple(inputs), tuple(sets), source,
                       require_plant)
     if checker.problems or scenario is None:
         raise InputError(checker.problems)
@@ -178,8 +175,10 @@ def parse_value(text: str) -> Any:
     return doc["v"] if list(doc) == ["v"] else text
 
 
-def apply_sets(raw: dict[str, Any], sets: Sequence[str]) -> tuple[list[Problem], frozenset[str]]:
-    """Write ``KEY=VALUE`` overrides into the raw dict; return problems and the fields set."""
+def apply_sets(raw: dict[str, Any], sets: Sequence[str], sections: Sequence[str] = SECTIONS
+               ) -> tuple[list[Problem], frozenset[str]]:
+    """Write ``KEY=VALUE`` overrides into the raw dict; return problems and the fields set.
+    ``sections``: the sections a key may name."""
     problems: list[Problem] = []
     fields: set[str] = set()
     for item in sets:
@@ -191,9 +190,9 @@ def apply_sets(raw: dict[str, Any], sets: Sequence[str]) -> tuple[list[Problem],
                                     "run.stop_time or disturbance[0].amplitude", repr(item)))
             continue
         section, index, name = m["section"], m["index"], m["key"]
-        if section not in SECTIONS:
+        if section not in sections:
             problems.append(Problem("--set", key, "a key in one of the sections "
-                                    + ", ".join(SECTIONS), repr(key)))
+                                    + ", ".join(sections), repr(key)))
             continue
         if (section in LIST_SECTIONS) != (index is not None):
             form = f"{section}[N].KEY" if section in LIST_SECTIONS else f"{section}.KEY"
@@ -217,43 +216,33 @@ def apply_sets(raw: dict[str, Any], sets: Sequence[str]) -> tuple[list[Problem],
     return problems, frozenset(fields)
 
 
-def _build(raw: dict[str, Any], c: Checker, file: str, plant_inputs: tuple[str, ...],
-           sets: tuple[str, ...], source: bytes, require_plant: bool) -> Scenario | None:
+def _build(raw: dict[str, Any], c: Checker, file: str, rig: _rig.Rig,
+           plant_inputs: tuple[str, ...], sets: tuple[str, ...], source: bytes,
+           require_plant: bool) -> Scenario | None:
+    sections = SECTIONS + tuple(rig.sections)
     for key in raw:
-        if key not in SECTIONS:
-            c.bad(key, "one of the sections " + ", ".join(f"[{s}]" for s in SECTIONS), repr(key))
-    run, dt_ns, stop, fmu = _run(c.table(raw.get("run", {}), "run", RUN_KEYS), require_plant)
+        if key not in sections:
+            c.bad(key, "one of the sections " + ", ".join(f"[{s}]" for s in sections), repr(key))
+    run, dt_ns, stop, fmu = _run(c.table(raw.get("run", {}), "run", RUN_KEYS + rig.run_keys),
+                                 require_plant, rig.name)
     plant = _plant_params(c.table(raw.get("plant", {}), "plant", None), fmu)
-    ini = c.table(raw.get("initial", {}), "initial", INITIAL_KEYS)
-    # an offset beyond half a turn is the same leg pose as one inside it (and 1e300 deg
-    # is no pose at all); velocities need only be finite
-    initial = InitialOffsets(*(_offset(ini, k) for k in INITIAL_KEYS))
+    own = _rig.load(rig.parse)(raw, c) if rig.parse else {}
     controller = _controller(c.table(raw.get("controller", {}), "controller", None), dt_ns)
-    sen = c.table(raw.get("sensors", {}), "sensors", SENSOR_KEYS)
-    sensors = SensorConfig(*(sen.number(k, 0.0, ge=0.0) for k in SENSOR_KEYS[:4]),
-                           seed=sen.integer("seed", 0, ge=0))
     items = array_of_tables(c, raw, "disturbance")
     disturbances = _schedule.parse_disturbances(items, c, plant_inputs, stop)
     complete = disturbances if len(disturbances) == len(items) else None
     crits = _criteria.parse_criteria(array_of_tables(c, raw, "criteria"), c, complete, stop)
-    if c.problems or run is None or controller is None:
+    if c.problems or run is None or controller is None or own is None:
         return None
-    scenario = Scenario(file, run, plant, initial, controller, sensors, disturbances, crits,
-                        plant_inputs, sets, source, {}, tuple(c.warnings))
+    own = dict(own)
+    run = replace(run, extra=dict(own.pop("run", {})))
+    scenario = Scenario(file, run, plant, controller, disturbances, crits, plant_inputs, sets,
+                        source, {}, tuple(c.warnings), own, rig)
     scenario.resolved.update(_flatten(scenario))
     return scenario
 
 
-def _offset(t: Table, key: str) -> float:
-    v = t.number(key, 0.0)
-    if v is not None and key.endswith("_deg") and abs(v) > MAX_OFFSET_DEG:
-        t.checker.bad(t.field(key), f"an angle offset within ±{MAX_OFFSET_DEG:g}° (half a "
-                      "turn either way: beyond, it is the same pose)", show(v))
-        return 0.0
-    return 0.0 if v is None else v
-
-
-def _run(t: Table, require_plant: bool
+def _run(t: Table, require_plant: bool, rig: str
          ) -> tuple[RunConfig | None, int | None, float | None, Path | None]:
     """The [run] table; and the step (ns), the stop time (s) and the FMU path, each when it
     alone is valid (so later sections are checked against them even if [run] has problems)."""
@@ -264,7 +253,6 @@ def _run(t: Table, require_plant: bool
     step = _schedule.time_number(t, "step", gt=0.0)
     stop = _schedule.time_number(t, "stop_time", gt=0.0)
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
-    theta1o = t.number("theta1o_deg", 90.0)
     dt_ns, n_steps = _schedule.step_count(c, step, stop)
     kind = target = path = None
     if url is not None:
@@ -278,10 +266,10 @@ def _run(t: Table, require_plant: bool
                 c.bad("run.plant", f"an existing FMU file ({BUILD_HINT} to build it)",
                       f"{target!r}, which is missing")
     good_stop = stop if n_steps is not None else None
-    if None in (name, description, kind, algorithm, theta1o, n_steps):
+    if None in (name, description, kind, algorithm, n_steps):
         return None, dt_ns, good_stop, path
     return (RunConfig(name, description, url, kind, target, path, step, stop, algorithm,
-                      theta1o, dt_ns, n_steps), dt_ns, good_stop, path)
+                      dt_ns, n_steps, rig), dt_ns, good_stop, path)
 
 
 def _resolve_fmu(target: str) -> Path:
@@ -377,14 +365,16 @@ def _param_ok(v: Any) -> bool:
 def _flatten(s: Scenario) -> dict[str, Any]:
     out: dict[str, Any] = {"scenario.path": s.path}
     run = asdict(s.run)
+    run.update(run.pop("extra"))
     run["plant_path"] = str(s.run.plant_path) if s.run.plant_path else ""
     out.update({f"run.{k}": v for k, v in run.items()})
     out.update({f"plant.{k}": v for k, v in s.plant_params.items()})
-    out.update({f"initial.{k}": v for k, v in asdict(s.initial).items()})
     ctl = asdict(s.controller)
     out.update({f"controller.{k}": v for k, v in ctl.pop("params").items()})
     out.update({f"controller.{k}": v for k, v in ctl.items()})
-    out.update({f"sensors.{k}": v for k, v in asdict(s.sensors).items()})
+    for name, value in s.sections.items():  # a rig's sections that are dataclasses
+        if hasattr(value, "__dataclass_fields__"):
+            out.update({f"{name}.{k}": v for k, v in asdict(value).items()})
     for i, d in enumerate(s.disturbances):
         keys = _schedule.COMMON_KEYS + _schedule.SHAPE_KEYS[d.shape]
         out.update({f"disturbance[{i}].{k}": v for k, v in asdict(d).items() if k in keys})

@@ -5,8 +5,9 @@ The biped system, in Gauss-Seidel order::
     controller (hzd: plant angles [and, simulation only, velocities] -> u1, u2)
     plant      (Biped.fmu: u1, u2 -> state, impact outputs at t_{k+1})
 
-A scenario is a biped one when its controller is ``hzd`` (rigs/leg/assemble.py dispatches
-here). Its ``[walk]`` section:
+A scenario is a biped one when it says ``[run] rig = "biped"`` (or has a biped section, or
+Biped.fmu as its plant: rigs/biped/__init__.py). Its ``[walk]`` section, read once by the
+scenario loader (``sc.walk``) and checked here:
 
 - ``omega_start`` (rad/s, default 1.9): the run starts at Δ(σ(omega_start)), i.e. just after
   an impact with ω1⁻ = omega_start (off the fixed point ≈ 1.60 rad/s: a perturbed start);
@@ -28,21 +29,21 @@ time) with data {step, t, omega1_minus, force_ratio, swing_foot_vz}, emitted by
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from controllers.registry import ControllerContext, resolve
 from plant_models.biped import derive
 
 from testbench.algorithm import Algorithm
+from testbench.assembly import Assembly
 from testbench.criteria import CriterionResult, check_signals, evaluate
 from testbench.errors import InputError, Problem
 from testbench.fmu import FmuComponent
 from testbench.observer import Event, RunInfo
-from testbench.scenario import Scenario, apply_sets
+from testbench.registry import ControllerContext, resolve
+from testbench.scenario import Scenario
 from testbench.system import System
 
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
@@ -60,13 +61,12 @@ class Walk:
 
 
 def is_biped(sc: Scenario) -> bool:
-    return sc.controller.type == "hzd"
+    return sc.run.rig == "biped"
 
 
 def load_walk(sc: Scenario) -> Walk:
-    raw = tomllib.loads(Path(sc.path).read_text())
-    apply_sets(raw, list(sc.sets))
-    w = raw.get("walk", {})
+    """The [walk] section (as the loader read it, --set applied), checked."""
+    w = sc.sections.get("walk", {})
     problems, kw = [], {}
 
     def bad(key, expected, got):
@@ -165,45 +165,42 @@ def fixed_point(sc: Scenario, walk: Walk) -> float:
     return brentq(f, lo, hi, xtol=1e-6)
 
 
-@dataclass
-class BipedAssembly:
-    scenario: Scenario
-    walk: Walk
-    system: System
-    algorithm: Algorithm
-    externals: None
-    edges: list
-    info: RunInfo
-    clock: object = None
-
-    def extra_observers(self, observers) -> list:
-        return [ImpactEvents(observers)]
-
-    def evaluate(self, recorder, faulted: bool) -> list[CriterionResult]:
-        out = list(evaluate(self.scenario.criteria, recorder, {}, (), faulted))
-        t, wm = impact_sequence(recorder)
-        w = self.walk
-        out.append(CriterionResult("walks_steps", len(wm) >= w.steps, float(len(wm)),
-                                   float(w.steps), f"{len(wm)} impacts (need {w.steps})"))
-        if len(wm) == 0:
-            out.append(CriterionResult("omega1_converges", False, None, w.tol, "no impact"))
-            return out
-        try:
-            ws = fixed_point(self.scenario, w)
-        except (ValueError, RuntimeError) as e:
-            out.append(CriterionResult("omega1_converges", False, None, w.tol,
-                                       f"no fixed point of lambda in {list(w.bracket)}: {e}"))
-            return out
-        err = abs(float(wm[-1]) - ws)
-        out.append(CriterionResult(
-            "omega1_converges", bool(err <= w.tol and len(wm) >= w.steps), err, w.tol,
-            f"|omega1-[{len(wm)}] - omega*| = {err:.2e} rad/s (omega* = {ws:.5f}, "
-            f"start error {abs(float(wm[0]) - ws):.3f})"))
+def _criteria(asm: Assembly, recorder, faulted: bool) -> list[CriterionResult]:
+    """The scenario's criteria, then walks_steps and omega1_converges (the [walk] checks)."""
+    out = list(evaluate(asm.scenario.criteria, recorder, {}, (), faulted))
+    t, wm = impact_sequence(recorder)
+    w = asm.data["walk"]
+    out.append(CriterionResult("walks_steps", len(wm) >= w.steps, float(len(wm)),
+                               float(w.steps), f"{len(wm)} impacts (need {w.steps})"))
+    if len(wm) == 0:
+        out.append(CriterionResult("omega1_converges", False, None, w.tol, "no impact"))
         return out
+    try:
+        ws = fixed_point(asm.scenario, w)
+    except (ValueError, RuntimeError) as e:
+        out.append(CriterionResult("omega1_converges", False, None, w.tol,
+                                   f"no fixed point of lambda in {list(w.bracket)}: {e}"))
+        return out
+    err = abs(float(wm[-1]) - ws)
+    out.append(CriterionResult(
+        "omega1_converges", bool(err <= w.tol and len(wm) >= w.steps), err, w.tol,
+        f"|omega1-[{len(wm)}] - omega*| = {err:.2e} rad/s (omega* = {ws:.5f}, "
+        f"start error {abs(float(wm[0]) - ws):.3f})"))
+    return out
 
 
-def assemble_biped(sc: Scenario) -> BipedAssembly:
+def assemble_biped(sc: Scenario, hil: str | None = None,
+                   design_params: dict[str, float] | None = None) -> Assembly:
+    """The biped's system; ``hil`` and ``design_params`` are refused (no hardware, and the
+    controller is designed on the parameters the FMU runs)."""
     run = sc.run
+    if hil:
+        raise InputError("--hil: the biped has no serial plant")
+    if design_params is not None:
+        raise InputError(Problem(sc.path, "controller.type", "a leg controller (the biped's "
+                                 "assembly cannot keep its controller on the nominal "
+                                 "parameters yet; --design perturbed runs it)",
+                                 repr(sc.controller.type)))
     if run.plant_kind != "fmu":
         raise InputError(Problem(sc.path, "run.plant", "an fmu:PATH plant (the biped has no "
                                  "hardware)", repr(run.plant)))
@@ -239,4 +236,5 @@ def assemble_biped(sc: Scenario) -> BipedAssembly:
     md.update({f"walk.{k}": str(v) for k, v in vars(walk).items()})
     md["initial_state"] = " ".join(repr(float(v)) for v in xp)
     info = RunInfo(sc.path, run.dt_ns, run.stop_ns, md, ((Path(sc.path).name, sc.source),))
-    return BipedAssembly(sc, walk, system, algorithm, None, [], info)
+    return Assembly(sc, system, algorithm, None, [], info, criteria=_criteria,
+                    observers=lambda observers: [ImpactEvents(observers)], data={"walk": walk})

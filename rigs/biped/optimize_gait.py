@@ -40,9 +40,7 @@ import json
 import math
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -50,7 +48,7 @@ import numpy as np
 from plant_models.biped import derive
 
 from testbench.errors import InputError, Problem
-from rigs.biped.poincare import Setup, load_setup, one_step
+from rigs.biped.poincare import Setup, load_setup, one_step, setup_and_scenario
 
 Start = Literal["zero_dynamics", "sigma"]
 STARTS = ("zero_dynamics", "sigma")
@@ -288,20 +286,8 @@ def _options(path: str, raw: dict, problems: list[Problem]) -> Options:
 def load(path: str, sets: list[str]) -> tuple[Setup, Options]:
     """The poincare setup (time_limit 2 s: T̂ of eq. 22) and the [optimize] options; bad input
     of both parts is reported together, each problem naming the file and the field."""
-    from testbench.scenario import apply_sets
-
-    problems = []
-    try:
-        setup = load_setup(path, sets, {})
-    except InputError as e:
-        setup = None
-        problems += e.problems
-    try:
-        raw = tomllib.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        raise InputError(problems or [Problem(path, "", "a readable TOML file", "an unreadable one")]) from None
-    apply_sets(raw, sets)
-    opts = _options(path, raw.get("optimize", {}), problems)
+    setup, sc, problems = setup_and_scenario(path, sets, {})
+    opts = _options(path, sc.sections.get("optimize", {}), problems)
     if problems:
         raise InputError(problems)
     return replace(setup, time_limit=2.0), opts

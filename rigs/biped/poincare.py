@@ -30,14 +30,12 @@ import json
 import math
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from scipy.optimize import brentq
 
-from controllers.registry import ControllerContext, resolve
+from testbench.registry import ControllerContext, resolve
 from plant_models.biped import derive
 
 from testbench.algorithm import Algorithm
@@ -176,12 +174,20 @@ def fixed_points(s: Setup, samples: list[Step]) -> list[dict]:
 
 def load_setup(path: str, sets: list[str], overrides: dict) -> Setup:
     """The scenario through the shared loader (run, plant, controller, --set), plus [poincare]."""
-    from testbench.scenario import apply_sets, load_scenario
+    setup, _, problems = setup_and_scenario(path, sets, overrides)
+    if problems:
+        raise InputError(problems)
+    return setup
+
+
+def setup_and_scenario(path: str, sets: list[str], overrides: dict):
+    """(Setup or None, the Scenario, problems): the scenario is read once, its sections
+    (``sc.sections["poincare"]``, ``["optimize"]``) with ``--set`` applied by the loader;
+    InputError if the scenario itself is bad input."""
+    from testbench.scenario import load_scenario
 
     sc = load_scenario(path, sets)
-    raw = tomllib.loads(Path(path).read_text())
-    apply_sets(raw, sets)
-    pc = dict(raw.get("poincare", {}))
+    pc = dict(sc.sections.get("poincare", {}))
     pc.update({k: v for k, v in overrides.items() if v is not None})
     problems = []
     for key in pc:
@@ -211,15 +217,18 @@ def load_setup(path: str, sets: list[str], overrides: dict) -> Setup:
         if key in ctl and not (isinstance(ctl[key], (int, float)) and ctl[key] > 0):
             problems.append(Problem(path, f"controller.{key}", "a number > 0", repr(ctl[key])))
     if problems:
-        raise InputError(problems)
+        return None, sc, problems
     setup = Setup(sc.run.plant_path, dict(sc.plant_params), sc.controller.type, ctl,
                   sc.run.dt_ns, sc.controller.divider, theta1d,
                   float(ctl.get("theta3d", math.pi / 6)), source=path, **vals)
     # build the controller once, so its own parameter checks report as bad input
     ctx = ControllerContext("controller", setup.dt_ns * setup.divider * 1e-9, 0.0,
                             {**setup.plant_params, "theta1d": theta1d}, path)
-    resolve(setup.controller_type, path)(ctx, dict(ctl))
-    return setup
+    try:
+        resolve(setup.controller_type, path)(ctx, dict(ctl))
+    except InputError as e:
+        return None, sc, list(e.problems)
+    return setup, sc, []
 
 
 def sweep(s: Setup, progress: bool = False) -> dict:

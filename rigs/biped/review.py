@@ -33,6 +33,12 @@ TOL = 1e-3  # rad/s: a sampled controller leaves ω1⁻ wandering by ~1e-4 (bipe
 NOISE = 1e-4  # rad/s: steps smaller than this say nothing about the slope
 
 
+def fields(outputs) -> set[str]:
+    """The plant fields review must parse for this extension: the biped's, when the plant
+    has an impact counter (testbench/log/review.py calls it for every rig)."""
+    return set(FIELDS) if any(c in outputs for c in COUNTER) else set()
+
+
 def _pick(outputs: dict[str, np.ndarray], names: tuple[str, ...]) -> np.ndarray | None:
     for n in names:
         if n in outputs:

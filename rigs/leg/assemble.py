@@ -13,16 +13,17 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from controllers.registry import ControllerContext, resolve
 from plant_models.leg import derive
 
 from testbench.algorithm import Algorithm
+from testbench.assembly import Assembly
 from testbench.criteria import check_signals, evaluate
+from testbench.registry import ControllerContext, resolve
 from testbench.errors import InputError, Problem
 from testbench.fmu import FmuComponent
 from testbench.observer import Event, RunInfo, recording_problem
@@ -35,30 +36,31 @@ from testbench.system import COMPONENT_EXPECTED, System, component_problem
 STATE_PARAMS = ("theta1_0", "theta2_0", "omega1_0", "omega2_0")
 
 
-@dataclass
-class Assembly:
-    scenario: Scenario
-    system: System
-    algorithm: Algorithm
-    equilibrium: dict[str, float]  # signal -> rad
-    teq: float
-    externals: np.ndarray | Externals  # row k: the external inputs during step k
-    edges: list[tuple[int, Event]]
-    info: RunInfo
-    clock: object = None  # a RealtimeClock for a serial plant; None: simulation time
+def _criteria(asm: Assembly, recorder, faulted: bool):
+    """The scenario's criteria around the leg's equilibrium; on a HIL run also what the
+    real-time clock held (testbench/criteria_realtime.py)."""
+    sc = asm.scenario
+    results = evaluate(sc.criteria, recorder, asm.equilibrium, sc.disturbances, faulted)
+    limits = getattr(asm.clock, "limits", None)
+    if limits is not None and asm.clock.started:
+        from testbench.criteria_realtime import evaluate_realtime
 
-    def evaluate(self, recorder, faulted: bool):
-        results = evaluate(self.scenario.criteria, recorder, self.equilibrium,
-                           self.scenario.disturbances, faulted)
-        limits = getattr(self.clock, "limits", None)
-        # a HIL run: what the clock held (testbench/criteria_realtime.py)
-        if limits is not None and self.clock.started:
-            from testbench.criteria_realtime import evaluate_realtime
+        source = asm.system.component("plant").cfg.path
+        results += evaluate_realtime(limits, asm.clock.figures() | {
+            "steps": asm.clock.steps}, source)
+    return results
 
-            source = self.system.component("plant").cfg.path
-            results += evaluate_realtime(limits, self.clock.figures() | {
-                "steps": self.clock.steps}, source)
-        return results
+
+def linear_growth(asm: Assembly) -> float | None:
+    """The loop's growth rate on this run's leg (``controllers/linear_loop.py``), rad/s; the
+    Monte Carlo diagnosis of each sample (testbench/montecarlo.py, through the rig)."""
+    from controllers.linear_loop import growth_rate
+
+    if "plant.theta1" not in asm.equilibrium:
+        return None
+    rate = growth_rate(asm.system.component("controller"), asm.equilibrium["plant.theta1"],
+                       _physical(asm.scenario.plant_params))
+    return None if rate is None else round(rate, 6)
 
 
 def _physical(params: dict) -> dict:
@@ -106,9 +108,6 @@ def assemble(sc: Scenario, hil: str | None = None,
     initial state and the criteria's equilibrium always come from ``sc.plant_params``: the
     perturbed leg starts balanced at its own equilibrium and must return to it.
     """
-    if sc.controller.type == "hzd":  # the biped (rigs/biped/assemble.py)
-        from rigs.biped.assemble import assemble_biped
-        return assemble_biped(sc)
     run = sc.run
     theta1o = math.radians(run.theta1o_deg)
     phys = _physical(sc.plant_params)
@@ -190,7 +189,8 @@ def assemble(sc: Scenario, hil: str | None = None,
         md["controller.design_params"] = json.dumps(told, sort_keys=True)
     info = RunInfo(sc.path, run.dt_ns, run.stop_ns, md,
                    ((Path(sc.path).name, sc.source),))
-    return Assembly(sc, system, algorithm, equilibrium, teq, table, edges, info, clock)
+    return Assembly(sc, system, algorithm, table, edges, info, equilibrium, clock,
+                    criteria=_criteria, data={"teq": teq})
 
 
 def run_metadata(sc: Scenario, plant, th2o: float, teq: float) -> dict[str, str]:
@@ -203,7 +203,7 @@ def run_metadata(sc: Scenario, plant, th2o: float, teq: float) -> dict[str, str]
         "stop_ns": str(sc.run.stop_ns),
         "algorithm": sc.run.algorithm,
         "controller": sc.controller.type,
-        "equilibrium.theta1o": repr(math.radians(sc.run.theta1o_deg)),
+        "equilibrium.theta1o": repr(math.radians(getattr(sc.run, "theta1o_deg", math.nan))),
         "equilibrium.theta2o": repr(th2o),
         "equilibrium.teq": repr(teq),
         "sets": " ".join(sc.sets),

@@ -53,8 +53,6 @@ def is_plant(channel, schema: dict[str, Any] | None) -> set[str] | bool:
     """The channel that carries the robot's angles and the torque applied to it: the FMU
     plant, or a HIL device (the encoder channel has the angles but no torque input).
     Returns the fields review uses (only those are parsed), or False."""
-    from rigs.biped import review as review_biped
-
     try:
         outputs = schema["properties"]["outputs"]["properties"]
         inputs = schema["properties"]["inputs"]["properties"]
@@ -65,9 +63,18 @@ def is_plant(channel, schema: dict[str, Any] | None) -> set[str] | bool:
     if not (all(a in outputs for a in ANGLES) and any(t in inputs for t in TORQUES)):
         return False
     wanted = {*ANGLES, *TORQUES}
-    if any(c in outputs for c in review_biped.COUNTER):
-        wanted |= set(review_biped.FIELDS)
+    for _, ext in extensions():
+        wanted |= set(ext.fields(outputs))
     return wanted
+
+
+def extensions() -> list[tuple[str, Any]]:
+    """The rigs' review extensions (``Rig.review``: a module with ``fields(outputs)``, the
+    plant fields it reads, and ``analyze(plant)``, its part of the report or None), by rig."""
+    from ..rig import load, registered
+
+    return [(name, load(rig.review)) for name, rig in sorted(registered().items())
+            if rig.review]
 
 
 def load(path: str | Path, signals: list | None = None,
@@ -412,11 +419,10 @@ def run_review(args: argparse.Namespace) -> int:
                              **compare(plant, other)}
         if not olog.data.complete:
             report["warnings"].append(f"{args.against}: truncated ({olog.data.error})")
-    from rigs.biped import review as review_biped
-
-    biped = review_biped.analyze(plant) if plant is not None else None
-    if biped is not None:
-        report["biped"] = biped
+    for name, ext in extensions():  # e.g. "biped": its impacts and their convergence
+        part = ext.analyze(plant) if plant is not None else None
+        if part is not None:
+            report[name] = part
     if args.csv:
         rows = review_signals.write_csv(args.csv, log, signals)
         report["csv"] = {"path": str(args.csv), "rows": rows}
