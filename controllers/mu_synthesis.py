@@ -664,7 +664,7 @@ def run_synth(args) -> int:
     from .weights_file import weights_from_arg
 
     weights, changed = weights_from_arg(args.weights)  # a bad file: exit 2 before any work
-    from rigs.leg.analyze import plant_sets
+    from plant_models.leg.params import plant_sets
 
     params = plant_sets(args.set)
     theta1o = math.radians(args.theta1_deg)

@@ -98,7 +98,7 @@ class World:
     def __init__(self, scenario_path: str, sets: list[str], tick_ns: int = TICK_NS,
                  amp_lag_s: float = 2e-4, kt: float = 0.1):
         from plant_models.leg import derive
-        from rigs.leg.assemble import _physical, build_plant
+        from hil.leg_plant import build_plant, physical as _physical
         from testbench.scenario import load_scenario
 
         sc = load_scenario(scenario_path, sets)

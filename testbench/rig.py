@@ -73,7 +73,7 @@ def registered() -> dict[str, Rig]:
         rig = ep.load()
         if isinstance(rig, Rig):
             out[ep.name] = rig
-    return out
+    return dict(sorted(out.items()))
 
 
 def find(name: str, source: str = "<scenario>", fld: str = "run.rig") -> Rig:

@@ -153,9 +153,11 @@ def load_scenario(path: str | Path, sets: Sequence[str] = (),
         from .general import load_general
 
         return load_general(raw, Path(path).parent, file, sets, source_bytes=source)
-    every_section = SECTIONS + tuple(s for r in _rig.registered().values() for s in r.sections)
-    set_problems, from_set = apply_sets(raw, sets, every_section)
-    rig = _rig.pick(raw, file, "run.rig" in from_set)
+    run_sets = [x for x in sets if x.partition("=")[0].strip().startswith("run.")]
+    peek = {**raw, "run": dict(raw["run"]) if isinstance(raw.get("run"), dict) else {}}
+    _, run_set = apply_sets(peek, run_sets)  # [run] rig may come from a --set
+    rig = _rig.pick(peek, file, "run.rig" in run_set)
+    set_problems, from_set = apply_sets(raw, sets, SECTIONS + tuple(rig.sections))
     checker = Checker(file, from_set)
     checker.problems.extend(set_problems)
     inputs = rig.plant_inputs if plant_inputs is None else tuple(plant_inputs)

@@ -20,6 +20,7 @@ needs_fmu = pytest.mark.skipif(not LEG_FMU.is_file(),
 BASE = """
 [run]
 name = "t"
+rig = "leg"
 plant = "serial:loop://"
 step = 0.001
 stop_time = 50.0
@@ -207,14 +208,14 @@ def test_toml_syntax_error_reports_line_and_column(tmp_path):
 # ------------------------------------------------------------------ structure and types
 def test_unknown_section(tmp_path):
     bad(tmp_path, BASE + "[plnat]\nM1 = 1.0\n",
-        "plnat: expected one of the sections [run], [plant], [initial], [controller], "
-        "[sensors], [disturbance], [criteria], [poincare], [walk], [optimize], got 'plnat'")
+        "plnat: expected one of the sections [run], [plant], [controller], [disturbance], "
+        "[criteria], [initial], [sensors], got 'plnat'")  # the shared ones, then the leg's
 
 
 def test_unknown_key_lists_allowed_keys(tmp_path):
     bad(tmp_path, edit(BASE, "step = 0.001", "step = 0.001\nstpe = 1"),
         "run.stpe: expected one of the keys name, description, plant, step, stop_time, "
-        "algorithm, theta1o_deg, got 'stpe'")
+        "algorithm, rig, theta1o_deg, got 'stpe'")
 
 
 def test_bool_is_not_a_number(tmp_path):
@@ -426,10 +427,10 @@ def test_every_problem_is_reported_together(tmp_path):
         load_scenario(path, sets=["run.nope=1"])
     got = [str(p) for p in info.value.problems]
     assert got == [
-        f"{path}: bogus: expected one of the sections [run], [plant], [initial], [controller], "
-        "[sensors], [disturbance], [criteria], [poincare], [walk], [optimize], got 'bogus'",
+        f"{path}: bogus: expected one of the sections [run], [plant], [controller], "
+        "[disturbance], [criteria], [initial], [sensors], got 'bogus'",
         "--set: run.nope: expected one of the keys name, description, plant, step, stop_time, "
-        "algorithm, theta1o_deg, got 'nope'",
+        "algorithm, rig, theta1o_deg, got 'nope'",
         f"{path}: run.step: expected a number > 0, got -1",
         f"{path}: disturbance[0].input: expected one of 'd1', 'd2', got 'x'",
         f"{path}: disturbance[1].duration: expected a number > 0, got -0.1",
@@ -464,10 +465,10 @@ def test_set_overrides_apply_before_validation(tmp_path):
 
 @pytest.mark.parametrize("item, message", [
     ("run.stpe=1", "--set: run.stpe: expected one of the keys name, description, plant, step, "
-                   "stop_time, algorithm, theta1o_deg, got 'stpe'"),
+                   "stop_time, algorithm, rig, theta1o_deg, got 'stpe'"),
     ("runn.step=1", "--set: runn.step: expected a key in one of the sections run, plant, "
-                    "initial, controller, sensors, disturbance, criteria, poincare, walk, "
-                    "optimize, got 'runn.step'"),
+                    "controller, disturbance, criteria, initial, sensors, got 'runn.step'"),
+    # the shared sections, then the leg rig's
     ("run.step", "--set: run.step: expected KEY=VALUE with KEY like run.stop_time or "
                  "disturbance[0].amplitude, got 'run.step'"),
     ("stop_time=1", "--set: stop_time: expected KEY=VALUE with KEY like run.stop_time or "

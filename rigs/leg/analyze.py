@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from plant_models.leg import derive
+from plant_models.leg.params import plant_sets
 from rigs.leg.analyze_fmu import FmuCheck, check_fmu
 from rigs.leg.analyze_loop import LoopFL, closed_loop_fl
 from rigs.leg.analyze_tf import (C_OUT, STATES, TransferSummary, cpx, frozen,
@@ -146,33 +147,6 @@ def bad_theta(value: Any, params: dict | None = None) -> InputError:
     return InputError(Problem(
         "--theta1-deg", "", f"an angle with an equilibrium (centre of mass over the pivot): "
         f"a number of degrees in {spans}", repr(value)))
-
-
-def plant_sets(sets: list[str]) -> dict[str, float]:
-    """``--set plant.P=VALUE`` items (``analyze leg``, ``synth leg-mu``: a changed leg) →
-    {P: value}; one InputError listing every bad item."""
-    out, problems = {}, []
-    for item in sets:
-        key, eq, text = item.partition("=")
-        key = key.strip()
-        name = key[len("plant."):] if key.startswith("plant.") else None
-        if not eq or name not in derive.PARAMS:
-            problems.append(Problem("--set", key or item, "plant.P=VALUE with P one of "
-                                    + ", ".join(derive.PARAM_NAMES), repr(item)))
-            continue
-        try:
-            v = float(text)
-        except ValueError:
-            v = math.nan
-        if not math.isfinite(v) or (v <= 0 and name != "Lc1x"):
-            problems.append(Problem("--set", key, "a finite number" +
-                                    ("" if name == "Lc1x" else " > 0") +
-                                    f" ({derive.PARAM_UNITS[name]})", repr(text.strip())))
-            continue
-        out[name] = v
-    if problems:
-        raise InputError(problems)
-    return out
 
 
 def _check_params(params: dict | None) -> dict[str, float]:

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hil.leg_plant import build_plant, physical as _physical
 from plant_models.leg import derive
 
 from testbench.algorithm import Algorithm
@@ -25,7 +26,6 @@ from testbench.assembly import Assembly
 from testbench.criteria import check_signals, evaluate
 from testbench.registry import ControllerContext, resolve
 from testbench.errors import InputError, Problem
-from testbench.fmu import FmuComponent
 from testbench.observer import Event, RunInfo, recording_problem
 from testbench.provenance import provenance
 from testbench.scenario import Scenario
@@ -61,39 +61,6 @@ def linear_growth(asm: Assembly) -> float | None:
     rate = growth_rate(asm.system.component("controller"), asm.equilibrium["plant.theta1"],
                        _physical(asm.scenario.plant_params))
     return None if rate is None else round(rate, 6)
-
-
-def _physical(params: dict) -> dict:
-    return {k: float(v) for k, v in params.items() if k in derive.PARAMS}
-
-
-def build_plant(sc: Scenario, theta1o: float, th2o: float, hil: str | None = None):
-    """The plant component named ``plant`` for the scenario's plant URL. A ``serial:`` plant
-    is the drive/encoder board (hil/component.py) configured by the HIL file ``hil``
-    (default hil/leg.toml); a link too slow for the step size is bad input."""
-    run = sc.run
-    if run.plant_kind == "serial":
-        from hil.component import HilPlant, check_link_budget
-        from hil.config import load_hil
-
-        cfg = load_hil(hil)
-        check_link_budget(cfg, run.dt_ns * 1e-9, sc.path)
-        if cfg.protocol == "odrive":
-            from hil.odrive import OdrivePlant
-
-            return OdrivePlant("plant", run.plant_target, cfg,
-                               inputs=("tau_knee", *sc.plant_inputs))
-        return HilPlant("plant", run.plant_target, cfg, inputs=("tau_knee", *sc.plant_inputs))
-    params = dict(sc.plant_params)
-    ini = sc.initial
-    start = {"theta1_0": theta1o + math.radians(ini.theta1_deg),
-             "theta2_0": th2o + math.radians(ini.theta2_deg),
-             "omega1_0": ini.omega1, "omega2_0": ini.omega2}
-    for k, v in start.items():
-        params.setdefault(k, v)  # an explicit [plant] theta1_0 wins over [initial]
-    return FmuComponent("plant", run.plant_path, params,
-                        inputs=("tau_knee", *sc.plant_inputs),
-                        outputs=("theta1", "theta2", "omega1", "omega2", "com_x"))
 
 
 def assemble(sc: Scenario, hil: str | None = None,
