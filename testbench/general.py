@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from . import criteria as _criteria
 from . import schedule as _schedule
@@ -45,7 +44,7 @@ from .errors import InputError, Problem
 from .fields import Checker, Table, array_of_tables, show
 from .general_build import build_controllers, parse_components
 from .general_checks import Wire, check_connections, check_cycles, check_steps
-from .observer import Event, RunInfo
+from .observer import RunInfo
 from .system import System
 
 SECTIONS = ("run", "components", "connections", "disturbance", "criteria")

@@ -48,7 +48,7 @@ import numpy as np
 from plant_models.biped import derive
 
 from testbench.errors import InputError, Problem
-from rigs.biped.poincare import Setup, load_setup, one_step, setup_and_scenario
+from rigs.biped.poincare import Setup, one_step, setup_and_scenario
 
 Start = Literal["zero_dynamics", "sigma"]
 STARTS = ("zero_dynamics", "sigma")

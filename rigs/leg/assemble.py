@@ -16,7 +16,6 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 
 from hil.leg_plant import build_plant, physical as _physical
 from plant_models.leg import derive
@@ -26,10 +25,9 @@ from testbench.assembly import Assembly
 from testbench.criteria import check_signals, evaluate
 from testbench.registry import ControllerContext, resolve
 from testbench.errors import InputError, Problem
-from testbench.observer import Event, RunInfo, recording_problem
+from testbench.observer import RunInfo, recording_problem
 from testbench.provenance import provenance
 from testbench.scenario import Scenario
-from testbench.schedule import Externals
 from rigs.leg.sensors import Encoders
 from testbench.system import COMPONENT_EXPECTED, System, component_problem
 
