@@ -61,7 +61,7 @@ def test_the_controller_is_designed_on_nominal_while_the_plant_is_perturbed(leg)
     plant = _component(told, "plant")
     assert plant.parameters["M1"] == m1
     assert plant.parameters["theta2_0"] == pytest.approx(th2, abs=1e-12)
-    assert told.teq == pytest.approx(teq) and told.equilibrium["plant.theta2"] == pytest.approx(th2)
+    assert told.data["teq"] == pytest.approx(teq) and told.equilibrium["plant.theta2"] == pytest.approx(th2)
     assert json.loads(told.info.metadata["controller.design_params"]) == {}
     # without design_params the LQR designs on the scenario's (here: perturbed) parameters
     knows = assemble(sc)
