@@ -312,6 +312,8 @@ LAZY_VERBS: dict[str, tuple[str, str, str]] = {
              "experiment, and what the master does with it"),
     "export-ssp": ("testbench.ssp_write", "add_parser", "write a general-form scenario as an "
                    "SSP package"),
+    "identify": ("rigs.leg.identify_cli", "add_parser", "estimate the leg's physical "
+                 "parameters from a run log (scenarios/leg_identify.toml)"),
     "synth": ("controllers.mu_synthesis", "add_parser", "μ-synthesis (D-K iteration) of the "
               "leg controller (paper §4–5, Fig. 3)"),
 }
