@@ -65,6 +65,7 @@ PHYSICAL = ("L1", "Lc1x", "Lc1y", "Lc2", "M1", "M2", "I1", "I2", "Im")
 MIN_SECONDS = 5.0       # shorter data cannot average the quantisation out
 MAX_REL_STD = 0.02      # a combination known worse than 2 % is no better than a ±5 % guess
 CUTOFF_HZ = 1.5        # low-pass before differentiating (why: rigs/leg/README.md)
+MAX_SPAN_DEG = 30.0     # a wider range of either angle: the leg fell, not a held leg
 EDGE_S = 0.5            # trimmed at each end after filtering (filter transients)
 
 
@@ -217,6 +218,13 @@ def identify(rec: LegRecord, cutoff_hz: float = CUTOFF_HZ,
         raise InputError(Problem(rec.path, "log_time", f"a run of at least "
                                  f"{MIN_SECONDS + 2 * EDGE_S:g} s (identification averages "
                                  "over the quantised encoders)", f"{duration:.3g} s: too short"))
+    span = max(float(np.ptp(rec.theta1)), float(np.ptp(rec.theta2)))
+    if span > math.radians(MAX_SPAN_DEG):
+        which = "theta1" if np.ptp(rec.theta1) >= np.ptp(rec.theta2) else "theta2"
+        raise InputError(Problem(rec.path, which, f"a run that stays within {MAX_SPAN_DEG:g}° "
+                                 "(small motion about the equilibrium: the leg held, as "
+                                 "scenarios/leg_identify.toml does)", f"a range of "
+                                 f"{math.degrees(span):.4g}° (the leg fell or was not held)"))
     lags = 8
     X1, X2, y1, y2, th2ref = regressor(rec, cutoff_hz, nom)
     beta, cov, info, r1, r2 = _fit(X1, X2, y1, y2, lags)

@@ -47,16 +47,55 @@ class LegRecord:
         return float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
 
 
+def _fast_messages(path: Path, raw: dict[str, tuple[list[int], list[bytes]]]) -> bool:
+    """Fill ``raw`` from the chunks the summary indexes (a record walk with struct, several
+    times faster than mcap's reader); False when the file has no intact summary."""
+    import mmap
+    import struct
+
+    from testbench.mcap_scan import OP_MESSAGE, decompress_chunk, read_summary
+
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        view = memoryview(mm)
+        try:
+            summary = read_summary(view, len(mm))
+            if summary is None or not summary.chunks:
+                return False
+            wanted = {cid: raw[c.topic] for cid, c in summary.channels.items() if c.topic in raw}
+            head = struct.Struct("<BQ")
+            msg = struct.Struct("<HIQ")
+            for ci in summary.chunks:
+                start = ci.chunk_start_offset
+                data = decompress_chunk(view[start + 9:start + ci.chunk_length], start)
+                pos, end = 0, len(data)
+                while pos + 9 <= end:
+                    op, length = head.unpack_from(data, pos)
+                    body = pos + 9
+                    if op == OP_MESSAGE:
+                        cid, _, log_time = msg.unpack_from(data, body)
+                        dest = wanted.get(cid)
+                        if dest is not None:
+                            dest[0].append(log_time)
+                            dest[1].append(data[body + 22:body + length])
+                    pos = body + length
+        finally:
+            del view
+    return True
+
+
 def _read_topics(path: Path) -> tuple[dict[str, tuple[np.ndarray, list]], dict[str, str]]:
     from mcap.reader import make_reader
 
     raw: dict[str, tuple[list[int], list[bytes]]] = {t: ([], []) for t in TOPICS}
+    fast = _fast_messages(path, raw)
     with open(path, "rb") as f:
         reader = make_reader(f)
-        for _, channel, msg in reader.iter_messages(topics=list(TOPICS), log_time_order=False):
-            times, datas = raw[channel.topic]
-            times.append(msg.log_time)
-            datas.append(msg.data)
+        if not fast:
+            for _, channel, msg in reader.iter_messages(topics=list(TOPICS),
+                                                        log_time_order=False):
+                times, datas = raw[channel.topic]
+                times.append(msg.log_time)
+                datas.append(msg.data)
         meta = {}
         for m in reader.iter_metadata():
             if m.name == "run":

@@ -1,0 +1,147 @@
+"""`testbench identify leg` on real logs: a 60 s run of scenarios/leg_identify.toml through the
+real master and Leg.fmu, read back from its MCAP file, identified through the CLI in a
+subprocess; bad logs exit 2 and write nothing.
+
+Oracles: the truth is the nominal leg (plant_models/leg/derive.py PARAMS, the scenario has no
+[plant] table), its combinations evaluated at the log's θ2* (rigs.leg.identify.combos). The
+tolerance is issue 15 §3's: within 1 % of the truth or 3 of the fit's own standard errors,
+whichever is wider. Spread over 20 perturbed legs: bench/identify_legs.py.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from fmu_refs import REFERENCE
+
+ROOT = Path(__file__).resolve().parents[1]
+TB = [sys.executable, "-m", "testbench.cli"]
+SCENARIO = "scenarios/leg_identify.toml"
+DAHLQUIST = REFERENCE / "fmi2" / "Dahlquist.fmu"
+
+
+def _tb(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*TB, *args], cwd=ROOT, capture_output=True, text=True, timeout=600)
+
+
+def _run(out: Path, *sets: str) -> Path:
+    args = ["run", SCENARIO, "--out", str(out), "-q"]
+    for s in sets:
+        args += ["--set", s]
+    r = _tb(*args)
+    assert r.returncode in (0, 1), r.stderr  # a log is written either way
+    return out
+
+
+@pytest.fixture(scope="module")
+def nominal_log(tmp_path_factory) -> Path:
+    if not (ROOT / "build" / "fmus" / "Leg.fmu").is_file():
+        pytest.skip("build/fmus/Leg.fmu missing: run `make fmus`")
+    return _run(tmp_path_factory.mktemp("identify") / "nominal.mcap")
+
+
+def test_identifies_the_nominal_leg_and_writes_a_plant_table(nominal_log, tmp_path):
+    from plant_models.leg import derive
+    from rigs.leg.identify import MAX_REL_STD, combos
+    from testbench.analyze import plant_sets
+    from testbench.scenario import load_scenario
+
+    out = tmp_path / "plant.toml"
+    r = _tb("identify", "leg", str(nominal_log), "--json", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    assert (rep["outcome"], rep["exit_code"]) == ("passed", 0)
+    truth = combos({}, rep["theta2_ref_rad"])
+    for k, c in rep["combinations"].items():
+        tol = max(0.01 * abs(truth[k]), 3 * c["std"])
+        assert abs(c["value"] - truth[k]) <= tol, (k, c, truth[k])
+        assert c["relative_std"] < MAX_REL_STD
+    # the plant is the model itself: what is left is quantisation (measured 0.18 % of the knee
+    # torque's variation); a wrong regressor (a missing term, a sign) leaves more than 10 %
+    assert rep["residual_relative"] < 0.01
+    # M2·L1·Lc2 cannot be told apart here: fitted freely it is known worse than 10x the
+    # limit an identifiable combination must meet
+    assert rep["unidentifiable"]["M2*L1*Lc2"]["relative_std_if_fitted"] > 10 * MAX_REL_STD
+    # --out: a [plant] table that reproduces the combinations (an algebraic identity, so
+    # to rounding), that analyze/synth's --set parser and a scenario accept
+    plant = tomllib.loads(out.read_text())["plant"]
+    assert sorted(plant) == sorted(rep["plant"]) and set(plant) <= set(derive.PARAMS)
+    back = combos(plant, rep["theta2_ref_rad"])
+    for k, c in rep["combinations"].items():
+        assert math.isclose(back[k], c["value"], rel_tol=1e-9), k
+    assert plant_sets(rep["sets"]) == plant
+    for k in ("L1", "M1", "M2"):
+        assert plant[k] == derive.PARAMS[k]  # held at nominal, as the output says
+    sc_file = tmp_path / "identified.toml"
+    sc_file.write_text((ROOT / SCENARIO).read_text().replace(
+        'plant = "fmu:build/fmus/Leg.fmu"', f'plant = "fmu:{ROOT}/build/fmus/Leg.fmu"')
+        + "\n" + out.read_text())
+    assert load_scenario(str(sc_file)).plant_params == pytest.approx(plant)
+
+
+def _negated_torque(src: Path, dst: Path) -> Path:
+    """A copy of a real log with the knee torque's sign flipped (a wiring error in the log)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        reader = make_reader(f)
+        w = Writer(g)
+        w.start()
+        summary = reader.get_summary()
+        schemas = {sid: w.register_schema(s.name, s.encoding, s.data)
+                   for sid, s in summary.schemas.items()}
+        chans = {cid: w.register_channel(c.topic, c.message_encoding, schemas.get(c.schema_id, 0))
+                 for cid, c in summary.channels.items()}
+        for _, ch, m in reader.iter_messages(log_time_order=False):
+            data = m.data
+            if ch.topic in ("/controller", "/plant"):
+                obj = json.loads(data)
+                for part, key in (("outputs", "tau"), ("inputs", "tau_knee")):
+                    if obj.get(part, {}).get(key) is not None:
+                        obj[part][key] = -obj[part][key]
+                data = json.dumps(obj).encode()
+            w.add_message(chans[m.channel_id], m.log_time, data, m.publish_time)
+        w.finish()
+    return dst
+
+
+@pytest.fixture(scope="module")
+def bad_logs(nominal_log, tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("bad")
+    logs = {"short": _run(d / "short.mcap", "run.stop_time=3"),
+            "weak": _run(d / "weak.mcap", "controller.amplitude=0", "run.stop_time=15"),
+            "negative": _negated_torque(nominal_log, d / "negative.mcap")}
+    if DAHLQUIST.is_file():
+        r = _tb("run", str(DAHLQUIST), "--out", str(d / "dahlquist.mcap"), "-q")
+        assert r.returncode == 0, r.stderr
+        logs["channels"] = d / "dahlquist.mcap"
+    return logs
+
+
+@pytest.mark.parametrize("case, words", [
+    ("channels", ["/encoder or /plant outputs theta1, theta2", "/controller outputs tau"]),
+    ("short", ["log_time", "too short"]),
+    ("weak", ["excitation", "too weakly excited", "cannot tell apart"]),
+    ("negative", ["estimate m2lc2", "not a physical leg"]),
+])
+def test_bad_logs_exit_2_name_the_problem_and_write_nothing(bad_logs, tmp_path, case, words):
+    if case not in bad_logs:
+        pytest.skip(f"{DAHLQUIST} missing (Modelica Reference FMUs)")
+    log = bad_logs[case]
+    out = tmp_path / "plant.toml"
+    r = _tb("identify", "leg", str(log), "--json", "--out", str(out))
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    rep = json.loads(r.stdout)
+    assert rep["outcome"] == "bad_input" and str(log) in rep["message"]
+    for w in words:
+        assert w in rep["message"], (w, rep["message"])
+    assert "Traceback" not in r.stderr
+    assert not out.exists()
