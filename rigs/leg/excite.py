@@ -9,7 +9,7 @@ apply a torque on link 1 on cue, and the HIL log holds it in ``controller.tau`` 
 command. The Kalman filter is propagated with the torque actually commanded (excitation
 included, after saturation), so it does not mistake the excitation for a disturbance.
 
-Why a PRBS (rigs/leg/README.md, "Identification"): its spectrum is flat from 0 to about
+Why a PRBS (rigs/leg/IDENTIFY.md): its spectrum is flat from 0 to about
 0.44/bit_s, so one 60 s run excites the slow gravity stiffness terms and the fast inertia
 terms at once, at every instant (a chirp visits one frequency at a time, and its low end
 would take most of the run); a maximum-length sequence is persistently exciting of order far

@@ -64,7 +64,7 @@ HELD = ("L1", "M1", "M2")  # held at nominal when mapping back
 PHYSICAL = ("L1", "Lc1x", "Lc1y", "Lc2", "M1", "M2", "I1", "I2", "Im")
 MIN_SECONDS = 5.0       # shorter data cannot average the quantisation out
 MAX_REL_STD = 0.02      # a combination known worse than 2 % is no better than a ±5 % guess
-CUTOFF_HZ = 1.5        # low-pass before differentiating (why: rigs/leg/README.md)
+CUTOFF_HZ = 1.5        # low-pass before differentiating (why: rigs/leg/IDENTIFY.md)
 MAX_SPAN_DEG = 30.0     # a wider range of either angle: the leg fell, not a held leg
 EDGE_S = 0.5            # trimmed at each end after filtering (filter transients)
 
