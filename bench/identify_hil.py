@@ -1,6 +1,6 @@
-"""Identify a perturbed leg over the HIL link, redesign μ on it, and compare with the nominal design.
+"""Identify a perturbed leg over the HIL link, redesign μ on it, compare with the nominal design.
 
-    python bench/identify_hil.py [--set plant.M2=8.58]... [--out-dir runs/identify_hil] [--tick-us 100]
+    python bench/identify_hil.py [--set plant.M2=8.58]... [--out-dir DIR] [--tick-us 100]
 
 In real time over a pty, against `testbench emulate` serving the leg with ``--set`` applied
 (the board's world; the host never sees those values):

@@ -91,7 +91,8 @@ def main() -> int:
               f"{s['median_abs_z']:8.2f} {s['max_abs_z']:8.2f} {s['median_rel_std_pct']:7.3f}%")
     for r in rows:
         if not r.get("ok"):
-            print(f"leg {r['index']}: {r.get('error') or {k: round(c['err_pct'], 3) for k, c in r['combos'].items()}}")
+            errs = {k: round(c["err_pct"], 3) for k, c in r.get("combos", {}).items()}
+            print(f"leg {r['index']}: {r.get('error') or errs}")
     return 0
 
 

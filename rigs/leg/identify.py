@@ -9,7 +9,7 @@ The equations of motion (plant_models/leg/derive.py) are linear in base paramete
 
 with β1 = I1 + M1 (Lc1x² + Lc1y²) + M2 L1², β2 = I2 + M2 Lc2², β3 = M2 L1 Lc2, β5 = M1 Lc1y +
 M2 L1, β6 = M1 Lc1x, β7 = M2 Lc2. The identification experiment (scenarios/leg_identify.toml)
-holds the leg within a degree of its equilibrium, so cos θ2 hardly changes and the velocities
+holds the leg within a few degrees of its equilibrium, so cos θ2 hardly changes and the velocities
 are small: β3 shows only through cos θ2 − cos θ2* (≈ 10⁻⁴) and the Coriolis terms, and the
 information matrix cannot tell it from β1, β2 (:func:`identify` reports its relative standard
 error when fitted freely, typically far above 100 %). What this experiment identifies are six
@@ -197,7 +197,8 @@ def _weak(names: list[str], beta, cov, info, path: str, why: str) -> InputError:
     mix = [names[j] for j in np.argsort(-np.abs(v))[:3] if abs(v[j]) > 0.2]
     return InputError(Problem(path, "excitation", "a run that excites the leg enough to tell "
                               "its parameters apart (scenarios/leg_identify.toml: 60 s, PRBS on "
-                              "the knee torque)", f"{why}: {names[i]} ({FORMULAS.get(names[i], names[i])}) "
+                              "the knee torque)", f"{why}: {names[i]} "
+                              f"({FORMULAS.get(names[i], names[i])}) "
                               f"has a relative standard error of {100 * rel[i]:.3g} % (limit "
                               f"{100 * MAX_REL_STD:g} %); the information matrix cannot tell "
                               f"apart {', '.join(mix) or names[i]}"))
