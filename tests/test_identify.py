@@ -50,7 +50,7 @@ def nominal_log(tmp_path_factory) -> Path:
 def test_identifies_the_nominal_leg_and_writes_a_plant_table(nominal_log, tmp_path):
     from plant_models.leg import derive
     from rigs.leg.identify import MAX_REL_STD, combos
-    from testbench.analyze import plant_sets
+    from rigs.leg.analyze import plant_sets
     from testbench.scenario import load_scenario
 
     out = tmp_path / "plant.toml"

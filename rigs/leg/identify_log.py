@@ -53,7 +53,7 @@ def _fast_messages(path: Path, raw: dict[str, tuple[list[int], list[bytes]]]) ->
     import mmap
     import struct
 
-    from testbench.mcap_scan import OP_MESSAGE, decompress_chunk, read_summary
+    from testbench.log.mcap_scan import OP_MESSAGE, decompress_chunk, read_summary
 
     with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
         view = memoryview(mm)
