@@ -41,6 +41,7 @@ class LegRecord:
     d1: np.ndarray       # N·m, link-1 disturbance (0 where not logged)
     angles_from: str     # "encoder" or "plant"
     metadata: dict[str, str] = field(default_factory=dict)
+    filled: int = 0      # steps a HIL run skipped, put back (angles interpolated, torque held)
 
     @property
     def step_s(self) -> float:
@@ -157,10 +158,7 @@ def load_leg_log(path: str | Path) -> LegRecord:
                                  "(one per step)", f"{len(c_ns)} against {len(t_ns)} samples"
                                  + ("" if n < 3 else ", at other times")))
     t_ns = t_ns[:n]
-    dt = np.diff(t_ns)
-    if np.any(dt <= 0) or np.ptp(dt) > 0.01 * dt[0]:
-        raise InputError(Problem(str(p), f"{ang_topic} log_time", "uniform steps",
-                                 f"steps from {dt.min()} to {dt.max()} ns"))
+    step = _step_ns(p, ang_topic, t_ns, meta)
     th1 = _column(aobjs[:n], "outputs", "theta1")
     th2 = _column(aobjs[:n], "outputs", "theta2")
     tau = _column(cobjs[:n], "outputs", "tau")
@@ -178,4 +176,39 @@ def load_leg_log(path: str | Path) -> LegRecord:
     if bad:
         raise InputError(Problem(str(p), ", ".join(bad), "finite values in every step",
                                  "NaN or infinite values (a faulted run?)"))
-    return LegRecord(str(p), t_ns * 1e-9, th1, th2, tau, d1, angles_from, meta)
+    t_ns, th1, th2, tau, d1, filled = _fill_gaps(t_ns, step, th1, th2, tau, d1)
+    return LegRecord(str(p), t_ns * 1e-9, th1, th2, tau, d1, angles_from, meta, filled)
+
+
+MAX_GAP_S = 0.2         # a longer hole in a HIL log (skipped periods) is not filled
+MAX_FILLED = 0.05       # nor more than this fraction of the steps
+
+
+def _step_ns(p: Path, topic: str, t_ns: np.ndarray, meta: dict[str, str]) -> int:
+    """The run's step: the metadata's ``step_ns``, else the shortest sample spacing. Every
+    spacing must be a whole number of steps (a HIL run that skipped periods leaves holes)."""
+    dt = np.diff(t_ns)
+    step = int(meta.get("step_ns") or 0) or (int(dt.min()) if len(dt) else 0)
+    if step <= 0 or np.any(dt <= 0) or np.any(dt % step):
+        raise InputError(Problem(str(p), f"{topic} log_time", "samples a whole number of run "
+                                 "steps apart, in time order", f"spacings from "
+                                 f"{dt.min() if len(dt) else 0} to "
+                                 f"{dt.max() if len(dt) else 0} ns (step {step} ns)"))
+    gaps = dt // step - 1
+    if gaps.max(initial=0) * step * 1e-9 > MAX_GAP_S or gaps.sum() > MAX_FILLED * len(t_ns):
+        raise InputError(Problem(str(p), f"{topic} log_time", f"holes of at most {MAX_GAP_S:g} s "
+                                 f"and {100 * MAX_FILLED:g} % of the steps (skipped periods)",
+                                 f"{int(gaps.sum())} missing steps, the longest hole "
+                                 f"{gaps.max(initial=0) * step * 1e-9:.3g} s"))
+    return step
+
+
+def _fill_gaps(t_ns, step, th1, th2, tau, d1):
+    """Put the steps a HIL run skipped back on the grid: angles linearly interpolated, the
+    torque and d1 held (the board keeps applying the last command until the next)."""
+    if len(t_ns) < 2 or np.all(np.diff(t_ns) == step):
+        return t_ns, th1, th2, tau, d1, 0
+    grid = np.arange(t_ns[0], t_ns[-1] + 1, step, dtype=np.int64)
+    held = np.searchsorted(t_ns, grid, side="right") - 1
+    return (grid, np.interp(grid, t_ns, th1), np.interp(grid, t_ns, th2), tau[held], d1[held],
+            len(grid) - len(t_ns))
