@@ -88,6 +88,17 @@ def test_identifies_the_nominal_leg_and_writes_a_plant_table(nominal_log, tmp_pa
 
 def _negated_torque(src: Path, dst: Path) -> Path:
     """A copy of a real log with the knee torque's sign flipped (a wiring error in the log)."""
+    def flip(topic, t_ns, obj):
+        for part, key in (("outputs", "tau"), ("inputs", "tau_knee")):
+            if obj.get(part, {}).get(key) is not None:
+                obj[part][key] = -obj[part][key]
+        return obj
+    return _rewrite(src, dst, flip)
+
+
+def _rewrite(src: Path, dst: Path, edit) -> Path:
+    """A copy of a real log with each /controller, /plant, /encoder message passed through
+    ``edit(topic, log_time, obj)`` (None drops it)."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
@@ -102,11 +113,10 @@ def _negated_torque(src: Path, dst: Path) -> Path:
                  for cid, c in summary.channels.items()}
         for _, ch, m in reader.iter_messages(log_time_order=False):
             data = m.data
-            if ch.topic in ("/controller", "/plant"):
-                obj = json.loads(data)
-                for part, key in (("outputs", "tau"), ("inputs", "tau_knee")):
-                    if obj.get(part, {}).get(key) is not None:
-                        obj[part][key] = -obj[part][key]
+            if ch.topic in ("/controller", "/plant", "/encoder"):
+                obj = edit(ch.topic, m.log_time, json.loads(data))
+                if obj is None:
+                    continue
                 data = json.dumps(obj).encode()
             w.add_message(chans[m.channel_id], m.log_time, data, m.publish_time)
         w.finish()
@@ -145,3 +155,30 @@ def test_bad_logs_exit_2_name_the_problem_and_write_nothing(bad_logs, tmp_path, 
         assert w in rep["message"], (w, rep["message"])
     assert "Traceback" not in r.stderr
     assert not out.exists()
+
+
+def test_a_log_with_skipped_periods_is_put_back_on_the_grid(nominal_log, tmp_path):
+    """A HIL run that skipped periods has holes (no row on any channel for those steps). Here
+    every 40th step from t = 5 s is dropped from a real log (1 450 steps, 2.5 %, holes of one
+    step): identify fills them (angles interpolated, torque held) and still meets the issue's
+    tolerance; a hole longer than MAX_GAP_S is refused."""
+    from rigs.leg.identify import combos
+    from rigs.leg.identify_log import MAX_GAP_S
+
+    def holes(every: int, width: int):
+        def edit(topic, t_ns, obj):
+            k = t_ns // 1_000_000
+            return None if k >= 5000 and k % every < width else obj
+        return edit
+
+    gappy = _rewrite(nominal_log, tmp_path / "gappy.mcap", holes(40, 1))
+    r = _tb("identify", "leg", str(gappy), "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    rep = json.loads(r.stdout)
+    truth = combos({}, rep["theta2_ref_rad"])
+    for k, c in rep["combinations"].items():
+        assert abs(c["value"] - truth[k]) <= max(0.01 * abs(truth[k]), 3 * c["std"]), k
+    long_hole = int(MAX_GAP_S * 1000) + 2  # steps of 1 ms
+    torn = _rewrite(nominal_log, tmp_path / "torn.mcap", holes(20000, long_hole))
+    r = _tb("identify", "leg", str(torn), "--json")
+    assert r.returncode == 2 and "log_time" in json.loads(r.stdout)["message"]
