@@ -1,6 +1,6 @@
 """Identify a perturbed leg over the HIL link, redesign μ on it, compare with the nominal design.
 
-    python bench/identify_hil.py [--set plant.M2=8.58]... [--out-dir DIR] [--tick-us 100]
+    python bench/identify_hil.py [--set plant.M2=8.58]... [--out-dir DIR] [--tick-us 100] [--step S]
 
 In real time over a pty, against `testbench emulate` serving the leg with ``--set`` applied
 (the board's world; the host never sees those values):
@@ -77,12 +77,15 @@ def main() -> int:
                     help="the emulated leg (default plant.M2=8.58)")
     ap.add_argument("--out-dir", default="runs/identify_hil")
     ap.add_argument("--tick-us", type=float, default=100.0)
+    ap.add_argument("--step", type=float, default=None, help="run.step for host and emulator "
+                    "(e.g. 0.005 when a loaded machine cannot hold 1 kHz)")
     a = ap.parse_args()
-    world = a.set or ["plant.M2=8.58"]
+    rate = [f"run.step={a.step!r}"] if a.step else []
+    world = (a.set or ["plant.M2=8.58"]) + rate
     d = ROOT / a.out_dir
     d.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    code, rep = _hil_run("scenarios/leg_identify.toml", world, [], d / "hil_identify.mcap",
+    code, rep = _hil_run("scenarios/leg_identify.toml", world, rate, d / "hil_identify.mcap",
                          a.tick_us)
     print(f"1. identification run over the pty: exit {code} ({rep.get('outcome')}); "
           f"{_criteria(rep)}; realtime lost_steps "
@@ -98,7 +101,8 @@ def main() -> int:
         return 1
     from rigs.leg.identify import combos
 
-    truth = combos({s.split("=")[0][len("plant."):]: float(s.split("=")[1]) for s in world},
+    truth = combos({s.split("=")[0][len("plant."):]: float(s.split("=")[1]) for s in world
+                    if s.startswith("plant.")},
                    ident["theta2_ref_rad"])
     for k, c in ident["combinations"].items():
         print(f"   {k:12s} {c['value']:.6g} ± {c['std']:.2g}  truth {truth[k]:.6g}  "
@@ -117,7 +121,7 @@ def main() -> int:
     for label, ctl in (("redesigned", str(d / "leg_mu_identified.json")),
                        ("nominal", "controllers/designs/leg_mu.json")):
         code, rep = _hil_run("scenarios/leg_mu_disturbance.toml", world,
-                             [*ident["sets"], f"controller.file={json.dumps(ctl)}"],
+                             [*ident["sets"], *rate, f"controller.file={json.dumps(ctl)}"],
                              d / f"hil_mu_{label}.mcap", a.tick_us)
         print(f"4. leg_mu_disturbance, {label} design: exit {code} ({rep.get('outcome')}); "
               f"{_criteria(rep)}; lost_steps {(rep.get('realtime') or {}).get('lost_steps')}")
