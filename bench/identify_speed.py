@@ -47,14 +47,21 @@ def main() -> int:
     rw, rc, rec = _best(lambda: load_leg_log(log), a.repeat)
     fw, fc, _ = _best(lambda: identify(rec), a.repeat)
     cmd = [sys.executable, "-m", "testbench.cli", "identify", "leg", log, "--json"]
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     cw, _, _ = _best(lambda: subprocess.run(cmd, cwd=ROOT, capture_output=True, check=True),
                      a.repeat)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    ccpu = (after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime) / a.repeat
     n = len(rec.t)
     print(f"{log}: {n} steps, {rec.t[-1] - rec.t[0]:.1f} s of log")
     print(f"  read log        {rw:6.2f} s wall  {rc:6.2f} s CPU")
     print(f"  fit             {fw:6.2f} s wall  {fc:6.2f} s CPU")
-    print(f"  whole command   {cw:6.2f} s wall (fresh process: imports, read, fit, print)")
-    print(f"  goal < 10 s: {'met' if cw < 10 else 'NOT met'} (best of {a.repeat})")
+    print(f"  whole command   {cw:6.2f} s wall  {ccpu:6.2f} s CPU (fresh process: imports, "
+          "read, fit, print; CPU: mean)")
+    print(f"  goal < 10 s: wall {'met' if cw < 10 else 'NOT met'}, CPU "
+          f"{'met' if ccpu < 10 else 'NOT met'} (wall: best of {a.repeat})")
     return 0
 
 
