@@ -9,6 +9,8 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from .console import console as make_console
+
 from testbench.analyze_tf import PAPER_KEYS
 
 if TYPE_CHECKING:
@@ -50,7 +52,7 @@ def _matrix(m, digits: int = 5) -> str:
 
 
 def render(r: LegAnalysis, console: Console | None = None) -> None:
-    console = console or Console()
+    console = console or make_console()
     console.print(f"[bold]Leg at θ1o = {math.degrees(r.theta1o_rad):.4g}°[/]: "
                   f"θ2o = {math.degrees(r.theta2o_rad):.5g}° ({r.theta2o_rad:.6g} rad), "
                   f"Teq = {r.teq_nm:.6g} N·m")

@@ -529,7 +529,41 @@ def _interrupted(args, argv: list[str] | None) -> int:
     return EXIT_INTERRUPTED
 
 
+#: stdout's reader went away (``testbench info X.fmu | head -1``): 128 + SIGPIPE, the status
+#: the shell reports for a tool that SIGPIPE ended, without a traceback
+EXIT_BROKEN_PIPE = 141
+
+
+def _stdout_gone() -> int:
+    """The reader of stdout closed it. Point stdout at /dev/null, so that the interpreter's
+    flush at exit finds no pipe to fail on either, and end with EXIT_BROKEN_PIPE."""
+    import os
+
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+    except (OSError, ValueError, AttributeError):  # stdout replaced (tests), or closed
+        pass
+    return EXIT_BROKEN_PIPE
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The command line (docs/CLI.md). Whatever the verb, a reader that closes stdout early
+    (``| head``) ends it quietly with EXIT_BROKEN_PIPE."""
+    try:
+        try:
+            code = _main(argv)
+        except SystemExit:  # --help, --version, a usage error: flushed here too
+            sys.stdout.flush()
+            raise
+        sys.stdout.flush()  # what a pipe still buffers: a closed reader shows here
+    except BrokenPipeError:
+        return _stdout_gone()
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     _terminate_as_interrupt()
     deferred = _Deferred()  # `run` releases it just before its loop, `validate` at its end

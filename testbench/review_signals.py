@@ -143,6 +143,8 @@ def write_csv(path: str | Path, log: ReadLog, signals: list[Signal]) -> int:
             for i, t_ns in enumerate(times.tolist()):
                 w.writerow([f"{t_ns // 1_000_000_000}.{t_ns % 1_000_000_000:09d}",
                             *(c[i] for c in cols)])
+    except BrokenPipeError:  # --csv /dev/stdout | head: the reader is done (cli.main)
+        raise
     except OSError as e:
         raise InputError(f"--csv: cannot write {path}: {e.strerror or e}") from None
     return len(times)

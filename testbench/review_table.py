@@ -7,6 +7,8 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
+from .console import console as make_console
+
 
 def _f(x: Any, fmt: str = ".3f", unit: str = "") -> str:
     if x is None:
@@ -33,7 +35,7 @@ def _fault(f: dict) -> str:
 
 
 def render(report: dict[str, Any], console: Console | None = None) -> None:
-    con = console or Console(emoji=False, markup=False, highlight=False)
+    con = console or make_console(emoji=False, markup=False, highlight=False)
     if not con.is_terminal:
         con.width = max(con.width, 132)  # a pipe or file gets the whole table, unwrapped
     head = Table(title=f"review: {report['log']}", show_header=False, box=None)
