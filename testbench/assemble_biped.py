@@ -63,6 +63,12 @@ def is_biped(sc: Scenario) -> bool:
     return sc.controller.type == "hzd"
 
 
+def _rate_limit(sc: Scenario) -> float:
+    """rad/s: 1 / internal_step (the Biped FMU's start value, 1e-4 s, unless [plant] sets it)."""
+    h = sc.plant_params.get("internal_step", 1e-4)
+    return 1.0 / (float(h) if isinstance(h, (int, float)) and h > 0 else 1e-4)
+
+
 def load_walk(sc: Scenario) -> Walk:
     raw = tomllib.loads(Path(sc.path).read_text())
     apply_sets(raw, list(sc.sets))
@@ -88,6 +94,12 @@ def load_walk(sc: Scenario) -> Walk:
             bad(key, "a whole number >= 1", v)
         elif key in ("omega_start", "tol") and not v > 0:
             bad(key, "a number > 0", v)
+        elif key == "omega_start" and v > _rate_limit(sc):
+            bad(key, f"a rate of at most {_rate_limit(sc):g} rad/s (one radian per RK4 "
+                "sub-step of the Biped FMU's internal_step, as the leg's start rates: "
+                "rigs/leg/bounds.py)", v)
+        elif key == "theta3_offset" and abs(v) > math.pi:
+            bad(key, "an angle within ±pi rad (half a turn either way)", v)
         else:
             kw[key] = int(v) if key == "steps" else float(v)
     theta1d = float(sc.plant_params.get("theta1d", math.pi / 8))

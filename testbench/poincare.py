@@ -183,6 +183,8 @@ def load_setup(path: str, sets: list[str], overrides: dict) -> Setup:
     apply_sets(raw, sets)
     pc = dict(raw.get("poincare", {}))
     pc.update({k: v for k, v in overrides.items() if v is not None})
+    from .assemble_biped import _rate_limit
+
     problems = []
     for key in pc:
         if key not in POINCARE_KEYS:
@@ -198,6 +200,10 @@ def load_setup(path: str, sets: list[str], overrides: dict) -> Setup:
             problems.append(Problem(path, "poincare.points", "a whole number >= 2", repr(v)))
         elif key in ("y_tol", "time_limit", "omega_min", "omega_max") and not v > 0:
             problems.append(Problem(path, f"poincare.{key}", "a number > 0", repr(v)))
+        elif key in ("omega_min", "omega_max") and v > _rate_limit(sc):
+            problems.append(Problem(path, f"poincare.{key}", f"a rate of at most "
+                                    f"{_rate_limit(sc):g} rad/s (one radian per RK4 sub-step "
+                                    "of the Biped FMU)", repr(v)))
         else:
             vals[key] = int(v) if key == "points" else float(v)
     if vals.get("omega_min", 1.0) >= vals.get("omega_max", 2.2):

@@ -236,6 +236,10 @@ def _build(raw: dict[str, Any], c: Checker, file: str, plant_inputs: tuple[str, 
     disturbances = _schedule.parse_disturbances(items, c, plant_inputs, stop)
     complete = disturbances if len(disturbances) == len(items) else None
     crits = _criteria.parse_criteria(array_of_tables(c, raw, "criteria"), c, complete, stop)
+    if controller is not None and controller.type != "hzd":  # the leg: rates, torques bounded
+        from rigs.leg.bounds import check_leg
+
+        check_leg(c, plant, initial, complete or (), stop)
     if c.problems or run is None or controller is None:
         return None
     scenario = Scenario(file, run, plant, initial, controller, sensors, disturbances, crits,
