@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 
-import control
 import numpy as np
 
 from plant_models.leg import derive
@@ -29,6 +28,8 @@ CP = np.eye(2, 4)  # the encoders measure the two angles
 def leg_zoh(theta1o: float, Ts: float, params: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(Ap, Bp): the leg (``params``: physical overrides, default the paper's) linearised at
     theta1o, torque input, ZOH at Ts."""
+    import control  # here, not at import: `testbench validate` needs none of it
+
     A, B, _ = derive.linearize(theta1o, params or {})
     d = control.c2d(control.ss(A, B, np.eye(4), 0), Ts)
     return np.asarray(d.A), np.asarray(d.B)

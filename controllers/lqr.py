@@ -19,9 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import control
 import numpy as np
-from scipy.linalg import expm
 
 from plant_models.leg import derive
 from testbench.errors import ComponentError, InputError, Problem
@@ -83,6 +81,8 @@ def _config(ctx: ControllerContext, params: dict) -> LqrConfig:
 
 def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation via the matrix exponential of [[A, B], [0, 0]]."""
+    from scipy.linalg import expm
+
     n, m = A.shape[0], B.shape[1]
     big = np.zeros((n + m, n + m))
     big[:n, :n], big[:n, n:] = A, B
@@ -104,6 +104,8 @@ class LqrDesign:
 
 
 def design(theta1o: float, Ts: float, cfg: LqrConfig, params: dict | None = None) -> LqrDesign:
+    import control  # here, not at import: `testbench validate` checks without designing
+
     phys = {k: v for k, v in (params or {}).items() if k in derive.PARAMS}
     phys = phys if cfg.model == "plant" else {}
     th2o, teq = derive.equilibrium(theta1o, phys)
@@ -186,13 +188,19 @@ class LqrController:
 MIN_PERIOD_S = 1e-5
 
 
-def make_lqr(ctx: ControllerContext, params: dict) -> LqrController:
+def check_lqr(ctx: ControllerContext, params: dict) -> LqrConfig:
+    """What make_lqr checks before it designs (InputError): ``testbench validate``."""
     cfg = _config(ctx, params)
     need = f"a controller period of at least {MIN_PERIOD_S:g} s for the LQR (its Riccati " \
            "design is ill-conditioned below: the poles crowd z = 1)"
     if ctx.dt_s < MIN_PERIOD_S:
         raise InputError(Problem(ctx.source, "run.step", need, f"{ctx.dt_s:g} s (run.step "
                                  "times the controller.rate_hz divider)"))
+    return cfg
+
+
+def make_lqr(ctx: ControllerContext, params: dict) -> LqrController:
+    cfg = check_lqr(ctx, params)
     try:
         d = design(ctx.theta1o, ctx.dt_s, cfg, dict(ctx.plant_params))
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as e:  # slycot, scipy
@@ -201,3 +209,6 @@ def make_lqr(ctx: ControllerContext, params: dict) -> LqrController:
                                  "designed at", f"{ctx.dt_s:g} s ({type(e).__name__}: "
                                  f"{msg[:200]})")) from None
     return LqrController(ctx.name, d, cfg.torque_limit)
+
+
+make_lqr.check = check_lqr  # testbench validate: the parameters without the design

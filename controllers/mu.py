@@ -59,16 +59,18 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import control
 import numpy as np
-import scipy.linalg
 
 from plant_models.leg import derive
 from testbench.errors import ComponentError, InputError, Problem
 
 from .linear_loop import CP, leg_zoh, loop_matrix
 from .registry import ControllerContext
+
+if TYPE_CHECKING:
+    import control
 
 FORMAT = "leg-mu-controller"
 VERSION = 1
@@ -169,6 +171,8 @@ def load(path: str | Path) -> MuFile:
 
 
 def tustin(A, B, C, D, Ts: float):
+    import control  # here, not at import: `testbench validate` checks without building
+
     sysd = control.c2d(control.ss(A, B, C, D), Ts, method="tustin")
     return (np.asarray(sysd.A), np.asarray(sysd.B), np.asarray(sysd.C), np.asarray(sysd.D))
 
@@ -176,6 +180,8 @@ def tustin(A, B, C, D, Ts: float):
 def antiwindup_gain(Ad: np.ndarray, Cd: np.ndarray) -> np.ndarray:
     """Steady-state Kalman gain of (Ad, Cd); zeros if the Riccati solver fails (then the
     controller runs with plain clipping, which is safe only because the designed K is stable)."""
+    import control
+
     n = Ad.shape[0]
     try:
         L, _, _ = control.dlqe(Ad, np.eye(n), Cd, np.eye(n), np.eye(Cd.shape[0]))
@@ -189,6 +195,8 @@ def release_gain(Ad, Bd, Cd, Dd, Ap, Bp, Ts: float,
     """M (n×2) with xk0 = M y0: the controller state of least J for a release at rest from
     y0 (module docstring). (Ap, Bp): the leg's 4-state model, ZOH at Ts, y = its angles.
     None if this controller does not stabilise that model (J is then infinite)."""
+    import scipy.linalg
+
     n = Ad.shape[0]
     Acl = loop_matrix(Ad, Bd, Cd, Dd, Ap, Bp)
     if not np.all(np.abs(np.linalg.eigvals(Acl)) < 1.0):
@@ -264,7 +272,9 @@ class MuController:
         pass
 
 
-def make_mu(ctx: ControllerContext, params: dict) -> MuController:
+def make_mu(ctx: ControllerContext, params: dict, check_only: bool = False) -> MuController:
+    """The μ controller; ``check_only``: the parameters and the file, without building it
+    (``testbench validate``; whether it stabilises the leg is checked when it is built)."""
     problems = []
     known = {"file", "torque_limit", "antiwindup"}
     for k in params:
@@ -289,6 +299,8 @@ def make_mu(ctx: ControllerContext, params: dict) -> MuController:
         raise InputError(Problem(str(path), "equilibrium.theta1o",
                                  f"the scenario's theta1o = {ctx.theta1o:.6f} rad",
                                  f"{f.theta1o:.6f} rad (redesign with synth --theta1-deg)"))
+    if check_only:
+        return None
     c = MuController(ctx.name, f, ctx.dt_s, float(limit), antiwindup)
     if c.M is None:
         raise InputError(Problem(str(path), "controller", "a controller that stabilises the "
@@ -312,3 +324,6 @@ def write(path: str | Path, K: control.StateSpace, equilibrium: dict, meta: dict
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
     return path
+
+
+make_mu.check = lambda ctx, params: make_mu(ctx, params, check_only=True)  # testbench validate

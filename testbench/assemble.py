@@ -22,6 +22,7 @@ from controllers.registry import ControllerContext, resolve
 from plant_models.leg import derive
 
 from .algorithm import Algorithm
+from .component import FunctionComponent
 from .criteria import check_signals, evaluate
 from .errors import InputError, Problem
 from .fmu import FmuComponent
@@ -33,6 +34,11 @@ from .sensors import Encoders
 from .system import COMPONENT_EXPECTED, System, component_problem
 
 STATE_PARAMS = ("theta1_0", "theta2_0", "omega1_0", "omega2_0")
+LEG_CONTROLLER_PORTS = (("theta1", "theta2"), ("tau",))  # what the wiring below connects
+
+
+def _never_stepped(t_s, u):
+    raise AssertionError("a checked controller's stand-in is never run (testbench validate)")
 
 
 @dataclass
@@ -95,8 +101,14 @@ def build_plant(sc: Scenario, theta1o: float, th2o: float, hil: str | None = Non
 
 
 def assemble(sc: Scenario, hil: str | None = None,
-             design_params: dict[str, float] | None = None) -> Assembly:
+             design_params: dict[str, float] | None = None, check_only: bool = False
+             ) -> Assembly:
     """Build the system; every problem found here is bad input (exit 2).
+
+    ``check_only`` (``testbench validate``): a controller whose factory offers ``check``
+    (``controllers/lqr.py``, ``mu.py``) has its parameters checked without its design being
+    built (python-control is then never imported); a stand-in with the leg controller's
+    ports takes its place in the System, which is never run.
 
     ``design_params``: the plant parameters the controller is told (its
     ``ControllerContext.plant_params``, what a model-based controller such as the LQR designs
@@ -122,7 +134,13 @@ def assemble(sc: Scenario, hil: str | None = None,
                             told, sc.path)
     try:
         factory = resolve(sc.controller.type, sc.path)
-        controller = factory(ctx, dict(sc.controller.params))
+        check = getattr(factory, "check", None) if check_only else None
+        if check is not None:
+            check(ctx, dict(sc.controller.params))
+            controller = FunctionComponent("controller", LEG_CONTROLLER_PORTS[0],
+                                           LEG_CONTROLLER_PORTS[1], _never_stepped)
+        else:
+            controller = factory(ctx, dict(sc.controller.params))
     except InputError as e:
         # a field given by --set is reported against "--set", as load_scenario does
         set_keys = {s.partition("=")[0].strip() for s in sc.sets}

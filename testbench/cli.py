@@ -62,15 +62,16 @@ def _load(path: str, sets: list[str]):
     return load_scenario(path, sets, general=True)
 
 
-def _assemble(sc, hil: str | None = None):
-    """The runnable assembly of a loaded scenario (a general one is built when loaded)."""
+def _assemble(sc, hil: str | None = None, check_only: bool = False):
+    """The runnable assembly of a loaded scenario (a general one is built when loaded);
+    ``check_only``: validate's, whose controller is checked but not designed."""
     if getattr(sc, "general", False):
         if hil:
             raise InputError("--hil: a general-form scenario has no serial plant")
         return sc.assembly
     from .assemble import assemble
 
-    return assemble(sc, hil)
+    return assemble(sc, hil, check_only=check_only)
 
 
 def cmd_run(args) -> int:
@@ -238,7 +239,7 @@ def cmd_validate(args) -> int:
     for path in args.scenarios:
         try:
             sc = _load(path, list(args.set or []))
-            asm = _assemble(sc)
+            asm = _assemble(sc, check_only=True)
             skipped = outside_run(sc.criteria, sc.disturbances, sc.run.stop_time)
             warnings = list(getattr(sc, "warnings", ()))
             results.append({"scenario": path, "valid": True, "problems": [],
