@@ -69,6 +69,7 @@ class Recovered:
     damaged: list[dict[str, Any]] = field(default_factory=list)  # Losses.report()
     lost: dict[str, int] | None = None  # per topic, when the source's statistics survive
     orphans: int = 0  # messages on a channel no surviving Channel record defines
+    schema_lost: dict[str, str] = field(default_factory=dict)  # topic -> what happened
 
     def to_json(self) -> dict[str, Any]:
         return {"source": self.source, "target": self.target, "complete": self.complete,
@@ -81,12 +82,13 @@ class Recovered:
                 "kept_bytes": self.kept_bytes, "source_bytes": self.source_bytes,
                 "skipped_bytes": self.skipped_bytes, "intact": self.intact,
                 "damaged": self.damaged, "lost_per_topic": self.lost,
-                "orphan_messages": self.orphans}
+                "orphan_messages": self.orphans, "schema_lost": self.schema_lost}
 
     @property
     def intact(self) -> bool:
         """The source was complete and nothing in it had to be skipped."""
-        return self.complete and not self.damaged and not self.orphans
+        return self.complete and not self.damaged and not self.orphans \
+            and not self.schema_lost
 
 
 class _Copier:
@@ -130,7 +132,11 @@ class _Copier:
             if c.id not in self.channels:
                 if c.schema_id not in self.schema_ids and not self._schema_from_summary(
                         c.schema_id):
-                    raise Torn(f"channel {c.topic!r} names schema {c.schema_id}, never defined")
+                    # its Schema record was damaged or lost: keep the channel and its
+                    # messages without one (schema id 0), and say so
+                    rec.schema_lost[c.topic] = (f"its schema (id {c.schema_id}) is in no "
+                                                "surviving record: kept without a schema")
+                    self.schema_ids[c.schema_id] = 0
                 self.channels[c.id] = (self.w.register_channel(
                     c.topic, c.message_encoding, self.schema_ids[c.schema_id],
                     dict(c.metadata)), c.topic)
@@ -384,5 +390,7 @@ def run_recover(args: argparse.Namespace) -> int:
             f"{t}: {n}" for t, n in rec.lost.items()))
     if rec.orphans:
         print(f"dropped {rec.orphans} messages on channels no surviving record defines")
+    for topic, why in sorted(rec.schema_lost.items()):
+        print(f"{topic}: {why}")
     print(f"wrote {rec.target}")
     return EXIT_PASSED

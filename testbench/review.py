@@ -309,6 +309,9 @@ def _summarize(log: ReadLog, plant: ChannelData | None, band_deg: float | None,
     if log.orphans:
         warnings.append(f"{log.orphans} messages on channels no surviving record defines "
                         f"were skipped")
+    for topic, why in sorted(log.schema_lost.items()):
+        warnings.append(f"{topic}: {why}; its messages were decoded without it (field names "
+                        f"from the messages, no units)")
     if result is None:
         warnings.append("no run result in the log (the run did not finish writing it)")
     for topic in log.unordered:
@@ -316,7 +319,7 @@ def _summarize(log: ReadLog, plant: ChannelData | None, band_deg: float | None,
     counts = {c.topic: log.counts.get(cid, 0) for cid, c in sorted(log.channels.items())}
     report: dict[str, Any] = {
         "log": str(log.path), "complete": log.data.complete, "warnings": warnings,
-        "damaged": log.damaged,
+        "damaged": log.damaged, "schema_lost": dict(log.schema_lost),
         "library": log.library, "scenario": run.get("scenario"),
         "scenario_name": run.get("scenario.name"), "plant": run.get("plant"),
         "controller": run.get("controller"), "git_revision": run.get("git_revision"),

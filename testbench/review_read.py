@@ -70,6 +70,9 @@ class ReadLog:
     unordered: list[str] = field(default_factory=list)  # topics whose log_time decreased
     damaged: list[dict[str, Any]] = field(default_factory=list)  # mcap_scan.Losses.report()
     orphans: int = 0  # messages on a channel no surviving Channel record defines
+    # topic -> why its schema is unusable (never defined: damaged or lost; or not JSON);
+    # its JSON messages are decoded without it, the schema rebuilt from their field names
+    schema_lost: dict[str, str] = field(default_factory=dict)
 
 
 def component_schema(schema: Schema | None) -> dict[str, Any] | None:
@@ -84,6 +87,30 @@ def component_schema(schema: Schema | None) -> dict[str, Any] | None:
     except (ValueError, KeyError, TypeError, UnicodeDecodeError):
         pass
     return None
+
+
+def _schema_lost(schema: Schema | None, sid: int) -> str:
+    """Why a JSON channel's schema is unusable, or "" if it is some other valid schema."""
+    if sid == 0:
+        return "it has no schema (id 0)"
+    if schema is None:
+        return f"its schema (id {sid}) is in no surviving record (damaged or lost)"
+    if schema.encoding == "jsonschema":
+        try:
+            json.loads(schema.data)
+        except (ValueError, UnicodeDecodeError):
+            return f"its schema {schema.name!r} (id {sid}) is damaged: not JSON"
+    return ""
+
+
+def _rebuilt_schema(ch: Channel, cd) -> Schema:
+    """A component schema from the field names the channel's messages hold (no units)."""
+    from .mcap_log import component_schema as written
+
+    doc = written(ch.topic.lstrip("/"), list(cd.inputs), list(cd.outputs), {})
+    doc["description"] = "rebuilt by testbench review from the messages: the schema was lost"
+    return Schema(id=ch.schema_id, data=json.dumps(doc).encode(), encoding="jsonschema",
+                  name=ch.topic.lstrip("/"))
 
 
 def read(path: str | Path, select: Select | None = None) -> ReadLog:
@@ -273,6 +300,12 @@ class _Walker:
             self.events_id = ch.id
             return
         schema = component_schema(log.schemas.get(ch.schema_id))
+        if schema is None and ch.message_encoding == "json":
+            lost = _schema_lost(log.schemas.get(ch.schema_id), ch.schema_id)
+            if lost:  # decode its messages anyway: every field, the schema rebuilt after
+                log.schema_lost[ch.topic] = lost
+                self.parse[ch.id] = _Columns(ch.topic, None)
+            return
         if schema is None or ch.message_encoding != "json":
             return
         want = True if self.select is None else self.select(ch, schema)
@@ -383,6 +416,9 @@ class _Walker:
             cd, unordered = cols.result()
             if cd is not None:
                 log.data.channels[cd.topic.lstrip("/")] = cd
+                ch = log.channels.get(cid)
+                if ch is not None and ch.topic in log.schema_lost:
+                    log.schemas[ch.schema_id] = _rebuilt_schema(ch, cd)
             if unordered:
                 log.unordered.append(cols.topic)
         log.data.events.sort(key=lambda e: e.t_ns)
