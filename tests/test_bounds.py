@@ -2,7 +2,7 @@
 section 2, "accepted without a word"): exit 2 naming the field and the bound, never a fault
 at run time. The class, across the leg and biped loaders: start rates, absolute start angles,
 angle offsets, disturbance torques (rigs/leg/bounds.py), the biped's walk start rate and torso
-offset and the Poincaré sweep's rates (testbench/assemble_biped.py, poincare.py).
+offset and the Poincaré sweep's rates (rigs/biped/assemble.py, poincare.py).
 
 Oracles: the bounds' derivation in rigs/leg/bounds.py (1 rad per RK4 sub-step of the FMU's
 internal_step, read here from the built FMU's model description; the least inertia of the

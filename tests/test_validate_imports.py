@@ -79,7 +79,7 @@ def test_validate_still_checks_the_mu_parameters_and_file(sets, field):
 @pytest.mark.parametrize("scenario", ["scenarios/leg_disturbance.toml",
                                       "scenarios/leg_mu_disturbance.toml"])
 def test_the_checked_system_is_the_built_one(scenario, fmu_path):
-    from testbench.assemble import assemble
+    from rigs.leg.assemble import assemble
     from testbench.cli import _expanded
     from testbench.scenario import load_scenario
 

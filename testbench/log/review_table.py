@@ -7,7 +7,7 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from .console import console as make_console
+from testbench.console import console as make_console
 
 
 def _f(x: Any, fmt: str = ".3f", unit: str = "") -> str:
