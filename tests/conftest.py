@@ -23,6 +23,9 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "slow: a long sweep or synthesis (a minute or more on a "
+                            "loaded 2-core machine); `make test` runs it, `-m 'not slow'` "
+                            "deselects it")
     config.addinivalue_line("markers", "hardware: runs against the board given by --port "
                             "(the emulator's pty without it)")
 

@@ -134,6 +134,7 @@ def test_committed_design_loads_and_is_stable_in_closed_loop():
     assert an.peak < 1  # robust performance on the linear plant (issue 3, item 2)
 
 
+@pytest.mark.slow
 def test_synth_regenerates_the_committed_design(tmp_path):
     """`testbench synth leg-mu` with the file's own settings gives a design that means what the
     committed one means: robust performance (μ < 1, full and reduced), orders within their
