@@ -459,16 +459,13 @@ def test_kill_9_of_a_hil_run_loses_at_most_the_open_chunk(fmu_path, tmp_path):
     chunks' worth of steps for both. Measured here: 20-63 steps of a ~200-step chunk."""
     from testbench.log.mcap_log import DEFAULT_CHUNK_SIZE, DEFAULT_MAX_CHUNK_NS
 
-    from tests.hil_compare import CLI, SCEN, Emulator
+    from tests.hil_compare import CLI, SCEN, Emulator, relax
 
     fmu_path("Leg")
     hil = tmp_path / "leg.toml"
-    text = (ROOT / "hil/leg.toml").read_text()
-    for a, b in (("overrun_limit = 10", "overrun_limit = 100000"),  # as tests/test_hil_run
-                 ("host_watchdog_ms = 10", "host_watchdog_ms = 200"),
-                 ("board_watchdog_ms = 20", "board_watchdog_ms = 300")):
-        text = text.replace(a, b)
-    hil.write_text(text)
+    # as tests/test_hil_run: every safe stop of both host profiles (overruns, skipped
+    # periods, the profiles' own watchdogs) raised, or a loaded machine ends the run first
+    hil.write_text(relax((ROOT / "hil/leg.toml").read_text()))
     log, fixed = tmp_path / "killed.mcap", tmp_path / "fixed.mcap"
     emu = Emulator()
     try:
