@@ -77,7 +77,7 @@ class Emulator:
             self.stop()
 
 
-def run_cli(*args: str, timeout: float = 60, scenario: str = SCEN) -> tuple[int, dict]:
+def run_cli(*args: str, timeout: float = 300, scenario: str = SCEN) -> tuple[int, dict]:
     """`testbench run SCENARIO --json --quiet ARGS`: (exit code, the JSON object)."""
     r = subprocess.run([*CLI, "run", scenario, "--json", "--quiet", *args], cwd=ROOT,
                        capture_output=True, text=True, timeout=timeout)

@@ -151,14 +151,16 @@ def test_sigterm_exits_130_and_disable_frame_arrives(built, hil_toml, tmp_path):
                                  "run.stop_time=30", "--plant", f"serial:{emu.port}", "--hil",
                                  str(hil_toml), "--out", str(tmp_path / "x.mcap")], cwd=ROOT,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        t_end = time.monotonic() + 20
-        while time.monotonic() < t_end:  # until the emulator says the drive is enabled
-            line = emu.proc.stdout.readline()
-            if '"enabled"' in line:
-                break
+        # until the emulator says the drive is enabled: the run's loop has begun. A SIGTERM
+        # before that (set-up still importing on a loaded machine: it took over 20 s at load
+        # average 74) is an interrupt before the run, with no drive to disable
+        enabled, t_end = False, time.monotonic() + 180
+        while not enabled and time.monotonic() < t_end and proc.poll() is None:
+            enabled = '"enabled"' in emu.proc.stdout.readline()
+        assert enabled, "the run never enabled the drive"
         time.sleep(0.5)
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=20)
+        out, err = proc.communicate(timeout=120)
     finally:
         emu.stop()
     rep = json.loads(out)
