@@ -63,15 +63,18 @@ def _load(path: str, sets: list[str]):
     return load_scenario(path, sets, general=True)
 
 
-def _assemble(sc, hil: str | None = None):
+def _assemble(sc, hil: str | None = None, check_only: bool = False):
     """The runnable assembly of a loaded scenario (a general one is built when loaded; a rig
-    scenario by its rig, testbench/rig.py)."""
+    scenario by its rig, testbench/rig.py); ``check_only``: validate's, whose controller is
+    checked but not designed (a rig that offers it)."""
     if getattr(sc, "general", False):
         if hil:
             raise InputError("--hil: a general-form scenario has no serial plant")
         return sc.assembly
     from .rig import assemble
 
+    if check_only:
+        return assemble(sc, hil, check_only=True)
     return assemble(sc, hil)
 
 
@@ -239,7 +242,7 @@ def cmd_validate(args) -> int:
     for path in args.scenarios:
         try:
             sc = _load(path, list(args.set or []))
-            asm = _assemble(sc)
+            asm = _assemble(sc, check_only=True)
             skipped = outside_run(sc.criteria, sc.disturbances, sc.run.stop_time)
             warnings = list(getattr(sc, "warnings", ()))
             results.append({"scenario": path, "valid": True, "problems": [],
@@ -519,7 +522,41 @@ def _interrupted(args, argv: list[str] | None) -> int:
     return EXIT_INTERRUPTED
 
 
+#: stdout's reader went away (``testbench info X.fmu | head -1``): 128 + SIGPIPE, the status
+#: the shell reports for a tool that SIGPIPE ended, without a traceback
+EXIT_BROKEN_PIPE = 141
+
+
+def _stdout_gone() -> int:
+    """The reader of stdout closed it. Point stdout at /dev/null, so that the interpreter's
+    flush at exit finds no pipe to fail on either, and end with EXIT_BROKEN_PIPE."""
+    import os
+
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+    except (OSError, ValueError, AttributeError):  # stdout replaced (tests), or closed
+        pass
+    return EXIT_BROKEN_PIPE
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The command line (docs/CLI.md). Whatever the verb, a reader that closes stdout early
+    (``| head``) ends it quietly with EXIT_BROKEN_PIPE."""
+    try:
+        try:
+            code = _main(argv)
+        except SystemExit:  # --help, --version, a usage error: flushed here too
+            sys.stdout.flush()
+            raise
+        sys.stdout.flush()  # what a pipe still buffers: a closed reader shows here
+    except BrokenPipeError:
+        return _stdout_gone()
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     _terminate_as_interrupt()
     deferred = _Deferred()  # `run` releases it just before its loop, `validate` at its end

@@ -123,9 +123,18 @@ def verbs() -> dict[str, tuple[str, str, str]]:
     return out
 
 
-def assemble(sc: Any, hil: str | None = None, design_params: dict[str, float] | None = None):
+def assemble(sc: Any, hil: str | None = None, design_params: dict[str, float] | None = None,
+             check_only: bool = False):
     """The :class:`~testbench.assembly.Assembly` of a rig scenario, built by its rig
-    (``design_params``: what the controller is told, e.g. a Monte Carlo's nominal leg)."""
+    (``design_params``: what the controller is told, e.g. a Monte Carlo's nominal leg;
+    ``check_only``: validate's, passed to a rig's assemble that takes it)."""
+    if check_only:
+        import inspect
+
+        build = load(sc.rig.assemble)
+        if "check_only" in inspect.signature(build).parameters:
+            return build(sc, hil, check_only=True)
+        return build(sc, hil)
     if design_params is None:
         return load(sc.rig.assemble)(sc, hil)
     return load(sc.rig.assemble)(sc, hil, design_params)
