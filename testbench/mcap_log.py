@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from .mcap_block import BlockEncoder
 from .mcap_writer import Compression, McapWriter
 from .observer import Event, RunInfo
 from .system import System
@@ -39,6 +40,9 @@ _log = logging.getLogger(__name__)
 # simulation time, so a system with few signals or a slow rate keeps the bound.
 DEFAULT_CHUNK_SIZE = 32 * 1024
 DEFAULT_MAX_CHUNK_NS = 250_000_000
+# The bulk path keeps at most this many steps' buses before it encodes them (a chunk's worth
+# is usually far fewer: ~90 steps of the leg layout); it bounds the block's memory.
+MAX_BLOCK_STEPS = 4096
 _NUMBER = {"type": ["number", "null"]}  # null stands for NaN/inf: JSON has neither
 
 
@@ -138,11 +142,22 @@ class McapLogger:
     ``chunk_size`` bounds the uncompressed bytes of a chunk and ``max_chunk_ns`` its span in
     simulation time: together they bound what a hard kill can lose. ``on_step`` raises
     ``OSError`` if the disk fails; ``on_stop`` never raises and may be called twice.
+
+    ``bulk=True`` (the default, for a file): each step's bus is copied into a preallocated
+    block, and a chunk's worth of steps is encoded at once (:mod:`testbench.mcap_block`),
+    when the block would fill the open chunk, when the chunk's time bound is reached, and
+    before any event; a hard kill still loses at most the open chunk (its steps are either
+    in the block or in the writer's chunk buffer, neither of which is on disk).
+    ``bulk=False`` encodes and appends every step's messages as the step comes (the path a
+    sink without ``add_encoded``, the live view's, always takes).
     """
 
     def __init__(self, path: str | Path, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 compression: Compression = "lz4", max_chunk_ns: int = DEFAULT_MAX_CHUNK_NS):
+                 compression: Compression = "lz4", max_chunk_ns: int = DEFAULT_MAX_CHUNK_NS,
+                 bulk: bool = True):
         self.path = Path(path)
+        self._bulk = bulk
+        self._n = 0  # steps in the block
         self._chunk_size = chunk_size
         self._compression: Compression = compression
         self._max_chunk_ns = max_chunk_ns
@@ -194,6 +209,8 @@ class McapLogger:
         self._fast = "\0".join(fast)
         self._slow = "\0".join(slow)
         self._gather = np.concatenate(gather).astype(np.intp) if gather else np.zeros(0, np.intp)
+        if self._bulk and hasattr(w, "add_encoded"):
+            self._start_block(system.size, fast, slow)
         if bus is not None:
             self.on_step(-1, 0, bus)  # the t0 sample: sequence number 0
 
@@ -201,6 +218,82 @@ class McapLogger:
         """The run faulted before its first sample: write its metadata, attachments and
         channels (which hold no message), so the log says what was run."""
         self.on_start(system, info, None)
+
+    def _start_block(self, size: int, fast: list[str], slow: list[str]) -> None:
+        self._enc = BlockEncoder(self._channels, fast, slow, _number)
+        self._rows = np.zeros((MAX_BLOCK_STEPS, size))
+        self._ts: list[int] = []
+        self._ks: list[int] = []
+        # bytes per step: the templates' text, a record header per message, ~22 per number
+        n_vals = len(self._gather)
+        self._per_row = sum(len(t) + 31 for t in fast) + n_vals * (22 - len("%.17g"))
+        self._cap = self._room()
+        self._deadline = self._w.deadline
+        self.on_step = self._step_block  # the runner binds on_step after on_start
+        self.on_block = self._block
+
+    def _room(self) -> int:
+        """Steps that fill the open chunk to ``chunk_size``, at the last block's bytes/step."""
+        room = self._chunk_size - self._w.buffered
+        return min(MAX_BLOCK_STEPS, max(1, math.ceil(room / max(self._per_row, 1.0))))
+
+    def _step_block(self, k: int, t_ns: int, bus: np.ndarray) -> None:
+        n = self._n
+        self._rows[n] = bus
+        self._ts.append(t_ns)
+        self._ks.append(k)
+        self._n = n = n + 1
+        self._t_last = t_ns
+        if n >= self._cap or t_ns >= self._deadline:
+            self._drain()
+
+    def _block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        """Many steps at once: rows[i] is the bus after step k0 + i, at t_ns[i]."""
+        m, i = len(t_ns), 0
+        while i < m:
+            n = self._n
+            take = min(self._cap - n, m - i)
+            span = t_ns[i:i + take]
+            due = int(np.searchsorted(span, self._deadline))  # first step at the time bound
+            if due < take:
+                take = due + 1
+            self._rows[n:n + take] = rows[i:i + take]
+            self._ts += span[:take].tolist()
+            self._ks += range(k0 + i, k0 + i + take)
+            self._n = n + take
+            i += take
+            self._t_last = self._ts[-1]
+            if self._n >= self._cap or due < take:
+                self._drain()
+
+    def _drain(self) -> None:
+        """Encode the block's steps and hand them to the writer (which may close a chunk)."""
+        n = self._n
+        if not n:
+            return
+        t = np.array(self._ts, dtype=np.int64)
+        seq = np.array(self._ks, dtype=np.int64) + 1
+        records, starts = self._enc.encode(t, seq, self._rows[:n][:, self._gather])
+        self._n = 0
+        self._ts.clear()
+        self._ks.clear()
+        self._per_row = len(records) / n
+        self._w.add_encoded(records, starts, t, self._channels)
+        self._deadline = self._w.deadline
+        self._cap = self._room()
+
+    @property
+    def pending_messages(self) -> int:
+        """Messages not yet on disk: those of the block and of the writer's open chunk."""
+        if self._w is None:
+            return len(self._pending)
+        in_chunk = sum(len(e) // 2 for e in self._w._index.values())  # noqa: SLF001
+        return in_chunk + self._n * len(getattr(self, "_channels", ()))
+
+    def on_block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        """Many steps at once (the per-message path: one on_step per row)."""
+        for i in range(len(t_ns)):
+            self.on_step(k0 + i, int(t_ns[i]), rows[i])
 
     def on_step(self, k: int, t_ns: int, bus: np.ndarray) -> None:
         vals = bus[self._gather].tolist()
@@ -219,9 +312,14 @@ class McapLogger:
         if self._w is None:
             self._pending.append(event)
             return
+        if self._n:
+            self._drain()  # the steps before the event go first, as they came
         body = _dumps({"t_ns": event.t_ns, "kind": event.kind, "source": event.source,
                        "message": event.message, "data": event.data})
         self._w.add_messages(event.t_ns, 0, (self._events_channel,), (body.encode(),))
+        if self._bulk and hasattr(self, "_enc"):
+            self._deadline = self._w.deadline
+            self._cap = self._room()
 
     def on_stop(self, summary: dict[str, Any]) -> None:
         if self._stopped:

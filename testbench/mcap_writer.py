@@ -17,6 +17,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -151,6 +153,54 @@ class McapWriter:
             buf += body
         if len(buf) >= self._chunk_size or t_ns >= self._deadline:
             self.flush_chunk()
+
+    @property
+    def deadline(self) -> int:
+        """The log time at which the open chunk closes, whatever its size."""
+        return self._deadline
+
+    @property
+    def buffered(self) -> int:
+        """Uncompressed bytes in the open chunk."""
+        return len(self._buf)
+
+    def add_encoded(self, records: bytes, starts: np.ndarray, t_ns: np.ndarray,
+                    channels: Sequence[int]) -> None:
+        """Many steps' Message records at once, already packed (``testbench/mcap_block.py``).
+
+        ``records`` holds ``len(t_ns) * len(channels)`` records in step order, a step's
+        channels in ``channels`` order; ``starts[i]`` is record i's offset in ``records``.
+        Chunks close at the same steps as if each step came through :meth:`add_messages`
+        (after the step that reaches ``chunk_size`` or the time bound), so the file is the
+        same; each piece between closes is one bulk append and one index extension per channel.
+        """
+        n, c = len(t_ns), len(channels)
+        if n == 0 or c == 0:
+            return
+        view = memoryview(records)
+        t_ns = np.asarray(t_ns, dtype=np.int64)
+        step_end = np.empty(n, dtype=np.int64)
+        step_end[:-1] = starts[c::c]
+        step_end[-1] = len(records)
+        i = 0
+        while i < n:
+            base = len(self._buf)
+            off0 = int(starts[i * c])
+            by_size = int(np.searchsorted(step_end[i:], self._chunk_size - base + off0))
+            by_time = int(np.searchsorted(t_ns[i:], self._deadline))
+            close = i + min(by_size, by_time)  # the step after which the chunk closes
+            last = min(close, n - 1)
+            self._buf += view[off0:int(step_end[last])]
+            ts = t_ns[i:last + 1]
+            for j, cid in enumerate(channels):
+                pairs = np.empty((len(ts), 2), dtype=np.int64)
+                pairs[:, 0] = ts
+                pairs[:, 1] = starts[i * c + j:(last + 1) * c:c]
+                pairs[:, 1] += base - off0
+                self._index[cid] += pairs.ravel().tolist()
+            if close < n:
+                self.flush_chunk()
+            i = last + 1
 
     def flush_chunk(self) -> None:
         """Compress the open chunk, write it with its message indexes, flush the file."""

@@ -4,6 +4,10 @@ Call sequence, driven by :mod:`testbench.runner`::
 
     obs.on_start(system, info, bus)     # once, before step 0; bus holds the outputs at t0
     obs.on_step(k, t_ns, bus)           # after each step k; t_ns = (k+1)*dt_ns, the bus at t_ns
+    obs.on_block(k0, t_ns, rows)        # optional, instead of on_step for many steps at once:
+                                        # rows[i] (one bus per step, 2-D float64) after step
+                                        # k0 + i, at t_ns[i]; call it through on_block(obs, ...)
+                                        # below, which falls back to on_step per row
                                         # (real time, ``skip`` policy: k may jump past slots
                                         # the clock skipped; testbench/realtime.py)
     obs.on_event(event)                 # any time: disturbance edges, criteria, faults
@@ -79,6 +83,18 @@ class Observer(Protocol):
     def on_stop(self, summary: dict[str, Any]) -> None: ...
 
 
+def on_block(obs: Observer, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+    """Give ``obs`` steps k0, k0+1, ... at once: its ``on_block`` if it has one, else one
+    ``on_step`` per row (the default every observer gets)."""
+    block = getattr(obs, "on_block", None)
+    if block is not None:
+        block(k0, t_ns, rows)
+        return
+    step = obs.on_step
+    for i, t in enumerate(t_ns.tolist()):
+        step(k0 + i, t, rows[i])
+
+
 class Recorder:
     """Keeps every bus sample in memory (preallocated), for criteria and tests. A run longer
     than MAX_RECORDING_BYTES allows is refused (:func:`recording_problem`)."""
@@ -112,6 +128,16 @@ class Recorder:
 
     def on_step(self, k: int, t_ns: int, bus: np.ndarray) -> None:
         self._store(t_ns, bus)
+
+    def on_block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        n, m = self._n, len(t_ns)
+        if n + m > len(self.t_ns):  # a run longer than announced: grow
+            more = max(len(self.t_ns), n + m - len(self.t_ns))
+            self.t_ns = np.concatenate([self.t_ns, np.zeros(more, dtype=np.int64)])
+            self.data = np.concatenate([self.data, np.zeros((more, self.data.shape[1]))])
+        self.t_ns[n:n + m] = t_ns
+        self.data[n:n + m] = rows
+        self._n = n + m
 
     def on_event(self, event: Event) -> None:
         self.events.append(event)

@@ -283,7 +283,7 @@ def test_file_copied_before_finish_keeps_every_complete_chunk(tmp_path):
     log = McapLogger(path, chunk_size=8 * 1024)
     run(make_system(), [log], n=1000, finish=False)
     shutil.copy(path, tmp_path / "killed.mcap")  # what a SIGKILL leaves on disk
-    written = sum(len(e) // 2 for e in log._w._index.values())  # still in the open chunk
+    written = log.pending_messages  # in the open chunk, or in the logger's block before it
     log.on_stop({})
     n, why = surviving(tmp_path / "killed.mcap")
     total = 2 * 1001 + 2

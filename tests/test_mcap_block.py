@@ -1,0 +1,229 @@
+"""The MCAP logger's bulk path writes the same log as its per-message path.
+
+The same run (tests/test_mcap_log.py's system: odd signal names, NaN/inf/-0/subnormal/max
+values, disturbance events in the middle) is logged three ways: per message
+(``bulk=False``, the encoder the logger had before the bulk path), in bulk through
+``on_step``, and in bulk through ``on_block`` with blocks of uneven sizes that cut across
+chunk and time bounds. The oracle is the per-message file: every message's channel,
+sequence, log and publish time and body bytes must be equal (so the decoded JSON is, too),
+and each file must read back through the mcap reader with CRC checks, chunk indexes and
+statistics that agree with its messages.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+import test_mcap_log
+from test_mcap_log import DT_NS, ODD, SPECIAL
+from testbench.component import FunctionComponent
+from testbench.logread import read_log
+from testbench.mcap_log import McapLogger
+from testbench.observer import Event, Recorder, RunInfo, on_block
+from testbench.system import System
+
+N = 1500
+# test_mcap_log's edge values at its steps 10-12 and again mid-run (inside a later chunk);
+# here the plant's state ignores a non-finite torque, so the rest of the run stays finite
+# and both the finite (fast) and the non-finite (slow) formatting are exercised
+SPECIAL_AT = {**SPECIAL, **{k + 700: v for k, v in SPECIAL.items()}}
+
+
+def make_system() -> System:
+    state = {"theta": 0.0, "omega": 0.0, "k": 0}
+
+    def plant(t: float, u: np.ndarray) -> list[float]:
+        tau, d1 = (x if np.isfinite(x) else 0.0 for x in u)
+        state["omega"] += 1e-3 * (tau + d1 - 0.3 * state["omega"])
+        state["theta"] += 1e-3 * state["omega"]
+        state["k"] += 1
+        special = SPECIAL_AT.get(state["k"])
+        if special is not None:
+            return special
+        return [state["theta"] + 0.1, state["theta"] / 3, state["omega"], np.sin(t) / 7]
+
+    ctrl = FunctionComponent("controller", ["theta1", ODD], ["tau"],
+                             lambda t, u: [-20.0 * u[0] - 0.1 * u[1]])
+    leg = FunctionComponent("plant", ["tau", "d1"], ["theta1", "theta2", "omega1", "omega2"],
+                            plant, y0=[0.1, 0.0, 0.0, 0.0])
+    return System([ctrl, leg],
+                  ["plant.theta1 -> controller.theta1", f"plant.theta2 -> controller.{ODD}",
+                   "controller.tau -> plant.tau"], externals=["plant.d1"])
+
+
+def run(system: System, observers, n: int = N) -> None:
+    test_mcap_log.run(system, observers, n=n)
+
+
+def messages(path: Path) -> list[tuple[str, int, int, int, bytes]]:
+    """(topic, sequence, log time, publish time, body) of every message, in file order."""
+    with open(path, "rb") as f:
+        return [(ch.topic, m.sequence, m.log_time, m.publish_time, m.data)
+                for _, ch, m in make_reader(f, validate_crcs=True).iter_messages(
+                    log_time_order=False)]
+
+
+def summary(path: Path):
+    with open(path, "rb") as f:
+        return make_reader(f, validate_crcs=True).get_summary()
+
+
+def check_valid(path: Path) -> None:
+    """Indexes and statistics agree with the messages (what an indexed reader relies on)."""
+    s = summary(path)
+    msgs = messages(path)
+    assert s.statistics.message_count == len(msgs)
+    per_topic: dict[str, int] = {}
+    for topic, *_ in msgs:
+        per_topic[topic] = per_topic.get(topic, 0) + 1
+    assert {s.channels[c].topic: n for c, n in s.statistics.channel_message_counts.items()
+            if n} == per_topic
+    with open(path, "rb") as f:  # the indexed (seeking) read: chunk and message indexes
+        indexed = [(ch.topic, m.log_time, m.data)
+                   for _, ch, m in make_reader(f, validate_crcs=True).iter_messages()]
+    assert sorted(indexed) == sorted((t, lt, d) for t, _, lt, _, d in msgs)
+    for ci in s.chunk_indexes:
+        assert ci.message_start_time <= ci.message_end_time
+
+
+@pytest.fixture(scope="module")
+def both(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bulk")
+    ref, fast = tmp / "per_message.mcap", tmp / "bulk.mcap"
+    rec = Recorder()
+    run(make_system(), [rec, McapLogger(ref, bulk=False)], n=N)
+    run(make_system(), [McapLogger(fast)], n=N)
+    return ref, fast, rec
+
+
+def test_bulk_writes_the_same_messages_as_per_message(both):
+    ref, fast, _ = both
+    a, b = messages(ref), messages(fast)
+    assert len(a) == len(b) == 2 * (N + 1) + 3
+    assert sorted(a) == sorted(b)  # channel, sequence, log/publish time and body bytes
+    # and in the same order within each topic, as a streaming reader meets them
+    for topic in {m[0] for m in a}:
+        assert [m for m in a if m[0] == topic] == [m for m in b if m[0] == topic]
+
+
+def test_bulk_file_is_a_valid_indexed_mcap(both):
+    ref, fast, _ = both
+    for path in (ref, fast):
+        check_valid(path)
+    sa, sb = summary(ref), summary(fast)
+    assert [(c.topic, c.message_encoding, sa.schemas[c.schema_id].data)
+            for c in sa.channels.values()] == [
+        (c.topic, c.message_encoding, sb.schemas[c.schema_id].data) for c in sb.channels.values()]
+    # chunks close after the same steps (the one that reaches the size or the time bound),
+    # so the two files' chunks hold the same records: what a hard kill can lose is unchanged
+    def chunks(s):
+        return [(c.message_start_time, c.message_end_time, c.uncompressed_size)
+                for c in s.chunk_indexes]
+    assert chunks(sa) == chunks(sb) and len(chunks(sb)) > 3
+
+
+def test_bulk_decodes_to_the_bus(both):
+    """Decoded content against the Recorder's copy of the bus (the test_mcap_log oracle)."""
+    _, fast, rec = both
+    system = make_system()
+    log = read_log(fast)
+    truth = rec.data[: N + 1].copy()
+    truth[~np.isfinite(truth)] = np.nan  # written as null, read back as NaN
+    assert np.isfinite(truth).sum() > 0.9 * truth.size
+    for name in ("plant.theta1", "plant.omega2", "controller.tau"):
+        np.testing.assert_array_equal(log[name], truth[:, system.slot[name]])
+    # SPECIAL[10] is the plant's 10th step: sequence number 10; its NaN is JSON null
+    body = next(json.loads(m[4]) for m in messages(fast) if m[0] == "/plant" and m[1] == 10)
+    assert SPECIAL[10][0] != SPECIAL[10][0] and body["outputs"]["theta1"] is None
+
+
+def run_blocks(system, observers, sizes, n: int = N) -> None:
+    """The run of test_mcap_log.run, handed to observers in blocks of ``sizes`` (cycled)."""
+    bus = system.new_bus()
+    for c in system.components:
+        bus[system.out_idx[c.name]] = c.start(0)
+    info = RunInfo("scenarios/unit.toml", DT_NS, n * DT_NS, {"git": "abc123", "plant": "fmu"},
+                   (("unit.toml", b'name = "unit"\n'), ("notes.txt", b"hello")))
+    for o in observers:
+        o.on_start(system, info, bus)
+    rows, ts, k0, i = [], [], 0, 0
+
+    def hand_over():
+        nonlocal rows, ts, k0
+        if rows:
+            for o in observers:
+                on_block(o, k0, np.array(ts, dtype=np.int64), np.array(rows))
+        k0 += len(rows)
+        rows, ts = [], []
+
+    for k in range(n):
+        t_ns = k * DT_NS
+        bus[system.external_idx] = 0.5 if 100 <= k < 150 else 0.0
+        if k in (100, 150):
+            hand_over()  # events go after the steps before them
+            for o in observers:
+                o.on_event(Event(t_ns, "disturbance_start" if k == 100 else "disturbance_end",
+                                 "d1", "pulse", {"amplitude": 0.5, "nan": float("nan")}))
+        for c in system.components:
+            bus[system.out_idx[c.name]] = c.step(t_ns, DT_NS, bus[system.in_idx[c.name]])
+        rows.append(bus.copy())
+        ts.append((k + 1) * DT_NS)
+        if len(rows) >= sizes[i % len(sizes)]:
+            hand_over()
+            i += 1
+    hand_over()
+    for o in observers:
+        o.on_stop({"outcome": "passed", "max_deviation": 0.25, "criteria": [1, 2]})
+
+
+@pytest.mark.parametrize("sizes,max_chunk_ns", [((1, 7, 333, 1000),
+                                                  250_000_000), ((5000,), 50_000_000)])
+def test_on_block_writes_the_same_log(both, tmp_path, sizes, max_chunk_ns):
+    ref, _, _ = both
+    if max_chunk_ns != 250_000_000:  # the time bound: compare with a per-message run of it
+        ref = tmp_path / "ref.mcap"
+        run(make_system(), [McapLogger(ref, bulk=False, max_chunk_ns=max_chunk_ns)], n=N)
+    path = tmp_path / "blocks.mcap"
+    rec = Recorder()
+    run_blocks(make_system(), [rec, McapLogger(path, max_chunk_ns=max_chunk_ns)], sizes)
+    assert sorted(messages(path)) == sorted(messages(ref))
+    check_valid(path)
+    assert [(c.message_start_time, c.uncompressed_size) for c in summary(path).chunk_indexes] \
+        == [(c.message_start_time, c.uncompressed_size) for c in summary(ref).chunk_indexes]
+    spans = [c.message_end_time - c.message_start_time for c in summary(path).chunk_indexes]
+    assert max(spans) <= max_chunk_ns
+    # Recorder.on_block kept the same samples as on_step would have
+    assert len(rec.t) == N + 1
+    np.testing.assert_array_equal(rec.t_ns[: N + 1], np.arange(N + 1) * DT_NS)
+
+
+def test_default_on_block_falls_back_to_on_step(tmp_path):
+    """An observer without on_block gets one on_step per row, k and t as given."""
+    seen = []
+
+    class Steps:
+        def on_step(self, k, t_ns, bus):
+            seen.append((k, t_ns, bus.tolist()))
+
+    rows = np.arange(6.0).reshape(3, 2)
+    on_block(Steps(), 4, np.array([5, 6, 8]) * DT_NS, rows)
+    assert seen == [(4, 5 * DT_NS, [0.0, 1.0]), (5, 6 * DT_NS, [2.0, 3.0]),
+                    (6, 8 * DT_NS, [4.0, 5.0])]
+
+
+def test_mcap_cli_validates_the_bulk_file(both):
+    """The mcap command-line tool (Foxglove's, a Go binary; not on PyPI), when installed."""
+    exe = shutil.which("mcap")
+    if exe is None:
+        pytest.skip("the mcap CLI is not installed (it is not on PyPI; the reader checks above)")
+    _, fast, _ = both
+    for cmd in (["doctor"], ["info"]):
+        out = subprocess.run([exe, *cmd, str(fast)], capture_output=True, text=True)
+        assert out.returncode == 0, out.stdout + out.stderr
