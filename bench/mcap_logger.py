@@ -50,7 +50,8 @@ def trajectory(n: int, size: int) -> np.ndarray:
     return np.sin(t * (1 + np.arange(size))) + 1e-3 * rng.standard_normal((n, size))
 
 
-def per_step(n: int, compression: str, block: int = 5000) -> tuple[float, float, int, int]:
+def per_step(n: int, compression: str, block: int = 5000, bulk: bool = True
+             ) -> tuple[float, float, int, int]:
     """(best, median) us per on_step over blocks of ``block`` steps, file size, raw bytes.
 
     Blocks, because the machine may be shared: the best block is the logger's own cost, the
@@ -61,7 +62,7 @@ def per_step(n: int, compression: str, block: int = 5000) -> tuple[float, float,
     bus = system.new_bus()
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "run.mcap")
-        log = McapLogger(path, compression=compression)
+        log = McapLogger(path, compression=compression, bulk=bulk)
         bus[:] = data[0]
         log.on_start(system, RunInfo("bench", DT_NS, n * DT_NS), bus)
         costs = []
@@ -83,16 +84,35 @@ def per_step(n: int, compression: str, block: int = 5000) -> tuple[float, float,
     return min(costs), float(np.median(costs)), size, raw
 
 
+def per_block(n: int, block: int = 1000) -> float:
+    """Best us per step through ``on_block`` (rows handed over ``block`` steps at a time)."""
+    system = leg_system()
+    data = trajectory(n + 1, system.size)
+    t_ns = np.arange(1, n + 1, dtype=np.int64) * DT_NS
+    costs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        log = McapLogger(os.path.join(tmp, "b.mcap"))
+        log.on_start(system, RunInfo("bench", DT_NS, n * DT_NS), data[0].copy())
+        for start in range(0, n, block):
+            stop = min(n, start + block)
+            t0 = time.perf_counter()
+            log.on_block(start, t_ns[start:stop], data[start + 1:stop + 1])
+            costs.append((time.perf_counter() - t0) / (stop - start) * 1e6)
+        log.on_stop({})
+    return min(costs)
+
+
 def one_chunk() -> bytes:
     """The uncompressed records of one full default chunk of the leg layout."""
     system = leg_system()
     data = trajectory(1000, system.size)
     bus = data[0].copy()
     with tempfile.TemporaryDirectory() as tmp:
-        log = McapLogger(os.path.join(tmp, "c.mcap"), chunk_size=10**9, max_chunk_ns=10**18)
+        log = McapLogger(os.path.join(tmp, "c.mcap"), chunk_size=10**9, max_chunk_ns=10**18,
+                         bulk=False)
         log.on_start(system, RunInfo("bench", DT_NS, 10**9), bus)
         k = 0
-        while len(log._w._buf) < DEFAULT_CHUNK_SIZE:  # noqa: SLF001
+        while len(log._w._buf) < DEFAULT_CHUNK_SIZE and k < 998:  # noqa: SLF001
             bus[:] = data[k + 1]
             log.on_step(k, (k + 1) * DT_NS, bus)
             k += 1
@@ -109,10 +129,14 @@ def main() -> None:
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 100_000
     system = leg_system()
     print(f"leg layout: {system.size} bus slots, channels /controller /plant, {n} steps\n")
+    print(f"load average {os.getloadavg()[0]:.1f}")
     for comp in ("lz4", "zstd", "none"):
-        us, med, size, raw = per_step(n, comp)
-        print(f"{comp:>5}: on_step {us:5.2f} us/step best, {med:5.2f} median "
-              f"({2e6 / us:8.0f} messages/s)   file {size / n:6.1f} B/step")
+        for bulk in (False, True):
+            us, med, size, raw = per_step(n, comp, bulk=bulk)
+            how = "bulk       " if bulk else "per-message"
+            print(f"{comp:>5} {how}: on_step {us:5.2f} us/step best, {med:5.2f} median "
+                  f"({2e6 / us:8.0f} messages/s)   file {size / n:6.1f} B/step")
+    print(f"  lz4 bulk on_block (1000 steps a call): {per_block(n):5.2f} us/step best")
     _, _, _, raw = per_step(2000, "none")
     per_step_bytes = raw / 2000
     print(f"\nuncompressed records: {per_step_bytes:.0f} B/step = {per_step_bytes:.0f} kB/s "

@@ -1,25 +1,34 @@
 """Packs the MCAP Message records of many steps at once: the MCAP logger's bulk path.
 
 The logger keeps each step's bus in a preallocated block (one row copy per step) and, when
-the block holds about a chunk's worth, calls :meth:`BlockEncoder.encode` on it: one ``%``
-call formats every value of every channel of every step in the block (the messages split
-at NUL, which JSON text never holds raw), the record headers of all messages are filled in
-one numpy structured array, and the records are joined in one ``bytes.join``. The result is
-the same bytes, record for record, as :meth:`McapWriter.add_messages` writes one step at a
-time (``tests/test_mcap_block.py`` compares them).
+the block holds about a chunk's worth, calls :meth:`BlockEncoder.encode` on it:
 
-    enc = BlockEncoder(channel_ids, fast_templates, slow_templates, number)
+- every number of the block is written by one ``orjson.dumps`` of the float64 array: the
+  shortest text that reads back as the same float64 (Ryu), ``null`` for NaN and ±inf, as the
+  per-message path's ``%.17g`` / ``null`` (Python's ``%.17g`` costs ~1.5 us a number here,
+  correctly rounded through big integers; it was nine tenths of the logger's cost);
+- the numbers' lengths come from the commas' positions (one numpy scan), hence every
+  message's length, and the record headers of all messages are filled in one numpy
+  structured array;
+- one bytes ``%`` call writes every record of the block: a template of whole records
+  (``%b`` for the header, the message's text with ``%b`` for each number), the arguments
+  laid out with one extended-slice assignment per header or number position of a step.
+
+The messages decode to the same values, key for key and bit for bit, as those of
+:meth:`McapLogger`'s per-message path (``bulk=False``); the text of a number may be shorter
+(``0.1`` for ``0.10000000000000001``). ``tests/test_mcap_block.py`` compares the two.
+
+    enc = BlockEncoder(channel_ids, templates)   # each with %s where a number goes
     records, starts = enc.encode(t_ns, seq, values)   # values: (steps, values per step)
     writer.add_encoded(records, starts, t_ns, channel_ids)
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
-from itertools import chain
+from collections.abc import Sequence
 
 import numpy as np
+import orjson
 
 # Message record: opcode u8, record length u64, channel u16, sequence u32, log time u64,
 # publish time u64 (MCAP spec, "Message"); numpy packs the fields with no padding: 31 bytes.
@@ -33,56 +42,78 @@ assert HEADER.itemsize == 31
 class BlockEncoder:
     """The records of ``channels`` for a block of steps.
 
-    ``fast[j]`` is channel j's message template with ``%.17g`` for each value, ``slow[j]``
-    the same with ``%s`` (for blocks holding a NaN or an infinity: ``number`` formats each
-    value then, non-finite as ``null``). A step's values are the channels' values in order.
+    ``templates[j]`` is channel j's message with ``%s`` for each value (``%%`` for a
+    literal ``%``); a step's values are the channels' values in order.
     """
 
-    def __init__(self, channels: Sequence[int], fast: Sequence[str], slow: Sequence[str],
-                 number: Callable[[float], str]):
+    def __init__(self, channels: Sequence[int], templates: Sequence[str]):
         self._channels = np.asarray(channels, dtype=np.uint16)
         self._c = len(channels)
-        self._fast_step = "\0".join(fast)
-        self._slow_step = "\0".join(slow)
-        self._number = number
-        self._templates: dict[tuple[bool, int], str] = {}
+        counts = [t.replace("%%", "").count("%s") for t in templates]
+        self._v = sum(counts)  # numbers per step
+        # each channel's text without its numbers, in bytes (what its length is beyond them)
+        self._fixed = np.array([len((t % (("",) * k)).encode()) for t, k in zip(templates, counts)],
+                               dtype=np.int64)
+        bounds = np.concatenate([[0], np.cumsum(counts)]).astype(np.intp)
+        self._first, self._end = bounds[:-1], bounds[1:]
+        self._step = b"".join(b"%b" + t.replace("%s", "%b").encode() for t in templates)
+        # where a step's headers and numbers go among its %-arguments: channel j's header,
+        # then its numbers
+        width = self._v + self._c
+        self._head_at = [int(self._first[j]) + j for j in range(self._c)]
+        self._num_at = [int(p) + j + 1 for j in range(self._c)
+                        for p in range(self._first[j], self._end[j])]
+        self._width = width
+        self._templates: dict[int, bytes] = {}
 
-    def _template(self, fast: bool, n: int) -> str:
-        key = (fast, n)
-        t = self._templates.get(key)
+    def _template(self, n: int) -> bytes:
+        t = self._templates.get(n)
         if t is None:
-            step = self._fast_step if fast else self._slow_step
-            t = "\0".join([step] * n)
-            if len(self._templates) > 8:  # odd sizes (a chunk cut by time or an event)
+            t = self._step * n
+            if len(self._templates) > 8:  # odd sizes (a block cut by time or an event)
                 self._templates.clear()
-            self._templates[key] = t
+            self._templates[n] = t
         return t
 
     def encode(self, t_ns: np.ndarray, seq: np.ndarray, values: np.ndarray
                ) -> tuple[bytes, np.ndarray]:
         """(records, start offset of each record) for ``len(t_ns)`` steps, channel-major
-        within a step. ``seq`` is each step's sequence number (taken modulo 2**32)."""
-        n = len(t_ns)
-        if n == 0 or self._c == 0:
+        within a step. ``values`` is (steps, values per step) float64; ``seq`` each step's
+        sequence number (taken modulo 2**32)."""
+        n, c, v = len(t_ns), self._c, self._v
+        if n == 0 or c == 0:
             return b"", np.zeros(0, dtype=np.int64)
-        vals = values.ravel().tolist()
-        if math.isfinite(sum(vals)):  # as in the per-step path: a NaN/inf makes it non-finite
-            text = self._template(True, n) % tuple(vals)
+        m = n * c
+        if v:
+            flat = np.ascontiguousarray(values, dtype=np.float64).ravel()
+            text = orjson.dumps(flat, option=orjson.OPT_SERIALIZE_NUMPY)
+            commas = np.flatnonzero(np.frombuffer(text, dtype=np.uint8) == 44)  # ","
+            bounds = np.empty(len(commas) + 2, dtype=np.int64)
+            bounds[0], bounds[1:-1], bounds[-1] = 0, commas, len(text) - 1
+            lens = (np.diff(bounds) - 1).reshape(n, v)  # each number's text
+            csum = np.zeros((n, v + 1), dtype=np.int64)
+            np.cumsum(lens, axis=1, out=csum[:, 1:])
+            body = (csum[:, self._end] - csum[:, self._first] + self._fixed).ravel()
+            numbers = text[1:-1].split(b",")
         else:
-            text = self._template(False, n) % tuple(map(self._number, vals))
-        bodies = text.encode().split(b"\0")
-        m = n * self._c
-        lens = np.fromiter(map(len, bodies), dtype=np.int64, count=m)
+            body = np.tile(self._fixed, n)
+            numbers = []
         hdr = np.empty(m, dtype=HEADER)
         hdr["op"] = _OP_MESSAGE
-        hdr["len"] = lens + _FIXED
+        hdr["len"] = body + _FIXED
         hdr["ch"] = np.tile(self._channels, n)
-        hdr["seq"] = np.repeat(np.asarray(seq, dtype=np.int64) & 0xFFFFFFFF, self._c)
-        hdr["log"] = hdr["pub"] = np.repeat(np.asarray(t_ns, dtype=np.int64), self._c)
-        raw = memoryview(hdr.tobytes())
+        hdr["seq"] = np.repeat(np.asarray(seq, dtype=np.int64) & 0xFFFFFFFF, c)
+        hdr["log"] = hdr["pub"] = np.repeat(np.asarray(t_ns, dtype=np.int64), c)
+        raw = hdr.tobytes()
         heads = [raw[i:i + 31] for i in range(0, 31 * m, 31)]
-        records = b"".join(chain.from_iterable(zip(heads, bodies)))
+        w = self._width
+        args: list[bytes] = [b""] * (n * w)
+        for j, at in enumerate(self._head_at):
+            args[at::w] = heads[j::c]
+        for p, at in enumerate(self._num_at):
+            args[at::w] = numbers[p::v]
+        records = self._template(n) % tuple(args)
         starts = np.empty(m, dtype=np.int64)
         starts[0] = 0
-        np.cumsum(lens[:-1] + 31, out=starts[1:])
+        np.cumsum(body[:-1] + 31, out=starts[1:])
         return records, starts

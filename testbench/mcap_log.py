@@ -220,13 +220,13 @@ class McapLogger:
         self.on_start(system, info, None)
 
     def _start_block(self, size: int, fast: list[str], slow: list[str]) -> None:
-        self._enc = BlockEncoder(self._channels, fast, slow, _number)
+        self._enc = BlockEncoder(self._channels, slow)
         self._rows = np.zeros((MAX_BLOCK_STEPS, size))
         self._ts: list[int] = []
         self._ks: list[int] = []
-        # bytes per step: the templates' text, a record header per message, ~22 per number
+        # bytes per step: the templates' text, a record header per message, ~20 per number
         n_vals = len(self._gather)
-        self._per_row = sum(len(t) + 31 for t in fast) + n_vals * (22 - len("%.17g"))
+        self._per_row = sum(len(t) + 31 for t in slow) + n_vals * (20 - len("%s"))
         self._cap = self._room()
         self._deadline = self._w.deadline
         self.on_step = self._step_block  # the runner binds on_step after on_start

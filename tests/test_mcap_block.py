@@ -5,9 +5,11 @@ values, disturbance events in the middle) is logged three ways: per message
 (``bulk=False``, the encoder the logger had before the bulk path), in bulk through
 ``on_step``, and in bulk through ``on_block`` with blocks of uneven sizes that cut across
 chunk and time bounds. The oracle is the per-message file: every message's channel,
-sequence, log and publish time and body bytes must be equal (so the decoded JSON is, too),
-and each file must read back through the mcap reader with CRC checks, chunk indexes and
-statistics that agree with its messages.
+sequence, log and publish time must be equal, and its decoded JSON too, key for key and
+float for float to the bit (``float.hex``, so -0.0 is not 0.0; a number's text may differ:
+the bulk path writes the shortest round-trip text, ``1.0`` where ``%.17g`` wrote ``1``, which
+JSON readers take as the same number). Each file must read back through the mcap reader with
+CRC checks, chunk indexes and statistics that agree with its messages.
 """
 
 from __future__ import annotations
@@ -62,10 +64,25 @@ def run(system: System, observers, n: int = N) -> None:
     test_mcap_log.run(system, observers, n=n)
 
 
-def messages(path: Path) -> list[tuple[str, int, int, int, bytes]]:
-    """(topic, sequence, log time, publish time, body) of every message, in file order."""
+def exact(value):
+    """Decoded JSON with every number as its float's exact bits (hex), null as None."""
+    if isinstance(value, dict):
+        return {k: exact(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [exact(v) for v in value]
+    if isinstance(value, float):
+        return value.hex()
+    return value
+
+
+def decoded(body: bytes):
+    return repr(exact(json.loads(body, parse_int=float)))
+
+
+def messages(path: Path) -> list[tuple[str, int, int, int, str]]:
+    """(topic, sequence, log time, publish time, decoded body) of every message, file order."""
     with open(path, "rb") as f:
-        return [(ch.topic, m.sequence, m.log_time, m.publish_time, m.data)
+        return [(ch.topic, m.sequence, m.log_time, m.publish_time, decoded(m.data))
                 for _, ch, m in make_reader(f, validate_crcs=True).iter_messages(
                     log_time_order=False)]
 
@@ -86,7 +103,7 @@ def check_valid(path: Path) -> None:
     assert {s.channels[c].topic: n for c, n in s.statistics.channel_message_counts.items()
             if n} == per_topic
     with open(path, "rb") as f:  # the indexed (seeking) read: chunk and message indexes
-        indexed = [(ch.topic, m.log_time, m.data)
+        indexed = [(ch.topic, m.log_time, decoded(m.data))
                    for _, ch, m in make_reader(f, validate_crcs=True).iter_messages()]
     assert sorted(indexed) == sorted((t, lt, d) for t, _, lt, _, d in msgs)
     for ci in s.chunk_indexes:
@@ -107,7 +124,7 @@ def test_bulk_writes_the_same_messages_as_per_message(both):
     ref, fast, _ = both
     a, b = messages(ref), messages(fast)
     assert len(a) == len(b) == 2 * (N + 1) + 3
-    assert sorted(a) == sorted(b)  # channel, sequence, log/publish time and body bytes
+    assert sorted(a) == sorted(b)  # channel, sequence, log/publish time, decoded body
     # and in the same order within each topic, as a streaming reader meets them
     for topic in {m[0] for m in a}:
         assert [m for m in a if m[0] == topic] == [m for m in b if m[0] == topic]
@@ -121,12 +138,19 @@ def test_bulk_file_is_a_valid_indexed_mcap(both):
     assert [(c.topic, c.message_encoding, sa.schemas[c.schema_id].data)
             for c in sa.channels.values()] == [
         (c.topic, c.message_encoding, sb.schemas[c.schema_id].data) for c in sb.channels.values()]
-    # chunks close after the same steps (the one that reaches the size or the time bound),
-    # so the two files' chunks hold the same records: what a hard kill can lose is unchanged
-    def chunks(s):
-        return [(c.message_start_time, c.message_end_time, c.uncompressed_size)
-                for c in s.chunk_indexes]
-    assert chunks(sa) == chunks(sb) and len(chunks(sb)) > 3
+    # chunks close after the step that reaches the size or the time bound, as before: the
+    # bulk text is shorter, so a chunk holds a few more steps, never more bytes (a hard kill
+    # loses at most one open chunk: tests/test_mcap_log.py)
+    assert len(sb.chunk_indexes) > 3
+    step_bytes: dict[int, int] = {}  # a step's records: 31 bytes of header + body each
+    with open(fast, "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages():
+            if ch.topic != "/events":
+                step_bytes[m.sequence] = step_bytes.get(m.sequence, 0) + 31 + len(m.data)
+    assert all(c.uncompressed_size < 32 * 1024 + max(step_bytes.values())
+               for c in sb.chunk_indexes)
+    assert all(c.message_end_time - c.message_start_time <= 250_000_000
+               for c in sb.chunk_indexes)
 
 
 def test_bulk_decodes_to_the_bus(both):
@@ -140,7 +164,9 @@ def test_bulk_decodes_to_the_bus(both):
     for name in ("plant.theta1", "plant.omega2", "controller.tau"):
         np.testing.assert_array_equal(log[name], truth[:, system.slot[name]])
     # SPECIAL[10] is the plant's 10th step: sequence number 10; its NaN is JSON null
-    body = next(json.loads(m[4]) for m in messages(fast) if m[0] == "/plant" and m[1] == 10)
+    with open(fast, "rb") as f:
+        body = next(json.loads(m.data) for _, ch, m in make_reader(f).iter_messages()
+                    if ch.topic == "/plant" and m.sequence == 10)
     assert SPECIAL[10][0] != SPECIAL[10][0] and body["outputs"]["theta1"] is None
 
 
@@ -195,8 +221,11 @@ def test_on_block_writes_the_same_log(both, tmp_path, sizes, max_chunk_ns):
     run_blocks(make_system(), [rec, McapLogger(path, max_chunk_ns=max_chunk_ns)], sizes)
     assert sorted(messages(path)) == sorted(messages(ref))
     check_valid(path)
+    # the same chunks as the bulk path's on_step gives (same steps, same bytes)
+    same = tmp_path / "steps.mcap"
+    run(make_system(), [McapLogger(same, max_chunk_ns=max_chunk_ns)], n=N)
     assert [(c.message_start_time, c.uncompressed_size) for c in summary(path).chunk_indexes] \
-        == [(c.message_start_time, c.uncompressed_size) for c in summary(ref).chunk_indexes]
+        == [(c.message_start_time, c.uncompressed_size) for c in summary(same).chunk_indexes]
     spans = [c.message_end_time - c.message_start_time for c in summary(path).chunk_indexes]
     assert max(spans) <= max_chunk_ns
     # Recorder.on_block kept the same samples as on_step would have
