@@ -1,0 +1,326 @@
+"""One FMU, no Python component: testbench against fmpy, libcosimpy and ecospy, in one run.
+
+    .venv/bin/python bench/peers.py [--steps N] [--repeat R] [--fmus DIR]
+
+For each of VanDerPol and Feedthrough (Modelica Reference FMUs, FMI 2 and FMI 3; `../shared/
+fmus` or --fmus), at h = 1 ms, µs per step, best of R:
+
+- ``C doStep loop``: the FMU's own doStep called n times from a C loop (a five-line function
+  compiled here with gcc, handed the instance and the doStep pointer that fmpy made): the
+  lower bound, what every master's overhead is measured beyond;
+- ``testbench``: ``runner.run`` over the FMU as ``FmuComponent`` (the bus, the Gauss-Seidel
+  algorithm, the finite-output check, the in-memory Recorder), nothing logged / with every
+  output logged to MCAP (``McapLogger``, the default for ``testbench run``);
+- ``fmpy``: its bare Python loop (``FMU2Slave.doStep``/``FMU3Slave.doStep``), nothing
+  recorded / ``simulate_fmu`` recording every output at every step;
+- ``libcosimpy``: ``CosimExecution.step(n)`` (its engine loop), nothing observed / with a
+  time-series observer on every output (FMI 3 is not supported by libcosim: skipped);
+- ``ecospy``: ``EcosSimulation.step(n)``, nothing recorded / with its CSV writer on every
+  output.
+
+Prints per FMU each master's µs/step, overhead beyond the C loop and its ratio to it, and the
+ratios of each peer to testbench (> 1: testbench is faster). A peer that cannot be imported or
+run is skipped with a line saying why. Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import glob
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from testbench.algorithm import Algorithm  # noqa: E402
+from testbench.fmu import FmuComponent  # noqa: E402
+from testbench.mcap_log import McapLogger  # noqa: E402
+from testbench.observer import RunInfo  # noqa: E402
+from testbench.runner import run  # noqa: E402
+from testbench.system import System  # noqa: E402
+
+H = 1e-3
+H_NS = 1_000_000
+
+_C_LOOP = r"""
+#include <stdbool.h>
+typedef int (*do2)(void *, double, double, int);
+typedef int (*do3)(void *, double, double, bool, bool *, bool *, bool *, double *);
+long loop2(do2 f, void *c, long n, double h) {
+    for (long k = 0; k < n; k++) if (f(c, k * h, h, 1) != 0) return k;
+    return n;
+}
+long loop3(do3 f, void *c, long n, double h) {
+    bool ev, term, early; double last;
+    for (long k = 0; k < n; k++)
+        if (f(c, k * h, h, true, &ev, &term, &early, &last) != 0) return k;
+    return n;
+}
+"""
+
+
+def c_loop_library() -> ctypes.CDLL:
+    """The C loop, compiled once into a temporary shared library."""
+    tmp = Path(tempfile.mkdtemp(prefix="peers_"))
+    (tmp / "loop.c").write_text(_C_LOOP)
+    subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-o", str(tmp / "loop.so"),
+                    str(tmp / "loop.c")], check=True)
+    lib = ctypes.CDLL(str(tmp / "loop.so"))
+    for name in ("loop2", "loop3"):
+        fn = getattr(lib, name)
+        fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_long, ctypes.c_double]
+        fn.restype = ctypes.c_long
+    return lib
+
+
+def fmpy_slave(path: Path):
+    from fmpy import extract, read_model_description
+
+    md = read_model_description(str(path))
+    unzip = extract(str(path))
+    if md.fmiVersion.startswith("3"):
+        from fmpy.fmi3 import FMU3Slave
+
+        s = FMU3Slave(guid=md.guid, unzipDirectory=unzip,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="peer")
+        s.instantiate()
+        s.enterInitializationMode(startTime=0.0)
+        s.exitInitializationMode()
+    else:
+        from fmpy.fmi2 import FMU2Slave
+
+        s = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="peer")
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+    return md, s
+
+
+def c_loop(lib: ctypes.CDLL, path: Path, n: int) -> float:
+    md, s = fmpy_slave(path)
+    v3 = md.fmiVersion.startswith("3")
+    fn = ctypes.cast(s.dll.fmi3DoStep if v3 else s.dll.fmi2DoStep, ctypes.c_void_p).value
+    comp = s.component
+    t0 = time.perf_counter()
+    done = (lib.loop3 if v3 else lib.loop2)(fn, comp, n, H)
+    el = time.perf_counter() - t0
+    s.terminate()
+    s.freeInstance()
+    if done != n:
+        raise RuntimeError(f"{path}: doStep failed at step {done}")
+    return el / n
+
+
+def fmpy_bare(path: Path, n: int) -> float:
+    md, s = fmpy_slave(path)
+    t0 = time.perf_counter()
+    for k in range(n):
+        s.doStep(currentCommunicationPoint=k * H, communicationStepSize=H)
+    el = time.perf_counter() - t0
+    s.terminate()
+    s.freeInstance()
+    return el / n
+
+
+def fmpy_recorded(path: Path, n: int) -> float:
+    import fmpy
+
+    t0 = time.perf_counter()
+    fmpy.simulate_fmu(str(path), fmi_type="CoSimulation", stop_time=n * H, step_size=H,
+                      output_interval=H)
+    return (time.perf_counter() - t0) / n
+
+
+def outputs(path: Path) -> list:
+    from fmpy import read_model_description
+
+    md = read_model_description(str(path))
+    return [v for v in md.modelVariables if v.causality == "output"
+            and v.type in ("Real", "Float64")]
+
+
+def start_values(path: Path, names) -> list[float]:
+    """The model description's start value of each input (Feedthrough's enumeration input
+    refuses 0), as the bus holds it: booleans 0/1, a missing start 0."""
+    from fmpy import read_model_description
+
+    starts = {v.name: v.start for v in read_model_description(str(path)).modelVariables}
+    out = []
+    for name in names:
+        text = str(starts.get(name.split("[")[0]) or "0").split()[0].lower()
+        out.append(1.0 if text == "true" else 0.0 if text == "false" else float(text))
+    return out
+
+
+class Stopwatch:
+    """An observer, last in the list: from on_start (every component started, the log's
+    header written) to on_stop (the log finished): the stepping loop and what it logs."""
+
+    def on_start(self, system, info, bus) -> None:
+        self.t0 = time.perf_counter()
+
+    def on_step(self, k: int, t_ns: int, bus) -> None:
+        pass
+
+    def on_event(self, event) -> None:
+        pass
+
+    def on_stop(self, summary) -> None:
+        self.t1 = time.perf_counter()
+
+
+def ours(path: Path, n: int, log: bool) -> float:
+    """runner.run over the FMU; inputs (Feedthrough's) are external, held at 0."""
+    comp = FmuComponent("m", path)
+    ext = [f"m.{x}" for x in comp.inputs]
+    system = System([comp], externals=ext)
+    table = np.tile(start_values(path, comp.inputs), (n, 1)) if ext else None
+    watch = Stopwatch()
+    obs: list = []
+    tmp = None
+    if log:
+        tmp = tempfile.NamedTemporaryFile(suffix=".mcap", delete=False)
+        obs.append(McapLogger(tmp.name))
+    res = run(Algorithm(system, H_NS), n, RunInfo(str(path), H_NS, n * H_NS), [*obs, watch],
+              table)
+    if tmp is not None:
+        os.unlink(tmp.name)
+    if res.outcome != "passed":
+        raise RuntimeError(f"{path}: {res.outcome} {res.fault}")
+    return (watch.t1 - watch.t0) / res.steps
+
+
+def libcosim(path: Path, n: int, observe: bool) -> float:
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_step_size(H_NS)
+    index = ex.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="m"))
+    if index < 0:
+        raise RuntimeError("libcosim refused the FMU")
+    if observe:
+        obs = CosimObserver.create_time_series(buffer_size=n + 10)
+        ex.add_observer(obs)
+        for v in outputs(path):
+            obs.start_time_series(index, v.valueReference, CosimVariableType.REAL)
+    t0 = time.perf_counter()
+    ok = ex.step(n)
+    el = time.perf_counter() - t0
+    if not ok:
+        raise RuntimeError("libcosim step failed")
+    return el / n
+
+
+def _load_tbb() -> None:
+    """ecospy's library needs libtbb.so.12 from the PyPI tbb package, in sys.prefix/lib."""
+    for p in sorted(glob.glob(os.path.join(sys.prefix, "lib", "libtbb.so*"))):
+        try:
+            ctypes.CDLL(p, mode=ctypes.RTLD_GLOBAL)
+        except OSError:
+            pass
+
+
+def ecos(path: Path, n: int, csv: bool) -> float:
+    _load_tbb()
+    from ecospy import EcosSimulation, EcosSimulationStructure
+
+    structure = EcosSimulationStructure()
+    structure.add_model("m", str(path))
+    sim = EcosSimulation(structure=structure, step_size=H)
+    tmp = None
+    if csv:
+        tmp = tempfile.NamedTemporaryFile(suffix=".csv", delete=False)
+        sim.add_csv_writer(tmp.name, identifiers=[f"m::{v.name}" for v in outputs(path)])
+    sim.init()
+    t0 = time.perf_counter()
+    sim.step(n)
+    el = time.perf_counter() - t0
+    sim.terminate()
+    sim.free()
+    if tmp is not None:
+        os.unlink(tmp.name)
+    return el / n
+
+
+def measure(fn, repeat: int) -> float | str:
+    """Best of ``repeat`` in µs/step, or why it could not run."""
+    try:
+        return min(fn() for _ in range(repeat)) * 1e6
+    except Exception as exc:  # noqa: BLE001 - a peer that cannot run is reported, not fatal
+        return f"skipped: {type(exc).__name__}: {str(exc).splitlines()[0][:90]}"
+
+
+def reference_fmus() -> Path:
+    """As the tests find them (tests/fmu_refs.py): TESTBENCH_REFERENCE_FMUS, ../shared/fmus
+    beside the project, or beside the main checkout of a git worktree."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from fmu_refs import _reference
+
+    return _reference()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--fmus", default=str(reference_fmus()))
+    args = ap.parse_args()
+    n, r = args.steps, args.repeat
+    logging.disable(logging.WARNING)  # Feedthrough's String variables: one warning each
+    lib = c_loop_library()
+    print(f"{n} steps at h = 1 ms, best of {r}; load average {os.getloadavg()[0]:.1f} "
+          f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})")
+    for fmi in ("fmi2", "fmi3"):
+        for name in ("VanDerPol", "Feedthrough"):
+            path = Path(args.fmus) / fmi / f"{name}.fmu"
+            if not path.exists():
+                print(f"\n{path}: not found, skipped")
+                continue
+            rows = [
+                ("C doStep loop", lambda: c_loop(lib, path, n)),
+                ("testbench, nothing logged", lambda: ours(path, n, False)),
+                ("testbench, MCAP log of every output", lambda: ours(path, n, True)),
+                ("fmpy bare loop", lambda: fmpy_bare(path, n)),
+                ("fmpy simulate_fmu (records outputs)", lambda: fmpy_recorded(path, n)),
+                ("libcosimpy step(n)", lambda: libcosim(path, n, False)),
+                ("libcosimpy + time-series observer", lambda: libcosim(path, n, True)),
+                ("ecospy step(n)", lambda: ecos(path, n, False)),
+                ("ecospy + CSV writer", lambda: ecos(path, n, True)),
+            ]
+            got = {label: measure(fn, r) for label, fn in rows}
+            base = got["C doStep loop"]
+            print(f"\n{fmi}/{name}.fmu")
+            print(f"  {'master':38} {'us/step':>8} {'beyond C':>9} {'x C':>6} {'vs ours':>8}")
+            for label, us in got.items():
+                if isinstance(us, str):
+                    print(f"  {label:38} {us}")
+                    continue
+                if label == "C doStep loop":
+                    print(f"  {label:38} {us:8.3f}")
+                    continue
+                mine = got["testbench, MCAP log of every output" if any(
+                    w in label for w in ("records", "observer", "CSV", "MCAP"))
+                    else "testbench, nothing logged"]
+                beyond = us - base if isinstance(base, float) else float("nan")
+                xc = us / base if isinstance(base, float) else float("nan")
+                vs = us / mine if isinstance(mine, float) else float("nan")
+                print(f"  {label:38} {us:8.3f} {beyond:9.3f} {xc:6.2f} {vs:8.2f}")
+
+
+if __name__ == "__main__":
+    main()
