@@ -10,7 +10,9 @@ fmus` or --fmus), at h = 1 ms, µs per step, best of R:
   lower bound, what every master's overhead is measured beyond;
 - ``testbench``: ``runner.run`` over the FMU as ``FmuComponent`` (the bus, the Gauss-Seidel
   algorithm, the finite-output check, the in-memory Recorder), nothing logged / with every
-  output logged to MCAP (``McapLogger``, the default for ``testbench run``);
+  output logged to MCAP (``McapLogger``, the default for ``testbench run``; and its
+  per-message path, ``bulk=False``, for before/after); then its layers, each a Python loop:
+  the doStep alone through ctypes, ``FmuComponent.step``, ``Algorithm.step`` (indented rows);
 - ``fmpy``: its bare Python loop (``FMU2Slave.doStep``/``FMU3Slave.doStep``), nothing
   recorded / ``simulate_fmu`` recording every output at every step;
 - ``libcosimpy``: ``CosimExecution.step(n)`` (its engine loop), nothing observed / with a
@@ -180,8 +182,8 @@ class Stopwatch:
         self.t1 = time.perf_counter()
 
 
-def ours(path: Path, n: int, log: bool) -> float:
-    """runner.run over the FMU; inputs (Feedthrough's) are external, held at 0."""
+def ours(path: Path, n: int, log: bool, bulk: bool = True) -> float:
+    """runner.run over the FMU; inputs (Feedthrough's) are external, at their start values."""
     comp = FmuComponent("m", path)
     ext = [f"m.{x}" for x in comp.inputs]
     system = System([comp], externals=ext)
@@ -191,7 +193,7 @@ def ours(path: Path, n: int, log: bool) -> float:
     tmp = None
     if log:
         tmp = tempfile.NamedTemporaryFile(suffix=".mcap", delete=False)
-        obs.append(McapLogger(tmp.name))
+        obs.append(McapLogger(tmp.name, bulk=bulk))
     res = run(Algorithm(system, H_NS), n, RunInfo(str(path), H_NS, n * H_NS), [*obs, watch],
               table)
     if tmp is not None:
@@ -199,6 +201,48 @@ def ours(path: Path, n: int, log: bool) -> float:
     if res.outcome != "passed":
         raise RuntimeError(f"{path}: {res.outcome} {res.fault}")
     return (watch.t1 - watch.t0) / res.steps
+
+
+def layers(path: Path, n: int) -> dict[str, float]:
+    """Where testbench's time goes, layer by layer, in µs/step: each a Python loop over one
+    more layer than the last (the FMU's doStep through ctypes; FmuComponent.step: inputs set,
+    doStep, outputs got; Algorithm.step: the bus and the finite check)."""
+    md, s = fmpy_slave(path)
+    v3 = md.fmiVersion.startswith("3")
+    do, comp = (s.dll.fmi3DoStep if v3 else s.dll.fmi2DoStep), s.component
+    flags = [ctypes.c_bool() for _ in range(3)]
+    last = ctypes.c_double()
+    refs = (*(ctypes.byref(f) for f in flags), ctypes.byref(last))
+    t0 = time.perf_counter()
+    if v3:
+        for k in range(n):
+            do(comp, k * H, H, True, *refs)
+    else:
+        for k in range(n):
+            do(comp, k * H, H, 1)
+    out = {"ctypes doStep loop": (time.perf_counter() - t0) / n}
+    s.terminate()
+    s.freeInstance()
+    c = FmuComponent("m", path)
+    ext = [f"m.{x}" for x in c.inputs]
+    system = System([c], externals=ext)
+    bus = system.new_bus()
+    bus[system.external_idx] = start_values(path, c.inputs)
+    alg = Algorithm(system, H_NS)
+    alg.start(bus, 0)
+    u = bus[system.in_idx["m"]].copy()
+    step = c.step
+    t0 = time.perf_counter()
+    for k in range(n):
+        step(k * H_NS, H_NS, u)
+    out["FmuComponent.step loop"] = (time.perf_counter() - t0) / n
+    astep = alg.step
+    t0 = time.perf_counter()
+    for k in range(n, 2 * n):
+        astep(k, bus)
+    out["Algorithm.step loop"] = (time.perf_counter() - t0) / n
+    c.close()
+    return out
 
 
 def libcosim(path: Path, n: int, observe: bool) -> float:
@@ -295,6 +339,8 @@ def main() -> None:
                 ("C doStep loop", lambda: c_loop(lib, path, n)),
                 ("testbench, nothing logged", lambda: ours(path, n, False)),
                 ("testbench, MCAP log of every output", lambda: ours(path, n, True)),
+                ("testbench, MCAP per-message (bulk=False)",
+                 lambda: ours(path, n, True, bulk=False)),
                 ("fmpy bare loop", lambda: fmpy_bare(path, n)),
                 ("fmpy simulate_fmu (records outputs)", lambda: fmpy_recorded(path, n)),
                 ("libcosimpy step(n)", lambda: libcosim(path, n, False)),
@@ -303,6 +349,12 @@ def main() -> None:
                 ("ecospy + CSV writer", lambda: ecos(path, n, True)),
             ]
             got = {label: measure(fn, r) for label, fn in rows}
+            try:
+                lay = [layers(path, n) for _ in range(r)]
+                for key in lay[0]:
+                    got[f"  {key}"] = min(x[key] for x in lay) * 1e6
+            except Exception as exc:  # noqa: BLE001
+                got["  layers"] = f"skipped: {type(exc).__name__}: {exc}"
             base = got["C doStep loop"]
             print(f"\n{fmi}/{name}.fmu")
             print(f"  {'master':38} {'us/step':>8} {'beyond C':>9} {'x C':>6} {'vs ours':>8}")
@@ -310,8 +362,9 @@ def main() -> None:
                 if isinstance(us, str):
                     print(f"  {label:38} {us}")
                     continue
-                if label == "C doStep loop":
-                    print(f"  {label:38} {us:8.3f}")
+                if label == "C doStep loop" or label.startswith("  "):
+                    extra = "" if label == "C doStep loop" else f" {us - base:9.3f}"
+                    print(f"  {label:38} {us:8.3f}{extra}")
                     continue
                 mine = got["testbench, MCAP log of every output" if any(
                     w in label for w in ("records", "observer", "CSV", "MCAP"))

@@ -43,6 +43,10 @@ DEFAULT_MAX_CHUNK_NS = 250_000_000
 # The bulk path keeps at most this many steps' buses before it encodes them (a chunk's worth
 # is usually far fewer: ~90 steps of the leg layout); it bounds the block's memory.
 MAX_BLOCK_STEPS = 4096
+# A wide system (50 FMUs: ~20 kB of messages a step) would close a 32 KiB chunk every step or
+# two, and pay a chunk's compress, index and write that often. By default a chunk therefore
+# holds at least this many steps (a hard kill still loses at most max_chunk_ns of the run).
+MIN_CHUNK_STEPS = 16
 _NUMBER = {"type": ["number", "null"]}  # null stands for NaN/inf: JSON has neither
 
 
@@ -139,8 +143,9 @@ def _media_type(name: str) -> str:
 class McapLogger:
     """Observer that writes the run to ``path`` (parent directories are created).
 
-    ``chunk_size`` bounds the uncompressed bytes of a chunk and ``max_chunk_ns`` its span in
-    simulation time: together they bound what a hard kill can lose. ``on_step`` raises
+    ``chunk_size`` bounds the uncompressed bytes of a chunk (default: DEFAULT_CHUNK_SIZE, or
+    MIN_CHUNK_STEPS steps if those are more) and ``max_chunk_ns`` its span in simulation
+    time: together they bound what a hard kill can lose. ``on_step`` raises
     ``OSError`` if the disk fails; ``on_stop`` never raises and may be called twice.
 
     ``bulk=True`` (the default, for a file): each step's bus is copied into a preallocated
@@ -152,10 +157,12 @@ class McapLogger:
     sink without ``add_encoded``, the live view's, always takes).
     """
 
-    def __init__(self, path: str | Path, chunk_size: int = DEFAULT_CHUNK_SIZE,
+    def __init__(self, path: str | Path, chunk_size: int | None = None,
                  compression: Compression = "lz4", max_chunk_ns: int = DEFAULT_MAX_CHUNK_NS,
                  bulk: bool = True):
         self.path = Path(path)
+        self._grow = chunk_size is None  # the default: DEFAULT_CHUNK_SIZE or MIN_CHUNK_STEPS
+        chunk_size = DEFAULT_CHUNK_SIZE if chunk_size is None else chunk_size
         self._bulk = bulk
         self._n = 0  # steps in the block
         self._chunk_size = chunk_size
@@ -209,6 +216,10 @@ class McapLogger:
         self._fast = "\0".join(fast)
         self._slow = "\0".join(slow)
         self._gather = np.concatenate(gather).astype(np.intp) if gather else np.zeros(0, np.intp)
+        if self._grow and hasattr(w, "set_chunk_size"):
+            step_bytes = sum(len(t) + 31 for t in slow) + len(self._gather) * 20
+            self._chunk_size = max(self._chunk_size, MIN_CHUNK_STEPS * step_bytes)
+            w.set_chunk_size(self._chunk_size)
         if self._bulk and hasattr(w, "add_encoded"):
             self._start_block(system.size, fast, slow)
         if bus is not None:

@@ -154,6 +154,10 @@ class McapWriter:
         if len(buf) >= self._chunk_size or t_ns >= self._deadline:
             self.flush_chunk()
 
+    def set_chunk_size(self, chunk_size: int) -> None:
+        """Change the size at which chunks close (before the first message)."""
+        self._chunk_size = chunk_size
+
     @property
     def deadline(self) -> int:
         """The log time at which the open chunk closes, whatever its size."""
