@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from peers import H, H_NS, Stopwatch, _load_tbb, reference_fmus, start_values  # noqa: E402
+from peers import H, H_NS, Stopwatch, _load_tbb, clock, reference_fmus, start_values  # noqa: E402, I001
 
 from testbench.algorithm import Algorithm  # noqa: E402
 from testbench.fmu import FmuComponent  # noqa: E402
@@ -97,10 +97,10 @@ def libcosim(fmus: Path, n: int, steps: int) -> float:
         if ex.connect_real_variables(index[i - 1], vrs[a[1]][a[3]], index[i],
                                      vrs[b[1]][b[2]]) != 0:  # the C API: 0 is success
             raise RuntimeError(f"libcosim refused {a[0]}.{a[3]} -> {b[0]}.{b[2]}")
-    t0 = time.perf_counter()
+    t0 = clock()
     if not ex.step(steps):
         raise RuntimeError("libcosim step failed")
-    return (time.perf_counter() - t0) / steps
+    return (clock() - t0) / steps
 
 
 def ecos(fmus: Path, n: int, steps: int) -> float:
@@ -115,9 +115,9 @@ def ecos(fmus: Path, n: int, steps: int) -> float:
         structure.make_real_connection(f"{a[0]}::{a[3]}", f"{b[0]}::{b[2]}")
     sim = EcosSimulation(structure=structure, step_size=H)
     sim.init()
-    t0 = time.perf_counter()
+    t0 = clock()
     sim.step(steps)
-    el = time.perf_counter() - t0
+    el = clock() - t0
     sim.terminate()
     sim.free()
     return el / steps

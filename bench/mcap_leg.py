@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from peers import Stopwatch  # noqa: E402
+from peers import Stopwatch, clock  # noqa: E402
 
 from testbench.mcap_log import McapLogger  # noqa: E402
 from testbench.runner import run  # noqa: E402

@@ -32,6 +32,7 @@ from testbench.observer import RunInfo  # noqa: E402
 from testbench.system import System  # noqa: E402
 
 DT_NS = 1_000_000  # 1 kHz
+clock = time.process_time  # CPU time: on a shared machine wall time counts the others' work
 
 
 def leg_system() -> System:
@@ -68,14 +69,14 @@ def per_step(n: int, compression: str, block: int = 5000, bulk: bool = True
         costs = []
         for start in range(0, n, block):
             ks = range(start, min(n, start + block))
-            t0 = time.perf_counter()
+            t0 = clock()
             for k in ks:
                 bus[:] = data[k + 1]
                 log.on_step(k, (k + 1) * DT_NS, bus)
-            t1 = time.perf_counter()
+            t1 = clock()
             for k in ks:  # the same loop without the logger, to subtract
                 bus[:] = data[k + 1]
-            t2 = time.perf_counter()
+            t2 = clock()
             costs.append(((t1 - t0) - (t2 - t1)) / len(ks) * 1e6)
         log.on_stop({})
         size = os.path.getsize(path)
@@ -95,9 +96,9 @@ def per_block(n: int, block: int = 1000) -> float:
         log.on_start(system, RunInfo("bench", DT_NS, n * DT_NS), data[0].copy())
         for start in range(0, n, block):
             stop = min(n, start + block)
-            t0 = time.perf_counter()
+            t0 = clock()
             log.on_block(start, t_ns[start:stop], data[start + 1:stop + 1])
-            costs.append((time.perf_counter() - t0) / (stop - start) * 1e6)
+            costs.append((clock() - t0) / (stop - start) * 1e6)
         log.on_stop({})
     return min(costs)
 
@@ -122,7 +123,7 @@ def one_chunk() -> bytes:
 
 
 def best(fn, number: int = 20000) -> float:
-    return min(timeit.repeat(fn, number=number, repeat=5)) / number * 1e6
+    return min(timeit.repeat(fn, number=number, repeat=5, timer=clock)) / number * 1e6
 
 
 def main() -> None:

@@ -52,6 +52,9 @@ from testbench.system import System  # noqa: E402
 
 H = 1e-3
 H_NS = 1_000_000
+# CPU time of the whole process (all its threads: libcosim and ecos may use their own), not
+# wall time: on a shared machine the wall clock counts the other sessions' work too
+clock = time.process_time
 
 _C_LOOP = r"""
 #include <stdbool.h>
@@ -114,9 +117,9 @@ def c_loop(lib: ctypes.CDLL, path: Path, n: int) -> float:
     v3 = md.fmiVersion.startswith("3")
     fn = ctypes.cast(s.dll.fmi3DoStep if v3 else s.dll.fmi2DoStep, ctypes.c_void_p).value
     comp = s.component
-    t0 = time.perf_counter()
+    t0 = clock()
     done = (lib.loop3 if v3 else lib.loop2)(fn, comp, n, H)
-    el = time.perf_counter() - t0
+    el = clock() - t0
     s.terminate()
     s.freeInstance()
     if done != n:
@@ -126,10 +129,10 @@ def c_loop(lib: ctypes.CDLL, path: Path, n: int) -> float:
 
 def fmpy_bare(path: Path, n: int) -> float:
     md, s = fmpy_slave(path)
-    t0 = time.perf_counter()
+    t0 = clock()
     for k in range(n):
         s.doStep(currentCommunicationPoint=k * H, communicationStepSize=H)
-    el = time.perf_counter() - t0
+    el = clock() - t0
     s.terminate()
     s.freeInstance()
     return el / n
@@ -138,10 +141,10 @@ def fmpy_bare(path: Path, n: int) -> float:
 def fmpy_recorded(path: Path, n: int) -> float:
     import fmpy
 
-    t0 = time.perf_counter()
+    t0 = clock()
     fmpy.simulate_fmu(str(path), fmi_type="CoSimulation", stop_time=n * H, step_size=H,
                       output_interval=H)
-    return (time.perf_counter() - t0) / n
+    return (clock() - t0) / n
 
 
 def outputs(path: Path) -> list:
@@ -170,7 +173,7 @@ class Stopwatch:
     header written) to on_stop (the log finished): the stepping loop and what it logs."""
 
     def on_start(self, system, info, bus) -> None:
-        self.t0 = time.perf_counter()
+        self.t0 = clock()
 
     def on_step(self, k: int, t_ns: int, bus) -> None:
         pass
@@ -179,7 +182,7 @@ class Stopwatch:
         pass
 
     def on_stop(self, summary) -> None:
-        self.t1 = time.perf_counter()
+        self.t1 = clock()
 
 
 def ours(path: Path, n: int, log: bool, bulk: bool = True) -> float:
@@ -213,14 +216,14 @@ def layers(path: Path, n: int) -> dict[str, float]:
     flags = [ctypes.c_bool() for _ in range(3)]
     last = ctypes.c_double()
     refs = (*(ctypes.byref(f) for f in flags), ctypes.byref(last))
-    t0 = time.perf_counter()
+    t0 = clock()
     if v3:
         for k in range(n):
             do(comp, k * H, H, True, *refs)
     else:
         for k in range(n):
             do(comp, k * H, H, 1)
-    out = {"ctypes doStep loop": (time.perf_counter() - t0) / n}
+    out = {"ctypes doStep loop": (clock() - t0) / n}
     s.terminate()
     s.freeInstance()
     c = FmuComponent("m", path)
@@ -232,15 +235,15 @@ def layers(path: Path, n: int) -> dict[str, float]:
     alg.start(bus, 0)
     u = bus[system.in_idx["m"]].copy()
     step = c.step
-    t0 = time.perf_counter()
+    t0 = clock()
     for k in range(n):
         step(k * H_NS, H_NS, u)
-    out["FmuComponent.step loop"] = (time.perf_counter() - t0) / n
+    out["FmuComponent.step loop"] = (clock() - t0) / n
     astep = alg.step
-    t0 = time.perf_counter()
+    t0 = clock()
     for k in range(n, 2 * n):
         astep(k, bus)
-    out["Algorithm.step loop"] = (time.perf_counter() - t0) / n
+    out["Algorithm.step loop"] = (clock() - t0) / n
     c.close()
     return out
 
@@ -262,9 +265,9 @@ def libcosim(path: Path, n: int, observe: bool) -> float:
         ex.add_observer(obs)
         for v in outputs(path):
             obs.start_time_series(index, v.valueReference, CosimVariableType.REAL)
-    t0 = time.perf_counter()
+    t0 = clock()
     ok = ex.step(n)
-    el = time.perf_counter() - t0
+    el = clock() - t0
     if not ok:
         raise RuntimeError("libcosim step failed")
     return el / n
@@ -291,9 +294,9 @@ def ecos(path: Path, n: int, csv: bool) -> float:
         tmp = tempfile.NamedTemporaryFile(suffix=".csv", delete=False)
         sim.add_csv_writer(tmp.name, identifiers=[f"m::{v.name}" for v in outputs(path)])
     sim.init()
-    t0 = time.perf_counter()
+    t0 = clock()
     sim.step(n)
-    el = time.perf_counter() - t0
+    el = clock() - t0
     sim.terminate()
     sim.free()
     if tmp is not None:

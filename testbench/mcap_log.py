@@ -164,7 +164,8 @@ class McapLogger:
         self._grow = chunk_size is None  # the default: DEFAULT_CHUNK_SIZE or MIN_CHUNK_STEPS
         chunk_size = DEFAULT_CHUNK_SIZE if chunk_size is None else chunk_size
         self._bulk = bulk
-        self._n = 0  # steps in the block
+        self._ts: list[int] = []  # times of the steps in the block (bulk path)
+        self._ks: list[int] = []
         self._chunk_size = chunk_size
         self._compression: Compression = compression
         self._max_chunk_ns = max_chunk_ns
@@ -221,7 +222,7 @@ class McapLogger:
             self._chunk_size = max(self._chunk_size, MIN_CHUNK_STEPS * step_bytes)
             w.set_chunk_size(self._chunk_size)
         if self._bulk and hasattr(w, "add_encoded"):
-            self._start_block(system.size, fast, slow)
+            self._start_block(system.size, slow)
         if bus is not None:
             self.on_step(-1, 0, bus)  # the t0 sample: sequence number 0
 
@@ -230,11 +231,10 @@ class McapLogger:
         channels (which hold no message), so the log says what was run."""
         self.on_start(system, info, None)
 
-    def _start_block(self, size: int, fast: list[str], slow: list[str]) -> None:
+    def _start_block(self, size: int, slow: list[str]) -> None:
         self._enc = BlockEncoder(self._channels, slow)
-        self._rows = np.zeros((MAX_BLOCK_STEPS, size))
-        self._ts: list[int] = []
-        self._ks: list[int] = []
+        self._size = size
+        self._raw = bytearray()  # the block: each step's bus, float64, back to back
         # bytes per step: the templates' text, a record header per message, ~20 per number
         n_vals = len(self._gather)
         self._per_row = sum(len(t) + 31 for t in slow) + n_vals * (20 - len("%s"))
@@ -249,43 +249,44 @@ class McapLogger:
         return min(MAX_BLOCK_STEPS, max(1, math.ceil(room / max(self._per_row, 1.0))))
 
     def _step_block(self, k: int, t_ns: int, bus: np.ndarray) -> None:
-        n = self._n
-        self._rows[n] = bus
-        self._ts.append(t_ns)
+        # bytearray += tobytes(): ~0.15 us, a quarter of rows[n] = bus (bench/mcap_logger.py)
+        self._raw += bus.tobytes()
+        ts = self._ts
+        ts.append(t_ns)
         self._ks.append(k)
-        self._n = n = n + 1
         self._t_last = t_ns
-        if n >= self._cap or t_ns >= self._deadline:
+        if len(ts) >= self._cap or t_ns >= self._deadline:
             self._drain()
 
     def _block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
         """Many steps at once: rows[i] is the bus after step k0 + i, at t_ns[i]."""
         m, i = len(t_ns), 0
+        rows = np.ascontiguousarray(rows, dtype=np.float64)
         while i < m:
-            n = self._n
-            take = min(self._cap - n, m - i)
+            take = min(self._cap - len(self._ts), m - i)
             span = t_ns[i:i + take]
             due = int(np.searchsorted(span, self._deadline))  # first step at the time bound
             if due < take:
                 take = due + 1
-            self._rows[n:n + take] = rows[i:i + take]
+            self._raw += rows[i:i + take].tobytes()
             self._ts += span[:take].tolist()
             self._ks += range(k0 + i, k0 + i + take)
-            self._n = n + take
             i += take
             self._t_last = self._ts[-1]
-            if self._n >= self._cap or due < take:
+            if len(self._ts) >= self._cap or due < take:
                 self._drain()
 
     def _drain(self) -> None:
         """Encode the block's steps and hand them to the writer (which may close a chunk)."""
-        n = self._n
+        n = len(self._ts)
         if not n:
             return
         t = np.array(self._ts, dtype=np.int64)
         seq = np.array(self._ks, dtype=np.int64) + 1
-        records, starts = self._enc.encode(t, seq, self._rows[:n][:, self._gather])
-        self._n = 0
+        values = np.frombuffer(self._raw, dtype=np.float64).reshape(n, self._size)[
+            :, self._gather]  # a copy: the bytearray is free to be cleared
+        records, starts = self._enc.encode(t, seq, values)
+        self._raw.clear()
         self._ts.clear()
         self._ks.clear()
         self._per_row = len(records) / n
@@ -298,8 +299,7 @@ class McapLogger:
         """Messages not yet on disk: those of the block and of the writer's open chunk."""
         if self._w is None:
             return len(self._pending)
-        in_chunk = sum(len(e) // 2 for e in self._w._index.values())  # noqa: SLF001
-        return in_chunk + self._n * len(getattr(self, "_channels", ()))
+        return self._w.open_messages() + len(self._ts) * len(getattr(self, "_channels", ()))
 
     def on_block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
         """Many steps at once (the per-message path: one on_step per row)."""
@@ -323,7 +323,7 @@ class McapLogger:
         if self._w is None:
             self._pending.append(event)
             return
-        if self._n:
+        if self._ts:
             self._drain()  # the steps before the event go first, as they came
         body = _dumps({"t_ns": event.t_ns, "kind": event.kind, "source": event.source,
                        "message": event.message, "data": event.data})

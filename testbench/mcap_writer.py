@@ -25,7 +25,6 @@ from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -48,6 +47,7 @@ _MESSAGE_HEADER = struct.Struct("<BQHIQQ").pack
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _INDEX_HEADER = struct.Struct("<BQHI").pack  # Message Index: opcode, length, channel, bytes
 _FOOTER_PREFIX = struct.Struct("<BQQQ").pack
+_CHUNK_FIELDS = struct.Struct("<QQQII").pack  # start, end, size, CRC, compression length
 _SEQ_MASK = 0xFFFFFFFF
 _OP_MESSAGE = int(Opcode.MESSAGE)  # a plain int: enum lookups cost on the hot path
 
@@ -91,6 +91,7 @@ class McapWriter:
         self._compress = _compressor(compression)
         self._buf = bytearray()  # records of the open chunk, uncompressed
         self._index: dict[int, list[int]] = {}  # channel -> [t, offset, t, offset, ...]
+        self._blocks: dict[int, list[np.ndarray]] = {}  # channel -> (t, offset) arrays
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -122,6 +123,7 @@ class McapWriter:
                       schema_id=schema_id, metadata={})
         self._channels.append(rec)
         self._index[rec.id] = []
+        self._blocks[rec.id] = []
         self._counts[rec.id] = 0
         self._write(_encode(rec))
         return rec.id
@@ -201,43 +203,57 @@ class McapWriter:
                 pairs[:, 0] = ts
                 pairs[:, 1] = starts[i * c + j:(last + 1) * c:c]
                 pairs[:, 1] += base - off0
-                self._index[cid] += pairs.ravel().tolist()
+                self._blocks[cid].append(pairs)
             if close < n:
                 self.flush_chunk()
             i = last + 1
+
+    def open_messages(self) -> int:
+        """Messages in the open chunk (not on disk yet)."""
+        return (sum(len(e) // 2 for e in self._index.values())
+                + sum(len(b) for bs in self._blocks.values() for b in bs))
 
     def flush_chunk(self) -> None:
         """Compress the open chunk, write it with its message indexes, flush the file."""
         if not self._buf:
             return
         data = bytes(self._buf)
-        stamps = [e[0::2] for e in self._index.values() if e]  # times, not offsets
-        t0, t1 = min(min(s) for s in stamps), max(max(s) for s in stamps)
+        entries: dict[int, np.ndarray] = {}  # channel -> (t, offset) pairs, in file order
+        for cid, listed in self._index.items():
+            blocks = self._blocks[cid]
+            if listed:
+                blocks.append(np.array(listed, dtype=np.int64).reshape(-1, 2))
+                listed.clear()  # in place: the lists stay bound to their channel
+            if blocks:
+                entries[cid] = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+                blocks.clear()
+        t0 = int(min(e[:, 0].min() for e in entries.values()))
+        t1 = int(max(e[:, 0].max() for e in entries.values()))
         packed = self._compress(data) if self._compress else data
-        chunk = _encode(Chunk(compression=self._compression, data=packed,
-                              message_start_time=t0, message_end_time=t1,
-                              uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
+        comp = self._compression.encode()
+        # Chunk record (MCAP spec): start, end, uncompressed size, uncompressed CRC,
+        # compression (u32-prefixed string), records (u64-prefixed bytes)
+        fields = _CHUNK_FIELDS(t0, t1, len(data), zlib.crc32(data), len(comp))
+        head = (struct.pack("<BQ", Opcode.CHUNK, len(fields) + len(comp) + 8 + len(packed))
+                + fields + comp + struct.pack("<Q", len(packed)))
+        chunk_len = len(head) + len(packed)
         chunk_offset = self._pos
-        out = [chunk]
+        out = [head, packed]
         offsets: dict[int, int] = {}
-        at = chunk_offset + len(chunk)
-        for cid, entries in self._index.items():
-            if not entries:
-                continue
-            n = len(entries)
-            body = struct.pack(f"<{n}Q", *entries)
+        at = chunk_offset + chunk_len
+        for cid, pairs in entries.items():
+            body = pairs.astype("<u8").tobytes()
             rec = _INDEX_HEADER(Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body
             offsets[cid] = at
             at += len(rec)
             out.append(rec)
-            self._counts[cid] += n // 2
-            entries.clear()  # in place: the lists stay bound to their channel
+            self._counts[cid] += len(pairs)
         self._write(b"".join(out))
         self._f.flush()
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_offset,
-            chunk_length=len(chunk), message_index_offsets=offsets,
-            message_index_length=at - chunk_offset - len(chunk),
+            chunk_length=chunk_len, message_index_offsets=offsets,
+            message_index_length=at - chunk_offset - chunk_len,
             compression=self._compression, compressed_size=len(packed),
             uncompressed_size=len(data)))
         self._t_min = t0 if self._t_min is None else min(self._t_min, t0)
