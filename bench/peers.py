@@ -12,7 +12,8 @@ fmus` or --fmus), at h = 1 ms, µs per step, best of R:
   algorithm, the finite-output check, the in-memory Recorder), nothing logged / with every
   output logged to MCAP (``McapLogger``, the default for ``testbench run``; and its
   per-message path, ``bulk=False``, for before/after); then its layers, each a Python loop:
-  the doStep alone through ctypes, ``FmuComponent.step``, ``Algorithm.step`` (indented rows);
+  the doStep alone through ctypes, ``FmuComponent.step``, ``Algorithm.step``, and the MCAP
+  logger alone fed through ``on_block`` (as the compiled path will feed it; indented rows);
 - ``fmpy``: its bare Python loop (``FMU2Slave.doStep``/``FMU3Slave.doStep``), nothing
   recorded / ``simulate_fmu`` recording every output at every step;
 - ``libcosimpy``: ``CosimExecution.step(n)`` (its engine loop), nothing observed / with a
@@ -206,6 +207,27 @@ def ours(path: Path, n: int, log: bool, bulk: bool = True) -> float:
     return (watch.t1 - watch.t0) / res.steps
 
 
+def block_logging(path: Path, n: int) -> float:
+    """The MCAP logger alone, fed through ``on_block`` 1000 steps a call (as a compiled
+    stepping loop would hand it steps), on the buses of a real run of the FMU."""
+    comp = FmuComponent("m", path)
+    ext = [f"m.{x}" for x in comp.inputs]
+    system = System([comp], externals=ext)
+    table = np.tile(start_values(path, comp.inputs), (n, 1)) if ext else None
+    res = run(Algorithm(system, H_NS), n, RunInfo(str(path), H_NS, n * H_NS), [], table)
+    rec = res.recorder
+    t_ns, rows = rec.t_ns[: res.steps + 1], rec.data[: res.steps + 1]
+    with tempfile.TemporaryDirectory() as tmp:
+        log = McapLogger(Path(tmp) / "b.mcap")
+        log.on_start(system, RunInfo(str(path), H_NS, n * H_NS), rows[0])
+        t0 = clock()
+        for k in range(0, res.steps, 1000):
+            log.on_block(k, t_ns[k + 1:k + 1001], rows[k + 1:k + 1001])
+        log.on_stop({})
+        el = clock() - t0
+    return el / res.steps
+
+
 def layers(path: Path, n: int) -> dict[str, float]:
     """Where testbench's time goes, layer by layer, in µs/step: each a Python loop over one
     more layer than the last (the FMU's doStep through ctypes; FmuComponent.step: inputs set,
@@ -344,6 +366,7 @@ def main() -> None:
                 ("testbench, MCAP log of every output", lambda: ours(path, n, True)),
                 ("testbench, MCAP per-message (bulk=False)",
                  lambda: ours(path, n, True, bulk=False)),
+                ("  MCAP logger alone, via on_block", lambda: block_logging(path, n)),
                 ("fmpy bare loop", lambda: fmpy_bare(path, n)),
                 ("fmpy simulate_fmu (records outputs)", lambda: fmpy_recorded(path, n)),
                 ("libcosimpy step(n)", lambda: libcosim(path, n, False)),

@@ -11,6 +11,13 @@ Layout of the file:
 
 Non-finite values are written as JSON ``null``; the schemas allow it. Read a log back with
 :func:`testbench.logread.read_log`.
+
+Two encoders write the same messages: the bulk path (the default for a file) copies each
+step's bus into a block and encodes a chunk's worth of steps at once
+(:mod:`testbench.mcap_block`; also ``on_block`` for many steps from one call); the
+per-message path (``bulk=False``, and always for the live view's socket) formats each step
+as it comes with ``%.17g``. Numbers are the shortest round-trip text in the first and 17
+significant digits in the second: the same float64 either way (tests/test_mcap_block.py).
 """
 
 from __future__ import annotations
