@@ -17,7 +17,8 @@ fmus` or --fmus), at h = 1 ms, µs per step, best of R:
 - ``fmpy``: its bare Python loop (``FMU2Slave.doStep``/``FMU3Slave.doStep``), nothing
   recorded / ``simulate_fmu`` recording every output at every step;
 - ``libcosimpy``: ``CosimExecution.step(n)`` (its engine loop), nothing observed / with a
-  time-series observer on every output (FMI 3 is not supported by libcosim: skipped);
+  time-series observer on every output (libcosim runs no FMI 3 FMU: skipped with a line,
+  not tried: the process would die);
 - ``ecospy``: ``EcosSimulation.step(n)``, nothing recorded / with its CSV writer on every
   output.
 
@@ -277,6 +278,11 @@ def libcosim(path: Path, n: int, observe: bool) -> float:
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave
 
+    from fmpy import read_model_description
+
+    if read_model_description(str(path)).fmiVersion.startswith("3"):
+        # libcosim reads FMI 1 and 2; given an FMI 3 FMU the process dies (seen here)
+        raise RuntimeError("libcosim does not run FMI 3 FMUs")
     log_output_level(CosimLogLevel.ERROR)
     ex = CosimExecution.from_step_size(H_NS)
     index = ex.add_local_slave(CosimLocalSlave(fmu_path=str(path), instance_name="m"))
@@ -347,6 +353,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--fmi", default="fmi2,fmi3", help="which of fmi2,fmi3")
     ap.add_argument("--fmus", default=str(reference_fmus()))
     args = ap.parse_args()
     n, r = args.steps, args.repeat
@@ -354,7 +361,7 @@ def main() -> None:
     lib = c_loop_library()
     print(f"{n} steps at h = 1 ms, best of {r}; load average {os.getloadavg()[0]:.1f} "
           f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})")
-    for fmi in ("fmi2", "fmi3"):
+    for fmi in args.fmi.split(","):
         for name in ("VanDerPol", "Feedthrough"):
             path = Path(args.fmus) / fmi / f"{name}.fmu"
             if not path.exists():

@@ -107,7 +107,9 @@ def cmd_run(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         with open(out, "ab"):
             pass
-        logger = McapLogger(out)
+        # real time: per-message encoding, so that each item of the writer thread stays small
+        # (a bulk block is ~50 steps' work at once, and the loop's quiet window waits for one)
+        logger = McapLogger(out, bulk=asm.clock is None)
         if asm.clock is not None:  # real time: the log is written by a thread, off the loop
             from .realtime import QueuedObserver
 
