@@ -34,7 +34,7 @@ from peers import H, H_NS, Stopwatch, _load_tbb, clock, reference_fmus, start_va
 
 from testbench.algorithm import Algorithm  # noqa: E402
 from testbench.fmu import FmuComponent  # noqa: E402
-from testbench.mcap_log import McapLogger  # noqa: E402
+from testbench.log.mcap_log import McapLogger  # noqa: E402
 from testbench.observer import RunInfo  # noqa: E402
 from testbench.runner import run  # noqa: E402
 from testbench.system import System  # noqa: E402

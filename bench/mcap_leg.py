@@ -28,14 +28,10 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from peers import Stopwatch, clock  # noqa: E402
 
-from testbench.mcap_log import McapLogger  # noqa: E402
+from rigs.leg.assemble import assemble  # noqa: E402
+from testbench.log.mcap_log import McapLogger  # noqa: E402
 from testbench.runner import run  # noqa: E402
 from testbench.scenario import load_scenario  # noqa: E402
-
-try:  # the leg's assembly moves to rigs/leg (issue 14)
-    from rigs.leg.assemble import assemble  # noqa: E402
-except ImportError:
-    from testbench.assemble import assemble  # noqa: E402
 
 
 def once(seconds: float, mode: str) -> float:

@@ -47,7 +47,7 @@ sys.path.insert(0, str(ROOT))
 
 from testbench.algorithm import Algorithm  # noqa: E402
 from testbench.fmu import FmuComponent  # noqa: E402
-from testbench.mcap_log import McapLogger  # noqa: E402
+from testbench.log.mcap_log import McapLogger  # noqa: E402
 from testbench.observer import RunInfo  # noqa: E402
 from testbench.runner import run  # noqa: E402
 from testbench.system import System  # noqa: E402

@@ -26,8 +26,8 @@ from mcap.reader import make_reader
 import test_mcap_log
 from test_mcap_log import DT_NS, ODD, SPECIAL
 from testbench.component import FunctionComponent
-from testbench.logread import read_log
-from testbench.mcap_log import McapLogger
+from testbench.log.logread import read_log
+from testbench.log.mcap_log import McapLogger
 from testbench.observer import Event, Recorder, RunInfo, on_block
 from testbench.system import System
 

@@ -10,11 +10,11 @@ Layout of the file:
 - every RunInfo attachment (the scenario file).
 
 Non-finite values are written as JSON ``null``; the schemas allow it. Read a log back with
-:func:`testbench.logread.read_log`.
+:func:`testbench.log.logread.read_log`.
 
 Two encoders write the same messages: the bulk path (the default for a file) copies each
 step's bus into a block and encodes a chunk's worth of steps at once
-(:mod:`testbench.mcap_block`; also ``on_block`` for many steps from one call); the
+(:mod:`testbench.log.mcap_block`; also ``on_block`` for many steps from one call); the
 per-message path (``bulk=False``, and always for the live view's socket) formats each step
 as it comes with ``%.17g``. Numbers are the shortest round-trip text in the first and 17
 significant digits in the second: the same float64 either way (tests/test_mcap_block.py).
@@ -33,8 +33,8 @@ import numpy as np
 
 from .mcap_block import BlockEncoder
 from .mcap_writer import Compression, McapWriter
-from .observer import Event, RunInfo
-from .system import System
+from ..observer import Event, RunInfo
+from ..system import System
 
 _log = logging.getLogger(__name__)
 
@@ -156,7 +156,7 @@ class McapLogger:
     ``OSError`` if the disk fails; ``on_stop`` never raises and may be called twice.
 
     ``bulk=True`` (the default, for a file): each step's bus is copied into a preallocated
-    block, and a chunk's worth of steps is encoded at once (:mod:`testbench.mcap_block`),
+    block, and a chunk's worth of steps is encoded at once (:mod:`testbench.log.mcap_block`),
     when the block would fill the open chunk, when the chunk's time bound is reached, and
     before any event; a hard kill still loses at most the open chunk (its steps are either
     in the block or in the writer's chunk buffer, neither of which is on disk).

@@ -37,7 +37,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from . import __version__
+from .. import __version__
 
 Compression = Literal["lz4", "zstd", "none"]
 
@@ -172,7 +172,7 @@ class McapWriter:
 
     def add_encoded(self, records: bytes, starts: np.ndarray, t_ns: np.ndarray,
                     channels: Sequence[int]) -> None:
-        """Many steps' Message records at once, already packed (``testbench/mcap_block.py``).
+        """Many steps' Message records at once, already packed (``testbench/log/mcap_block.py``).
 
         ``records`` holds ``len(t_ns) * len(channels)`` records in step order, a step's
         channels in ``channels`` order; ``starts[i]`` is record i's offset in ``records``.
