@@ -1,20 +1,23 @@
-"""The MCAP logger's bulk path writes the same log as its per-message path.
+"""The MCAP logger's bulk path writes the same log as the encoder it replaced.
 
 The same run (tests/test_mcap_log.py's system: odd signal names, NaN/inf/-0/subnormal/max
-values, disturbance events in the middle) is logged three ways: per message
-(``bulk=False``, the encoder the logger had before the bulk path), in bulk through
-``on_step``, and in bulk through ``on_block`` with blocks of uneven sizes that cut across
-chunk and time bounds. The oracle is the per-message file: every message's channel,
-sequence, log and publish time must be equal, and its decoded JSON too, key for key and
-float for float to the bit (``float.hex``, so -0.0 is not 0.0; a number's text may differ:
-the bulk path writes the shortest round-trip text, ``1.0`` where ``%.17g`` wrote ``1``, which
-JSON readers take as the same number). Each file must read back through the mcap reader with
-CRC checks, chunk indexes and statistics that agree with its messages.
+values, disturbance events in the middle) is logged four ways: by ``G17Logger`` below, the
+logger's encoder before the bulk path (``%.17g`` per step, kept here as the reference), per
+message (``bulk=False``, what the live view sends), in bulk through ``on_step``, and in bulk
+through ``on_block`` with blocks of uneven sizes that cut across chunk and time bounds.
+The oracle is the reference file: every message's channel, sequence, log and publish time
+must be equal, and its decoded JSON too, key for key and float for float to the bit
+(``float.hex``, so -0.0 is not 0.0; a number's text differs: orjson writes the shortest
+round-trip text, ``1.0`` where ``%.17g`` wrote ``1``, which JSON readers take as the same
+number). The per-message and bulk files must be equal message for message, byte for byte
+(the live view promises the file's bytes). Each file must read back through the mcap reader
+with CRC checks, chunk indexes and statistics that agree with its messages.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 from pathlib import Path
@@ -27,7 +30,7 @@ import test_mcap_log
 from test_mcap_log import DT_NS, ODD, SPECIAL
 from testbench.component import FunctionComponent
 from testbench.log.logread import read_log
-from testbench.log.mcap_log import McapLogger
+from testbench.log.mcap_log import McapLogger, _number, _template
 from testbench.observer import Event, Recorder, RunInfo, on_block
 from testbench.system import System
 
@@ -110,14 +113,51 @@ def check_valid(path: Path) -> None:
         assert ci.message_start_time <= ci.message_end_time
 
 
+class G17Logger(McapLogger):
+    """The logger's per-step encoder as it was before the bulk path (2026-12-21): one
+    ``%.17g`` template per step, ``null`` through ``_number`` when a value is not finite."""
+
+    def __init__(self, path, **kw):
+        super().__init__(path, bulk=False, **kw)
+
+    def on_start(self, system, info, bus):
+        parts = [(c.inputs, c.outputs) for c in system.components]
+        self._g17 = "\0".join(_template(i, o, "%.17g") for i, o in parts)
+        self._s = "\0".join(_template(i, o, "%s") for i, o in parts)
+        super().on_start(system, info, bus)
+
+    def on_step(self, k, t_ns, bus):
+        vals = bus[self._gather].tolist()
+        if math.isfinite(sum(vals)):
+            text = self._g17 % tuple(vals)
+        else:
+            text = self._s % tuple(map(_number, vals))
+        self._w.add_messages(t_ns, k + 1, self._channels, text.encode().split(b"\0"))
+        self._t_last = t_ns
+
+
+def raw(path: Path) -> list[tuple[str, int, int, bytes]]:
+    with open(path, "rb") as f:
+        return [(ch.topic, m.sequence, m.log_time, m.data)
+                for _, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+
+
 @pytest.fixture(scope="module")
 def both(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bulk")
-    ref, fast = tmp / "per_message.mcap", tmp / "bulk.mcap"
+    ref, fast = tmp / "g17.mcap", tmp / "bulk.mcap"
     rec = Recorder()
-    run(make_system(), [rec, McapLogger(ref, bulk=False)], n=N)
+    run(make_system(), [rec, G17Logger(ref)], n=N)
     run(make_system(), [McapLogger(fast)], n=N)
     return ref, fast, rec
+
+
+def test_per_message_and_bulk_write_the_same_bytes(both, tmp_path):
+    _, fast, _ = both
+    per = tmp_path / "per_message.mcap"
+    run(make_system(), [McapLogger(per, bulk=False)], n=N)
+    assert raw(per) == raw(fast)
+    assert any(b"null" in m[3] for m in raw(fast))  # the non-finite steps went through too
 
 
 def test_bulk_writes_the_same_messages_as_per_message(both):
@@ -215,7 +255,7 @@ def test_on_block_writes_the_same_log(both, tmp_path, sizes, max_chunk_ns):
     ref, _, _ = both
     if max_chunk_ns != 250_000_000:  # the time bound: compare with a per-message run of it
         ref = tmp_path / "ref.mcap"
-        run(make_system(), [McapLogger(ref, bulk=False, max_chunk_ns=max_chunk_ns)], n=N)
+        run(make_system(), [G17Logger(ref, max_chunk_ns=max_chunk_ns)], n=N)
     path = tmp_path / "blocks.mcap"
     rec = Recorder()
     run_blocks(make_system(), [rec, McapLogger(path, max_chunk_ns=max_chunk_ns)], sizes)

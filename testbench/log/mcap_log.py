@@ -16,8 +16,10 @@ Two encoders write the same messages: the bulk path (the default for a file) cop
 step's bus into a block and encodes a chunk's worth of steps at once
 (:mod:`testbench.log.mcap_block`; also ``on_block`` for many steps from one call); the
 per-message path (``bulk=False``, and always for the live view's socket) formats each step
-as it comes with ``%.17g``. Numbers are the shortest round-trip text in the first and 17
-significant digits in the second: the same float64 either way (tests/test_mcap_block.py).
+as it comes. Both write every number as orjson does (the shortest text that reads back as
+the same float64, ``null`` for NaN/inf), so file and socket carry the same bytes; until
+2026-12-21 numbers were ``%.17g``, which decodes to the same floats
+(tests/test_mcap_block.py checks both against a ``%.17g`` reference encoder).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
 from .mcap_block import BlockEncoder
 from .mcap_writer import Compression, McapWriter
@@ -208,21 +211,18 @@ class McapLogger:
         w.add_metadata("run", flatten(run))
         for name, data in info.attachments:
             w.add_attachment(name, _media_type(name), data)
-        channels, fast, slow, gather = [], [], [], []
+        channels, slow, gather = [], [], []
         for c in system.components:
             sid = w.add_schema(c.name, component_schema(c.name, c.inputs, c.outputs,
                                                         getattr(c, "signal_info", None)))
             channels.append(w.add_channel(f"/{c.name}", sid))
-            fast.append(_template(c.inputs, c.outputs, "%.17g"))
             slow.append(_template(c.inputs, c.outputs, "%s"))
             gather += [system.in_idx[c.name], system.out_idx[c.name]]
         self._channels = tuple(channels)
-        # One template for all channels, messages split at NUL (JSON text never holds a raw
-        # NUL): one '%' call per step instead of one per channel. %.17g round-trips every
-        # float64 and takes ~40% less time than %r (bench/mcap_logger.py measures both);
-        # formatting is still half of on_step.
-        self._fast = "\0".join(fast)
-        self._slow = "\0".join(slow)
+        # One bytes template for all channels, messages split at NUL (JSON text never holds
+        # a raw NUL): one '%' call per step instead of one per channel; the numbers are
+        # orjson's, as in the bulk path, so both paths (and the live view) write the same bytes
+        self._step_template = "\0".join(slow).replace("%s", "%b").encode()
         self._gather = np.concatenate(gather).astype(np.intp) if gather else np.zeros(0, np.intp)
         if self._grow and hasattr(w, "set_chunk_size"):
             step_bytes = sum(len(t) + 31 for t in slow) + len(self._gather) * 20
@@ -314,14 +314,12 @@ class McapLogger:
             self.on_step(k0 + i, int(t_ns[i]), rows[i])
 
     def on_step(self, k: int, t_ns: int, bus: np.ndarray) -> None:
-        vals = bus[self._gather].tolist()
-        # sum() is non-finite if any value is NaN/inf, ~8x cheaper than np.isfinite(bus)
-        # .all(); an overflowing sum of finite values only takes the (exact) slow path.
-        if math.isfinite(sum(vals)):
-            text = self._fast % tuple(vals)
-        else:
-            text = self._slow % tuple(map(_number, vals))
-        self._w.add_messages(t_ns, k + 1, self._channels, text.encode().split(b"\0"))
+        vals = bus[self._gather]
+        # the numbers' text as the bulk path writes it: shortest round trip, null for NaN/inf
+        nums = orjson.dumps(vals, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",") \
+            if len(vals) else ()
+        text = self._step_template % tuple(nums)
+        self._w.add_messages(t_ns, k + 1, self._channels, text.split(b"\0"))
         self._t_last = t_ns
 
     def on_event(self, event: Event) -> None:
