@@ -11,6 +11,15 @@ Layout of the file:
 
 Non-finite values are written as JSON ``null``; the schemas allow it. Read a log back with
 :func:`testbench.log.logread.read_log`.
+
+Two encoders write the same messages: the bulk path (the default for a file) copies each
+step's bus into a block and encodes a chunk's worth of steps at once
+(:mod:`testbench.log.mcap_block`; also ``on_block`` for many steps from one call); the
+per-message path (``bulk=False``, and always for the live view's socket) formats each step
+as it comes. Both write every number as orjson does (the shortest text that reads back as
+the same float64, ``null`` for NaN/inf), so file and socket carry the same bytes; until
+2026-12-21 numbers were ``%.17g``, which decodes to the same floats
+(tests/test_mcap_block.py checks both against a ``%.17g`` reference encoder).
 """
 
 from __future__ import annotations
@@ -23,7 +32,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import orjson
 
+from .mcap_block import BlockEncoder
 from .mcap_writer import Compression, McapWriter
 from ..observer import Event, RunInfo
 from ..system import System
@@ -39,6 +50,13 @@ _log = logging.getLogger(__name__)
 # simulation time, so a system with few signals or a slow rate keeps the bound.
 DEFAULT_CHUNK_SIZE = 32 * 1024
 DEFAULT_MAX_CHUNK_NS = 250_000_000
+# The bulk path keeps at most this many steps' buses before it encodes them (a chunk's worth
+# is usually far fewer: ~90 steps of the leg layout); it bounds the block's memory.
+MAX_BLOCK_STEPS = 4096
+# A wide system (50 FMUs: ~20 kB of messages a step) would close a 32 KiB chunk every step or
+# two, and pay a chunk's compress, index and write that often. By default a chunk therefore
+# holds at least this many steps (a hard kill still loses at most max_chunk_ns of the run).
+MIN_CHUNK_STEPS = 16
 _NUMBER = {"type": ["number", "null"]}  # null stands for NaN/inf: JSON has neither
 
 
@@ -135,14 +153,29 @@ def _media_type(name: str) -> str:
 class McapLogger:
     """Observer that writes the run to ``path`` (parent directories are created).
 
-    ``chunk_size`` bounds the uncompressed bytes of a chunk and ``max_chunk_ns`` its span in
-    simulation time: together they bound what a hard kill can lose. ``on_step`` raises
+    ``chunk_size`` bounds the uncompressed bytes of a chunk (default: DEFAULT_CHUNK_SIZE, or
+    MIN_CHUNK_STEPS steps if those are more) and ``max_chunk_ns`` its span in simulation
+    time: together they bound what a hard kill can lose. ``on_step`` raises
     ``OSError`` if the disk fails; ``on_stop`` never raises and may be called twice.
+
+    ``bulk=True`` (the default, for a file): each step's bus is copied into a preallocated
+    block, and a chunk's worth of steps is encoded at once (:mod:`testbench.log.mcap_block`),
+    when the block would fill the open chunk, when the chunk's time bound is reached, and
+    before any event; a hard kill still loses at most the open chunk (its steps are either
+    in the block or in the writer's chunk buffer, neither of which is on disk).
+    ``bulk=False`` encodes and appends every step's messages as the step comes (the path a
+    sink without ``add_encoded``, the live view's, always takes).
     """
 
-    def __init__(self, path: str | Path, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 compression: Compression = "lz4", max_chunk_ns: int = DEFAULT_MAX_CHUNK_NS):
+    def __init__(self, path: str | Path, chunk_size: int | None = None,
+                 compression: Compression = "lz4", max_chunk_ns: int = DEFAULT_MAX_CHUNK_NS,
+                 bulk: bool = True):
         self.path = Path(path)
+        self._grow = chunk_size is None  # the default: DEFAULT_CHUNK_SIZE or MIN_CHUNK_STEPS
+        chunk_size = DEFAULT_CHUNK_SIZE if chunk_size is None else chunk_size
+        self._bulk = bulk
+        self._ts: list[int] = []  # times of the steps in the block (bulk path)
+        self._ks: list[int] = []
         self._chunk_size = chunk_size
         self._compression: Compression = compression
         self._max_chunk_ns = max_chunk_ns
@@ -178,22 +211,25 @@ class McapLogger:
         w.add_metadata("run", flatten(run))
         for name, data in info.attachments:
             w.add_attachment(name, _media_type(name), data)
-        channels, fast, slow, gather = [], [], [], []
+        channels, slow, gather = [], [], []
         for c in system.components:
             sid = w.add_schema(c.name, component_schema(c.name, c.inputs, c.outputs,
                                                         getattr(c, "signal_info", None)))
             channels.append(w.add_channel(f"/{c.name}", sid))
-            fast.append(_template(c.inputs, c.outputs, "%.17g"))
             slow.append(_template(c.inputs, c.outputs, "%s"))
             gather += [system.in_idx[c.name], system.out_idx[c.name]]
         self._channels = tuple(channels)
-        # One template for all channels, messages split at NUL (JSON text never holds a raw
-        # NUL): one '%' call per step instead of one per channel. %.17g round-trips every
-        # float64 and takes ~40% less time than %r (bench/mcap_logger.py measures both);
-        # formatting is still half of on_step.
-        self._fast = "\0".join(fast)
-        self._slow = "\0".join(slow)
+        # One bytes template for all channels, messages split at NUL (JSON text never holds
+        # a raw NUL): one '%' call per step instead of one per channel; the numbers are
+        # orjson's, as in the bulk path, so both paths (and the live view) write the same bytes
+        self._step_template = "\0".join(slow).replace("%s", "%b").encode()
         self._gather = np.concatenate(gather).astype(np.intp) if gather else np.zeros(0, np.intp)
+        if self._grow and hasattr(w, "set_chunk_size"):
+            step_bytes = sum(len(t) + 31 for t in slow) + len(self._gather) * 20
+            self._chunk_size = max(self._chunk_size, MIN_CHUNK_STEPS * step_bytes)
+            w.set_chunk_size(self._chunk_size)
+        if self._bulk and hasattr(w, "add_encoded"):
+            self._start_block(system.size, slow)
         if bus is not None:
             self.on_step(-1, 0, bus)  # the t0 sample: sequence number 0
 
@@ -202,15 +238,88 @@ class McapLogger:
         channels (which hold no message), so the log says what was run."""
         self.on_start(system, info, None)
 
+    def _start_block(self, size: int, slow: list[str]) -> None:
+        self._enc = BlockEncoder(self._channels, slow)
+        self._size = size
+        self._raw = bytearray()  # the block: each step's bus, float64, back to back
+        # bytes per step: the templates' text, a record header per message, ~20 per number
+        n_vals = len(self._gather)
+        self._per_row = sum(len(t) + 31 for t in slow) + n_vals * (20 - len("%s"))
+        self._cap = self._room()
+        self._deadline = self._w.deadline
+        self.on_step = self._step_block  # the runner binds on_step after on_start
+        self.on_block = self._block
+
+    def _room(self) -> int:
+        """Steps that fill the open chunk to ``chunk_size``, at the last block's bytes/step."""
+        room = self._chunk_size - self._w.buffered
+        return min(MAX_BLOCK_STEPS, max(1, math.ceil(room / max(self._per_row, 1.0))))
+
+    def _step_block(self, k: int, t_ns: int, bus: np.ndarray) -> None:
+        # bytearray += tobytes(): ~0.15 us, a quarter of rows[n] = bus (bench/mcap_logger.py)
+        self._raw += bus.tobytes()
+        ts = self._ts
+        ts.append(t_ns)
+        self._ks.append(k)
+        self._t_last = t_ns
+        if len(ts) >= self._cap or t_ns >= self._deadline:
+            self._drain()
+
+    def _block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        """Many steps at once: rows[i] is the bus after step k0 + i, at t_ns[i]."""
+        m, i = len(t_ns), 0
+        rows = np.ascontiguousarray(rows, dtype=np.float64)
+        while i < m:
+            take = min(self._cap - len(self._ts), m - i)
+            span = t_ns[i:i + take]
+            due = int(np.searchsorted(span, self._deadline))  # first step at the time bound
+            if due < take:
+                take = due + 1
+            self._raw += rows[i:i + take].tobytes()
+            self._ts += span[:take].tolist()
+            self._ks += range(k0 + i, k0 + i + take)
+            i += take
+            self._t_last = self._ts[-1]
+            if len(self._ts) >= self._cap or due < take:
+                self._drain()
+
+    def _drain(self) -> None:
+        """Encode the block's steps and hand them to the writer (which may close a chunk)."""
+        n = len(self._ts)
+        if not n:
+            return
+        t = np.array(self._ts, dtype=np.int64)
+        seq = np.array(self._ks, dtype=np.int64) + 1
+        values = np.frombuffer(self._raw, dtype=np.float64).reshape(n, self._size)[
+            :, self._gather]  # a copy: the bytearray is free to be cleared
+        records, starts = self._enc.encode(t, seq, values)
+        self._raw.clear()
+        self._ts.clear()
+        self._ks.clear()
+        self._per_row = len(records) / n
+        self._w.add_encoded(records, starts, t, self._channels)
+        self._deadline = self._w.deadline
+        self._cap = self._room()
+
+    @property
+    def pending_messages(self) -> int:
+        """Messages not yet on disk: those of the block and of the writer's open chunk."""
+        if self._w is None:
+            return len(self._pending)
+        return self._w.open_messages() + len(self._ts) * len(getattr(self, "_channels", ()))
+
+    def on_block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        """Many steps at once (the per-message path: one on_step per row)."""
+        for i in range(len(t_ns)):
+            self.on_step(k0 + i, int(t_ns[i]), rows[i])
+
     def on_step(self, k: int, t_ns: int, bus: np.ndarray) -> None:
-        vals = bus[self._gather].tolist()
-        # sum() is non-finite if any value is NaN/inf, ~8x cheaper than np.isfinite(bus)
-        # .all(); an overflowing sum of finite values only takes the (exact) slow path.
-        if math.isfinite(sum(vals)):
-            text = self._fast % tuple(vals)
-        else:
-            text = self._slow % tuple(map(_number, vals))
-        self._w.add_messages(t_ns, k + 1, self._channels, text.encode().split(b"\0"))
+        vals = bus[self._gather]
+        # the numbers' text as the bulk path writes it: shortest round trip, null for NaN/inf
+        nums = orjson.dumps(vals, option=orjson.OPT_SERIALIZE_NUMPY)[1:-1].split(b",") \
+            if len(vals) else ()
+        text = self._step_template % tuple(nums)
+        self._w.add_messages(t_ns, k + 1, self._channels, text.split(b"\0"))
         self._t_last = t_ns
 
     def on_event(self, event: Event) -> None:
@@ -219,9 +328,14 @@ class McapLogger:
         if self._w is None:
             self._pending.append(event)
             return
+        if self._ts:
+            self._drain()  # the steps before the event go first, as they came
         body = _dumps({"t_ns": event.t_ns, "kind": event.kind, "source": event.source,
                        "message": event.message, "data": event.data})
         self._w.add_messages(event.t_ns, 0, (self._events_channel,), (body.encode(),))
+        if self._bulk and hasattr(self, "_enc"):
+            self._deadline = self._w.deadline
+            self._cap = self._room()
 
     def on_stop(self, summary: dict[str, Any]) -> None:
         if self._stopped:

@@ -17,13 +17,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -46,6 +47,7 @@ _MESSAGE_HEADER = struct.Struct("<BQHIQQ").pack
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _INDEX_HEADER = struct.Struct("<BQHI").pack  # Message Index: opcode, length, channel, bytes
 _FOOTER_PREFIX = struct.Struct("<BQQQ").pack
+_CHUNK_FIELDS = struct.Struct("<QQQII").pack  # start, end, size, CRC, compression length
 _SEQ_MASK = 0xFFFFFFFF
 _OP_MESSAGE = int(Opcode.MESSAGE)  # a plain int: enum lookups cost on the hot path
 
@@ -89,6 +91,7 @@ class McapWriter:
         self._compress = _compressor(compression)
         self._buf = bytearray()  # records of the open chunk, uncompressed
         self._index: dict[int, list[int]] = {}  # channel -> [t, offset, t, offset, ...]
+        self._blocks: dict[int, list[np.ndarray]] = {}  # channel -> (t, offset) arrays
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -120,6 +123,7 @@ class McapWriter:
                       schema_id=schema_id, metadata={})
         self._channels.append(rec)
         self._index[rec.id] = []
+        self._blocks[rec.id] = []
         self._counts[rec.id] = 0
         self._write(_encode(rec))
         return rec.id
@@ -152,38 +156,104 @@ class McapWriter:
         if len(buf) >= self._chunk_size or t_ns >= self._deadline:
             self.flush_chunk()
 
+    def set_chunk_size(self, chunk_size: int) -> None:
+        """Change the size at which chunks close (before the first message)."""
+        self._chunk_size = chunk_size
+
+    @property
+    def deadline(self) -> int:
+        """The log time at which the open chunk closes, whatever its size."""
+        return self._deadline
+
+    @property
+    def buffered(self) -> int:
+        """Uncompressed bytes in the open chunk."""
+        return len(self._buf)
+
+    def add_encoded(self, records: bytes, starts: np.ndarray, t_ns: np.ndarray,
+                    channels: Sequence[int]) -> None:
+        """Many steps' Message records at once, already packed (``testbench/log/mcap_block.py``).
+
+        ``records`` holds ``len(t_ns) * len(channels)`` records in step order, a step's
+        channels in ``channels`` order; ``starts[i]`` is record i's offset in ``records``.
+        Chunks close at the same steps as if each step came through :meth:`add_messages`
+        (after the step that reaches ``chunk_size`` or the time bound), so the file is the
+        same; each piece between closes is one bulk append and one index extension per channel.
+        """
+        n, c = len(t_ns), len(channels)
+        if n == 0 or c == 0:
+            return
+        view = memoryview(records)
+        t_ns = np.asarray(t_ns, dtype=np.int64)
+        step_end = np.empty(n, dtype=np.int64)
+        step_end[:-1] = starts[c::c]
+        step_end[-1] = len(records)
+        i = 0
+        while i < n:
+            base = len(self._buf)
+            off0 = int(starts[i * c])
+            by_size = int(np.searchsorted(step_end[i:], self._chunk_size - base + off0))
+            by_time = int(np.searchsorted(t_ns[i:], self._deadline))
+            close = i + min(by_size, by_time)  # the step after which the chunk closes
+            last = min(close, n - 1)
+            self._buf += view[off0:int(step_end[last])]
+            ts = t_ns[i:last + 1]
+            for j, cid in enumerate(channels):
+                pairs = np.empty((len(ts), 2), dtype=np.int64)
+                pairs[:, 0] = ts
+                pairs[:, 1] = starts[i * c + j:(last + 1) * c:c]
+                pairs[:, 1] += base - off0
+                self._blocks[cid].append(pairs)
+            if close < n:
+                self.flush_chunk()
+            i = last + 1
+
+    def open_messages(self) -> int:
+        """Messages in the open chunk (not on disk yet)."""
+        return (sum(len(e) // 2 for e in self._index.values())
+                + sum(len(b) for bs in self._blocks.values() for b in bs))
+
     def flush_chunk(self) -> None:
         """Compress the open chunk, write it with its message indexes, flush the file."""
         if not self._buf:
             return
         data = bytes(self._buf)
-        stamps = [e[0::2] for e in self._index.values() if e]  # times, not offsets
-        t0, t1 = min(min(s) for s in stamps), max(max(s) for s in stamps)
+        entries: dict[int, np.ndarray] = {}  # channel -> (t, offset) pairs, in file order
+        for cid, listed in self._index.items():
+            blocks = self._blocks[cid]
+            if listed:
+                blocks.append(np.array(listed, dtype=np.int64).reshape(-1, 2))
+                listed.clear()  # in place: the lists stay bound to their channel
+            if blocks:
+                entries[cid] = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+                blocks.clear()
+        t0 = int(min(e[:, 0].min() for e in entries.values()))
+        t1 = int(max(e[:, 0].max() for e in entries.values()))
         packed = self._compress(data) if self._compress else data
-        chunk = _encode(Chunk(compression=self._compression, data=packed,
-                              message_start_time=t0, message_end_time=t1,
-                              uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
+        comp = self._compression.encode()
+        # Chunk record (MCAP spec): start, end, uncompressed size, uncompressed CRC,
+        # compression (u32-prefixed string), records (u64-prefixed bytes)
+        fields = _CHUNK_FIELDS(t0, t1, len(data), zlib.crc32(data), len(comp))
+        head = (struct.pack("<BQ", Opcode.CHUNK, len(fields) + len(comp) + 8 + len(packed))
+                + fields + comp + struct.pack("<Q", len(packed)))
+        chunk_len = len(head) + len(packed)
         chunk_offset = self._pos
-        out = [chunk]
+        out = [head, packed]
         offsets: dict[int, int] = {}
-        at = chunk_offset + len(chunk)
-        for cid, entries in self._index.items():
-            if not entries:
-                continue
-            n = len(entries)
-            body = struct.pack(f"<{n}Q", *entries)
+        at = chunk_offset + chunk_len
+        for cid, pairs in entries.items():
+            body = pairs.astype("<u8").tobytes()
             rec = _INDEX_HEADER(Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body
             offsets[cid] = at
             at += len(rec)
             out.append(rec)
-            self._counts[cid] += n // 2
-            entries.clear()  # in place: the lists stay bound to their channel
+            self._counts[cid] += len(pairs)
         self._write(b"".join(out))
         self._f.flush()
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_offset,
-            chunk_length=len(chunk), message_index_offsets=offsets,
-            message_index_length=at - chunk_offset - len(chunk),
+            chunk_length=chunk_len, message_index_offsets=offsets,
+            message_index_length=at - chunk_offset - chunk_len,
             compression=self._compression, compressed_size=len(packed),
             uncompressed_size=len(data)))
         self._t_min = t0 if self._t_min is None else min(self._t_min, t0)
