@@ -25,6 +25,7 @@ from scipy.linalg import expm
 
 from plant_models.leg import derive
 from testbench.errors import ComponentError, InputError, Problem
+from testbench.native_blocks import StateSpace, contiguous
 
 from .registry import ControllerContext
 
@@ -172,6 +173,16 @@ class LqrController:
         w[:4] = xbar
         self._out[0] = tau
         return self._out
+
+    non_finite_message = "non-finite torque command at t = {t:.6f} s"
+
+    def native(self) -> StateSpace | None:
+        """This step as a compiled block (testbench/native_blocks.py): z = w, the filter
+        started at x̄ = (y − θo, 0, 0), τ = sat(Teq + Kw·w), x̄⁺ = Hw·w + Bd (τ − Teq)."""
+        d = self.design
+        spec = StateSpace(self._Hw, self._Kw, self._bd, d.theta_o, d.teq, -self.limit,
+                          self.limit, correction="applied", init="copy")
+        return spec if contiguous(*spec.arrays()) else None
 
     def safe_stop(self) -> None:
         self._out[0] = 0.0

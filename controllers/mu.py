@@ -66,6 +66,7 @@ import scipy.linalg
 
 from plant_models.leg import derive
 from testbench.errors import ComponentError, InputError, Problem
+from testbench.native_blocks import StateSpace, contiguous
 
 from .linear_loop import CP, leg_zoh, loop_matrix
 from .registry import ControllerContext
@@ -256,6 +257,17 @@ class MuController:
         self._x = x
         self._out[0] = sat
         return self._out
+
+    non_finite_message = "non-finite torque command at t = {t:.6f} s"
+
+    def native(self) -> StateSpace | None:
+        """This step as a compiled block (testbench/native_blocks.py): τ = sat(Teq + c·xk +
+        d·y), xk⁺ = Ad xk + Bd y (+ L (sat − τ) when clipped), xk = M y at the first step."""
+        spec = StateSpace(self.Ad, self._c, self._l, self._theta_o, self.file.teq,
+                          -self.limit, self.limit, split=True, B=self.Bd, D=self._d,
+                          correction="clipped", init="gain" if self.M is not None else None,
+                          M=self.M)
+        return spec if contiguous(*spec.arrays()) else None
 
     def safe_stop(self) -> None:
         self._out[0] = 0.0

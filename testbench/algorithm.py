@@ -14,6 +14,9 @@ exit 3), before any other component reads it. (``start`` may return NaN for "not
 measured yet", as the encoder model does; a step must not.) The check is one dot product
 per component per step: ``v @ 1``, the sum of its outputs, is finite unless one is NaN or
 infinite (or the sum overflows 1.8e308: then the exact ``isfinite`` test decides).
+
+``step`` is the reference; testbench/native.py runs the same plan in compiled blocks (the
+default, ``engine = "native"``) with the same calls in the same order and the same checks.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from .errors import BenchError, ComponentError
 from .system import System
 
 AlgorithmName = Literal["gauss-seidel", "jacobi"]
+EngineName = Literal["native", "python"]
 
 
 def as_slice(idx: np.ndarray) -> np.ndarray | slice:
@@ -44,10 +48,11 @@ class Algorithm:
     so a fault can be attributed to it."""
 
     def __init__(self, system: System, dt_ns: int, kind: AlgorithmName = "gauss-seidel",
-                 dividers: Mapping[str, int] | None = None):
+                 dividers: Mapping[str, int] | None = None, engine: EngineName = "native"):
         if dt_ns <= 0:
             raise ValueError("dt_ns must be a positive integer")
         self.system = system
+        self.engine = engine  # "native": runner.run steps in blocks on testbench/native.py
         self.dt_ns = int(dt_ns)
         self.kind = kind
         dividers = dict(dividers or {})
@@ -117,6 +122,19 @@ class Algorithm:
                     if not isfinite(v @ one):
                         self._non_finite(c, v, y, t_ns, "step")
         self.current = None
+
+    def native_engine(self, bus: np.ndarray):
+        """The compiled loop over this plan and ``bus`` (testbench/native.py), or None: the
+        Python path (``engine = "python"``, no library, or no component it can compile)."""
+        if self.engine != "native":
+            return None
+        from .native import Engine
+        from .native_build import library
+
+        if library() is None:
+            return None
+        eng = Engine(self, bus)
+        return eng if eng.n_native else None
 
     def wrap(self, exc: BaseException) -> BenchError:
         """Turn any exception raised inside a component call into a BenchError naming it."""

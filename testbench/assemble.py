@@ -181,7 +181,7 @@ def assemble(sc: Scenario, hil: str | None = None,
     if problems:
         raise InputError(problems)
     dividers = {"controller": sc.controller.divider, "encoder": sc.controller.divider}
-    algorithm = Algorithm(system, run.dt_ns, run.algorithm, dividers)
+    algorithm = Algorithm(system, run.dt_ns, run.algorithm, dividers, run.engine)
     schedule = sc.schedule()
     table = schedule.stream(run.dt_ns, run.n_steps)  # a chunk at a time: any run length
     edges = schedule.events(run.dt_ns, run.n_steps)

@@ -230,7 +230,8 @@ def assemble_biped(sc: Scenario) -> BipedAssembly:
     if sc.disturbances:
         raise InputError(Problem(sc.path, "disturbance", "no [[disturbance]] (the biped FMU "
                                  "has no disturbance inputs)", f"{len(sc.disturbances)} given"))
-    algorithm = Algorithm(system, run.dt_ns, run.algorithm, {"controller": sc.controller.divider})
+    algorithm = Algorithm(system, run.dt_ns, run.algorithm, {"controller": sc.controller.divider},
+                          run.engine)
     from .assemble import run_metadata
 
     md = run_metadata(sc, plant, math.nan, math.nan)

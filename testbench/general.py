@@ -48,7 +48,7 @@ from .observer import Event, RunInfo
 from .system import System
 
 SECTIONS = ("run", "components", "connections", "disturbance", "criteria")
-RUN_KEYS = ("name", "description", "step", "stop_time", "algorithm")
+RUN_KEYS = ("name", "description", "step", "stop_time", "algorithm", "engine")
 _SET_KEY = re.compile(r"^(?P<section>[A-Za-z_][\w-]*)(?:\[(?P<index>\d+)\])?\.(?P<key>.+)$")
 
 
@@ -61,6 +61,7 @@ class GeneralRun:
     algorithm: str
     dt_ns: int
     n_steps: int
+    engine: str = "native"  # testbench/native.py, or "python"
 
     @property
     def stop_ns(self) -> int:
@@ -224,7 +225,8 @@ def load_general(doc: dict[str, Any], base_dir: str | Path, source: str,
     sc = GeneralScenario(source, run, {n: b.describe() for n, b in built.items()},
                          tuple(wires), externals, disturbances, crits, tuple(sets),
                          source_bytes, warnings=tuple(c.warnings))
-    algorithm = Algorithm(system, run.dt_ns, run.algorithm, dividers)
+    algorithm = Algorithm(system, run.dt_ns, run.algorithm, dividers,
+                          getattr(run, "engine", "native"))
     schedule = _schedule.Schedule(disturbances, tuple(externals), externals)
     table = schedule.stream(run.dt_ns, run.n_steps)  # memory does not grow with the run
     edges = schedule.events(run.dt_ns, run.n_steps)
@@ -250,10 +252,11 @@ def _run(t: Table, lone_md: Any, default_name: str
     name = t.string("name", default_name)
     description = t.string("description", "")
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
+    engine = t.string("engine", "native", ("native", "python"))
     dt_ns, n_steps = _schedule.step_count(c, step, stop)
-    if None in (name, description, algorithm, dt_ns, n_steps):
+    if None in (name, description, algorithm, dt_ns, n_steps, engine):
         return dt_ns, n_steps
-    return GeneralRun(name, description, step, stop, algorithm, dt_ns, n_steps)
+    return GeneralRun(name, description, step, stop, algorithm, dt_ns, n_steps, engine)
 
 
 def _required(t: Table, key: str, hint: str) -> None:

@@ -6,6 +6,10 @@ Call sequence, driven by :mod:`testbench.runner`::
     obs.on_step(k, t_ns, bus)           # after each step k; t_ns = (k+1)*dt_ns, the bus at t_ns
                                         # (real time, ``skip`` policy: k may jump past slots
                                         # the clock skipped; testbench/realtime.py)
+    obs.on_block(k0, t_ns, rows)        # optional, instead of on_step for a block of steps
+                                        # k0, k0+1, ... (the compiled loop, testbench/native.py):
+                                        # t_ns[i] = (k0+i+1)*dt_ns, rows[i] the bus after step
+                                        # k0+i (a 2-D float64 array, reused: copy what you keep)
     obs.on_event(event)                 # any time: disturbance edges, criteria, faults
     obs.on_stop(summary)                # once, from a ``finally``: on every exit path
 
@@ -79,6 +83,20 @@ class Observer(Protocol):
     def on_stop(self, summary: dict[str, Any]) -> None: ...
 
 
+def block_hook(obs: Observer):
+    """``obs.on_block`` when it has one, else a function that calls ``on_step`` per row."""
+    hook = getattr(obs, "on_block", None)
+    if hook is not None:
+        return hook
+    on_step = obs.on_step
+
+    def per_row(k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        for i, t in enumerate(t_ns.tolist()):
+            on_step(k0 + i, t, rows[i])
+
+    return per_row
+
+
 class Recorder:
     """Keeps every bus sample in memory (preallocated), for criteria and tests. A run longer
     than MAX_RECORDING_BYTES allows is refused (:func:`recording_problem`)."""
@@ -112,6 +130,15 @@ class Recorder:
 
     def on_step(self, k: int, t_ns: int, bus: np.ndarray) -> None:
         self._store(t_ns, bus)
+
+    def on_block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        n = len(t_ns)
+        while self._n + n > len(self.t_ns):  # a run longer than announced: grow
+            self.t_ns = np.concatenate([self.t_ns, np.zeros_like(self.t_ns)])
+            self.data = np.concatenate([self.data, np.zeros_like(self.data)])
+        self.t_ns[self._n:self._n + n] = t_ns
+        self.data[self._n:self._n + n] = rows
+        self._n += n
 
     def on_event(self, event: Event) -> None:
         self.events.append(event)

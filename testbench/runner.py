@@ -2,6 +2,10 @@
 
     start every component -> observers.on_start -> for k: externals, edge events,
     algorithm.step(k), clock, observers.on_step
+    (compiled, testbench/native.py, when the clock never waits: for each block of steps up
+    to the next edge, at most native.BLOCK_STEPS: the stop check, edge events, the block in
+    native code, observers.on_block; a fault inside a block is raised after the observers
+    have the steps before it, so the log and the step count agree as on the Python path)
     (k is the slot: a real-time clock with the ``skip`` overrun policy may return a later
     slot than k+1 after a late step; the slots between are not run and not logged)
     except anything -> the fault (kind, component, step, t, message)
@@ -16,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -25,7 +30,8 @@ import numpy as np
 
 from .algorithm import Algorithm, as_slice
 from .errors import EXIT_CRITERIA, EXIT_PASSED, BenchError, Interrupted
-from .observer import Event, Observer, Recorder, RunInfo
+from .native import block_end
+from .observer import Event, Observer, Recorder, RunInfo, block_hook
 
 _log = logging.getLogger(__name__)
 
@@ -104,6 +110,27 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
         next_edge = edges[0][0] if edges else -1
         clock.start()
         k = 0
+        engine = algorithm.native_engine(bus) if type(clock) is Clock else None
+        if engine is not None:  # compiled blocks: observers, edges and signals between them
+            blocks = [block_hook(o) for o in observers]
+            while k < n_steps:
+                if stop_requested:
+                    raise KeyboardInterrupt
+                while 0 <= next_edge <= k:
+                    for f in emit:
+                        f(edges[ei][1])
+                    ei += 1
+                    next_edge = edges[ei][0] if ei < n_edges else -1
+                k1 = block_end(externals if has_ext else None, k,
+                               min(n_steps, next_edge) if next_edge > k else n_steps)
+                n, exc = engine.run(k, k1, externals)
+                if n:
+                    t_ns = np.arange(k + 1, k + n + 1, dtype=np.int64) * dt_ns
+                    for f in blocks:
+                        f(k, t_ns, engine.rows[:n])
+                done = k = k + n
+                if exc is not None:
+                    raise exc
         while k < n_steps:
             if stop_requested:  # a signal came in: stop before step k, the log is whole
                 raise KeyboardInterrupt

@@ -36,7 +36,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = ("run", "plant", "initial", "controller", "sensors", "disturbance", "criteria",
             "poincare", "walk", "optimize")
 LIST_SECTIONS = ("disturbance", "criteria")
-RUN_KEYS = ("name", "description", "plant", "step", "stop_time", "algorithm", "theta1o_deg")
+RUN_KEYS = ("name", "description", "plant", "step", "stop_time", "algorithm", "theta1o_deg",
+            "engine")
 INITIAL_KEYS = ("theta1_deg", "theta2_deg", "omega1", "omega2")
 SENSOR_KEYS = ("theta1_resolution", "theta2_resolution", "theta1_noise_std",
                "theta2_noise_std", "seed")
@@ -61,6 +62,7 @@ class RunConfig:
     theta1o_deg: float
     dt_ns: int
     n_steps: int
+    engine: Literal["native", "python"] = "native"  # testbench/native.py, or the Python path
 
     @property
     def stop_ns(self) -> int:
@@ -265,6 +267,7 @@ def _run(t: Table, require_plant: bool
     stop = _schedule.time_number(t, "stop_time", gt=0.0)
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
     theta1o = t.number("theta1o_deg", 90.0)
+    engine = t.string("engine", "native", ("native", "python"))
     dt_ns, n_steps = _schedule.step_count(c, step, stop)
     kind = target = path = None
     if url is not None:
@@ -278,10 +281,10 @@ def _run(t: Table, require_plant: bool
                 c.bad("run.plant", f"an existing FMU file ({BUILD_HINT} to build it)",
                       f"{target!r}, which is missing")
     good_stop = stop if n_steps is not None else None
-    if None in (name, description, kind, algorithm, theta1o, n_steps):
+    if None in (name, description, kind, algorithm, theta1o, n_steps, engine):
         return None, dt_ns, good_stop, path
     return (RunConfig(name, description, url, kind, target, path, step, stop, algorithm,
-                      theta1o, dt_ns, n_steps), dt_ns, good_stop, path)
+                      theta1o, dt_ns, n_steps, engine), dt_ns, good_stop, path)
 
 
 def _resolve_fmu(target: str) -> Path:

@@ -162,6 +162,13 @@ class Externals:
             self._next_chunk()
         return self._rows[k - self._k0]
 
+    def block(self, k0: int, k1: int) -> np.ndarray:
+        """Rows k0 .. k1-1 (a view when they lie in one chunk, as testbench/native.py asks)."""
+        self[k0]
+        if k1 <= self._k0 + len(self._rows):
+            return self._rows[k0 - self._k0:k1 - self._k0]
+        return np.array([self[k] for k in range(k0, k1)])
+
     def _next_chunk(self) -> None:
         k0 = self._k0 + len(self._rows)
         n = min(self.chunk, self.n_steps - k0)

@@ -52,6 +52,15 @@ class Encoders:
             return np.where(self.q > 0, np.round(y / self._q_safe) * self._q_safe, y)
         return y.copy()
 
+    def native(self):
+        """Without noise, the compiled loop's quantiser (testbench/native_blocks.py); with
+        noise, None: the step stays a Python call (its draws are numpy's generator)."""
+        if self._noisy:
+            return None
+        from .native_blocks import Quantiser
+
+        return Quantiser(tuple(float(q) if q > 0 else 0.0 for q in self.q))
+
     def safe_stop(self) -> None:
         pass
 

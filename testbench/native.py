@@ -1,0 +1,287 @@
+"""Compiled stepping: the master's loop over many steps per call, in native code.
+
+:class:`Engine` lays out a :class:`~testbench.algorithm.Algorithm`'s plan for ``tb_run``
+(testbench/native/tbnative.c, loaded by testbench/native_build.py): each component becomes a
+node of a generic kind (an FMI 2 or FMI 3 co-simulation FMU through its own function
+pointers, a declared :mod:`testbench.native_blocks` block, or a Python component called back
+through a function pointer). ``runner.run`` hands it blocks of steps, between which it runs
+the observers (with the block's bus rows), the disturbance edges and the stop check.
+
+Same results as ``Algorithm.step``: the same calls with the same arguments in the same order,
+the same bus; a fault is raised as the Python path raises it (FMI status through the FMU's
+own check, the non-finite output check per component, a Python component's exception), with
+``algorithm.current`` naming the component. ``[run] engine = "python"`` (``Algorithm(engine=
+"python")``) keeps the Python path; so does a missing library (one warning) and a real-time
+clock (each step is paced by the clock).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ComponentError
+from .native_blocks import Quantiser, Saturation, StateSpace, contiguous
+from .native_build import library
+
+_P = ctypes.c_void_p
+_I32, _I64 = ctypes.c_int32, ctypes.c_int64
+K_PY, K_FMU2, K_FMU3, K_SS, K_QUANT, K_SAT = range(6)
+E_NONE, E_FMI, E_NONFINITE, E_SS, E_PY = range(5)
+#: steps per native call: the longest a signal waits (about 1 ms of the leg's work)
+BLOCK_STEPS = 256
+_CALLBACK = ctypes.CFUNCTYPE(_I32, _I32, _I64)
+
+
+class _Node(ctypes.Structure):  # tb_node
+    _fields_ = [("kind", _I32), ("divider", _I32), ("n_in", _I32), ("n_out", _I32),
+                ("in_idx", _P), ("out0", _I64), ("u", _P), ("y", _P), ("comp", _P),
+                ("set", _P), ("dostep", _P), ("get", _P), ("boolstatus", _P),
+                ("vr_in", _P), ("vr_out", _P), ("nvr_in", ctypes.c_size_t),
+                ("nvr_out", ctypes.c_size_t), ("held", _I32), ("newly_held", _I32),
+                ("held_t", ctypes.c_double), ("ss", _P), ("p1", _P), ("p2", _P)]
+
+
+class _Engine(ctypes.Structure):  # tb_engine
+    _fields_ = [("n_nodes", _I32), ("jacobi", _I32), ("n_bus", _I32), ("n_ext", _I32),
+                ("nodes", _P), ("ext_idx", _P), ("dt_ns", _I64), ("bus", _P), ("snap", _P),
+                ("pycb", _CALLBACK), ("err_code", _I32), ("err_node", _I32),
+                ("err_status", _I32), ("err_fn", _I32), ("err_k", _I64)]
+
+
+class _SS(ctypes.Structure):  # tb_ss
+    _fields_ = [("n_x", _I32), ("n_y", _I32), ("split", _I32), ("clipped", _I32),
+                ("init", _I32), ("started", _I32), ("yoff", ctypes.c_double),
+                ("lo", ctypes.c_double), ("hi", ctypes.c_double)] + [
+                    (f, _P) for f in ("u0", "Cz", "A", "B", "G", "M", "z", "t1", "t2", "ddot",
+                                      "dgemv")]
+
+
+_blas: list = []
+
+
+def numpy_blas() -> tuple[int, int] | None:
+    """(ddot, dgemv) of the BLAS numpy calls for ``@``, when it is the scipy-openblas ILP64
+    library numpy's wheels bundle (``scipy_cblas_*64_``); None otherwise (the state-space
+    blocks then stay Python calls)."""
+    if not _blas:
+        found = None
+        libs = Path(np.__file__).resolve().parent.parent / "numpy.libs"
+        for path in sorted(libs.glob("libscipy_openblas64_*.so*")):
+            try:
+                lib = ctypes.CDLL(str(path))  # numpy's own copy: dlopen returns its handle
+                found = (_addr(lib.scipy_cblas_ddot64_), _addr(lib.scipy_cblas_dgemv64_))
+                break
+            except (OSError, AttributeError):
+                continue
+        _blas.append(found)
+    return _blas[0]
+
+
+def _addr(fn) -> int:
+    return ctypes.cast(fn, _P).value
+
+
+def _fmu_node(c, node: _Node, keep: list) -> bool:
+    """Fill an FMU node from a started FmuComponent; False when its step is not the plain
+    all-Real (FMI 2) / all-Float64 (FMI 3) co-simulation one."""
+    from .fmu import FmuComponent
+
+    if not isinstance(c, FmuComponent) or c._slave is None or c._held:
+        return False
+    node.comp = c._comp.value if isinstance(c._comp, _P) else c._comp
+    if c.step == c._step_cs2_real and c._outio.direct:
+        dll = c._slave.dll
+        node.kind = K_FMU2
+        node.set, node.dostep, node.get = (_addr(f) for f in (c._set, c._do, c._get))
+        node.boolstatus = _addr(dll.fmi2GetBooleanStatus)
+        node.vr_in, node.vr_out = ctypes.addressof(c._in_vr), ctypes.addressof(c._out_vr)
+        node.u = ctypes.addressof(c._in_buf) if len(c.inputs) else 0
+        node.y = ctypes.addressof(c._out_buf)
+        return True
+    gi, go = c._in.single, c._outio.single
+    if c.step == c._step_cs3_f64 and go is not None and c._outio.direct and \
+            (gi is not None or not c.inputs) and go.n == len(c.outputs) and \
+            (gi is None or gi.n == len(c.inputs)):
+        node.kind = K_FMU3
+        node.dostep = _addr(c._do)
+        node.get, node.vr_out, node.nvr_out = _addr(go.fn), ctypes.addressof(go.vr), go.nvr
+        node.y = ctypes.addressof(go.buf)
+        if gi is not None:
+            node.set, node.vr_in, node.nvr_in = _addr(gi.fn), ctypes.addressof(gi.vr), gi.nvr
+            node.u = ctypes.addressof(gi.buf)
+        return True
+    return False
+
+
+class Engine:
+    """The compiled loop over one algorithm's plan and one bus (module docstring)."""
+
+    def __init__(self, algorithm, bus: np.ndarray, lib=None):
+        self.lib = lib or library()
+        self.algorithm = alg = algorithm
+        system = alg.system
+        self.bus = bus
+        self.snap = np.zeros_like(bus)
+        self.dt_ns = alg.dt_ns
+        self._keep: list = []  # arrays and blocks the C structures point into
+        n = len(alg._plan)
+        self.nodes = (_Node * n)()
+        self.python: dict[int, tuple] = {}
+        self.n_native = 0
+        for i, ((c, step, in_idx, out_idx, m), node) in enumerate(zip(alg._plan, self.nodes)):
+            idx = np.ascontiguousarray(system.in_idx[c.name], dtype=np.int64)
+            self._keep.append(idx)
+            out = system.out_idx[c.name]
+            node.divider, node.n_in, node.n_out = m, len(idx), len(out)
+            node.in_idx = idx.ctypes.data if len(idx) else 0
+            node.out0 = int(out[0]) if len(out) else 0
+            if self._declare(c, node):
+                self.n_native += 1
+            else:
+                node.kind = K_PY
+                view = bus[out_idx]
+                self.python[i] = (c, step, in_idx, out_idx, m, view, np.ones(len(out)))
+        ext = np.ascontiguousarray(system.external_idx, dtype=np.int64)
+        self._keep.append(ext)
+        self.n_ext = len(ext)
+        self.n_bus = system.size
+        self.exc: BaseException | None = None
+        self._cb = _CALLBACK(self._python_step)
+        e = _Engine(n, int(alg.kind == "jacobi"), self.n_bus, self.n_ext,
+                    ctypes.addressof(self.nodes), ext.ctypes.data if len(ext) else 0,
+                    self.dt_ns, bus.ctypes.data, self.snap.ctypes.data, self._cb)
+        self.struct = e
+        self._ptr = ctypes.addressof(e)
+        self.rows = np.zeros((BLOCK_STEPS, self.n_bus))
+        self._ext_block = np.zeros((BLOCK_STEPS, max(self.n_ext, 1)))
+
+    def _declare(self, c, node: _Node) -> bool:
+        if _fmu_node(c, node, self._keep):
+            return True
+        spec = getattr(c, "native", None)
+        spec = spec() if callable(spec) else None
+        if isinstance(spec, StateSpace):
+            return self._state_space(spec, node)
+        if isinstance(spec, (Quantiser, Saturation)):
+            a, b = ((spec.resolution, spec.resolution) if isinstance(spec, Quantiser)
+                    else (spec.lo, spec.hi))
+            p1, p2 = (np.ascontiguousarray(x, dtype=np.float64) for x in (a, b))
+            if len(p1) != node.n_out or node.n_in != node.n_out:
+                return False
+            u = np.zeros(node.n_in)
+            self._keep += [p1, p2, u]
+            node.kind = K_QUANT if isinstance(spec, Quantiser) else K_SAT
+            node.p1, node.p2, node.u = p1.ctypes.data, p2.ctypes.data, u.ctypes.data
+            return True
+        return False
+
+    def _state_space(self, spec: StateSpace, node: _Node) -> bool:
+        blas = numpy_blas()
+        if blas is None or not contiguous(*spec.arrays()) or node.n_out != 1 or \
+                node.n_in != spec.n_y:
+            return False
+        nx, ny = spec.n_x, spec.n_y
+        cz = np.concatenate([spec.Cz, spec.D]) if spec.split else spec.Cz
+        z, t1, t2, u, y = (np.zeros(n) for n in (nx + ny, nx, nx, ny, 1))
+        ss = _SS(nx, ny, int(spec.split), int(spec.correction == "clipped"),
+                 {None: 0, "copy": 1, "gain": 2}[spec.init], 0, float(spec.yoff),
+                 float(spec.lo), float(spec.hi))
+        arrays = {"u0": spec.u0, "Cz": cz, "A": spec.Az, "B": spec.B, "G": spec.G,
+                  "M": spec.M, "z": z, "t1": t1, "t2": t2}
+        for f, a in arrays.items():
+            setattr(ss, f, a.ctypes.data if a is not None and a.size else 0)
+        ss.ddot, ss.dgemv = blas
+        self._keep += [ss, *arrays.values(), u, y]
+        node.kind, node.ss = K_SS, ctypes.addressof(ss)
+        node.u, node.y = u.ctypes.data, y.ctypes.data
+        return True
+
+    def _python_step(self, i: int, k: int) -> int:
+        """A Python component's step, as Algorithm.step makes it (called from tb_run)."""
+        c, step, in_idx, out_idx, m, view, one = self.python[i]
+        t_ns = k * self.dt_ns
+        src = self.snap if self.struct.jacobi else self.bus
+        try:
+            self.algorithm.current = c.name
+            self.bus[out_idx] = y = step(t_ns, self.dt_ns * m, src[in_idx])
+            if not math.isfinite(view @ one):
+                self.algorithm._non_finite(c, view, y, t_ns, "step")
+        except BaseException as e:  # noqa: BLE001 - raised again by run() on return
+            self.exc = e
+            return 1
+        return 0
+
+    def run(self, k0: int, k1: int, externals) -> tuple[int, BaseException | None]:
+        """Steps [k0, k1) (at most BLOCK_STEPS); the bus after each is in ``rows[:n]``.
+        Returns (n completed, the fault of step k0 + n or None)."""
+        ext = 0
+        if self.n_ext:
+            blk = _rows(externals, k0, k1)
+            if not (blk.flags.c_contiguous and blk.dtype == np.float64):
+                self._ext_block[: k1 - k0] = blk
+                blk = self._ext_block
+            ext = blk.ctypes.data
+        n = self.lib.tb_run(self._ptr, k0, k1, ext, self.rows.ctypes.data)
+        self._held()
+        if n == k1 - k0:
+            return n, None
+        return n, self._fault(k0 + n)
+
+    def _held(self) -> None:
+        for i, node in enumerate(self.nodes):
+            if node.newly_held:
+                node.newly_held = 0
+                self.algorithm._plan[i][0]._hold(node.held_t)
+
+    def _fault(self, k: int) -> BaseException:
+        e, alg = self.struct, self.algorithm
+        c = alg._plan[e.err_node][0]
+        alg.current = c.name
+        t_ns = k * self.dt_ns
+        if e.err_code == E_PY:
+            exc, self.exc = self.exc, None
+            return exc
+        if e.err_code == E_FMI:
+            fmi = "fmi2" if self.nodes[e.err_node].kind == K_FMU2 else "fmi3"
+            fn = (("SetReal", "DoStep", "GetReal") if fmi == "fmi2" else
+                  ("SetFloat64", "DoStep", "GetFloat64"))[e.err_fn]
+            try:
+                c._check(fmi + fn, e.err_status, t_ns)
+            except ComponentError as err:
+                return err
+            return ComponentError(c.name, f"{fmi}{fn} returned {e.err_status}")
+        if e.err_code == E_SS:
+            return ComponentError(c.name, getattr(c, "non_finite_message", "non-finite "
+                                  "output {output} at t = {t:.6f} s").format(
+                                      output=c.outputs[0], t=t_ns * 1e-9))
+        view = self.bus[alg._plan[e.err_node][3]]
+        try:
+            alg._non_finite(c, view, view.copy(), t_ns, "step")
+        except ComponentError as err:
+            return err
+        return ComponentError(c.name, f"non-finite output at t = {t_ns * 1e-9:.6f} s")
+
+
+def _rows(externals, k0: int, k1: int) -> np.ndarray:
+    """Rows k0..k1-1 of the externals (an array, or a schedule stream with ``block``)."""
+    block = getattr(externals, "block", None)
+    if block is not None:
+        return block(k0, k1)
+    return np.asarray(externals[k0:k1], dtype=np.float64)
+
+
+def block_end(externals, k: int, k_end: int) -> int:
+    """The end of the next block from step k: at most BLOCK_STEPS, and not past the chunk
+    a schedule stream holds (so its rows are one slice)."""
+    end = min(k + BLOCK_STEPS, k_end)
+    chunk = getattr(externals, "chunk", None)
+    if chunk:
+        end = min(end, (k // chunk + 1) * chunk)
+    return end
+
+
+__all__ = ["BLOCK_STEPS", "Engine", "block_end"]
