@@ -22,6 +22,7 @@ setup: $(STAMP)
 
 fmus: $(STAMP)
 	$(BIN)/python -m plant_models.build
+	$(BIN)/python -m testbench.native_build  # build/native/libtbnative.so, the compiled loop
 
 run: fmus
 	$(BIN)/testbench run scenarios/leg_disturbance.toml --out runs/leg_disturbance.mcap
