@@ -53,16 +53,18 @@ def c_loop_lib() -> ctypes.CDLL:
     return lib
 
 
-def c_loop(path: Path, n: int) -> float:
+def c_loop(path: Path, n: int, internal_step: float | None = None) -> float:
     md = read_model_description(str(path))
     unzip = extract(str(path))
     s = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
                   modelIdentifier=md.coSimulation.modelIdentifier, instanceName="c")
     s.instantiate()
     s.setupExperiment(startTime=0.0)
+    vrs = {v.name: v.valueReference for v in md.modelVariables}
+    if internal_step is not None:
+        s.setReal([vrs["internal_step"]], [internal_step])
     s.enterInitializationMode()
     s.exitInitializationMode()
-    vrs = {v.name: v.valueReference for v in md.modelVariables}
     vin = (fmi2ValueReference * 3)(*[vrs[x] for x in ("tau_knee", "d1", "d2")])
     vout = (fmi2ValueReference * 5)(*[vrs[x] for x in ("theta1", "theta2", "omega1", "omega2",
                                                       "com_x")])
@@ -93,7 +95,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
     path = ensure_built()["Leg"]
-    cases = {"C loop, Leg.fmu alone": lambda: c_loop(path, a.steps)}
+    cases = {"C loop, Leg.fmu alone": lambda: c_loop(path, a.steps),
+             "C loop, internal_step 1 ms": lambda: c_loop(path, a.steps, 1e-3)}
     for engine in ("native", "python"):
         for label, sc in (("LQR", "leg_disturbance.toml"), ("mu", "leg_mu_disturbance.toml")):
             for log in (False, True):
