@@ -214,7 +214,7 @@ def test_unknown_section(tmp_path):
 def test_unknown_key_lists_allowed_keys(tmp_path):
     bad(tmp_path, edit(BASE, "step = 0.001", "step = 0.001\nstpe = 1"),
         "run.stpe: expected one of the keys name, description, plant, step, stop_time, "
-        "algorithm, theta1o_deg, got 'stpe'")
+        "algorithm, theta1o_deg, engine, got 'stpe'")
 
 
 def test_bool_is_not_a_number(tmp_path):
@@ -429,7 +429,7 @@ def test_every_problem_is_reported_together(tmp_path):
         f"{path}: bogus: expected one of the sections [run], [plant], [initial], [controller], "
         "[sensors], [disturbance], [criteria], [poincare], [walk], [optimize], got 'bogus'",
         "--set: run.nope: expected one of the keys name, description, plant, step, stop_time, "
-        "algorithm, theta1o_deg, got 'nope'",
+        "algorithm, theta1o_deg, engine, got 'nope'",
         f"{path}: run.step: expected a number > 0, got -1",
         f"{path}: disturbance[0].input: expected one of 'd1', 'd2', got 'x'",
         f"{path}: disturbance[1].duration: expected a number > 0, got -0.1",
@@ -464,7 +464,7 @@ def test_set_overrides_apply_before_validation(tmp_path):
 
 @pytest.mark.parametrize("item, message", [
     ("run.stpe=1", "--set: run.stpe: expected one of the keys name, description, plant, step, "
-                   "stop_time, algorithm, theta1o_deg, got 'stpe'"),
+                   "stop_time, algorithm, theta1o_deg, engine, got 'stpe'"),
     ("runn.step=1", "--set: runn.step: expected a key in one of the sections run, plant, "
                     "initial, controller, sensors, disturbance, criteria, poincare, walk, "
                     "optimize, got 'runn.step'"),
