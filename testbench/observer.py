@@ -4,12 +4,12 @@ Call sequence, driven by :mod:`testbench.runner`::
 
     obs.on_start(system, info, bus)     # once, before step 0; bus holds the outputs at t0
     obs.on_step(k, t_ns, bus)           # after each step k; t_ns = (k+1)*dt_ns, the bus at t_ns
+    obs.on_block(k0, t_ns, rows)        # optional, instead of on_step for many steps at once:
+                                        # rows[i] (one bus per step, 2-D float64) after step
+                                        # k0 + i, at t_ns[i]; call it through on_block(obs, ...)
+                                        # below, which falls back to on_step per row
                                         # (real time, ``skip`` policy: k may jump past slots
                                         # the clock skipped; testbench/realtime.py)
-    obs.on_block(k0, t_ns, rows)        # optional, instead of on_step for a block of steps
-                                        # k0, k0+1, ... (the compiled loop, testbench/native.py):
-                                        # t_ns[i] = (k0+i+1)*dt_ns, rows[i] the bus after step
-                                        # k0+i (a 2-D float64 array, reused: copy what you keep)
     obs.on_event(event)                 # any time: disturbance edges, criteria, faults
     obs.on_stop(summary)                # once, from a ``finally``: on every exit path
 
@@ -83,18 +83,16 @@ class Observer(Protocol):
     def on_stop(self, summary: dict[str, Any]) -> None: ...
 
 
-def block_hook(obs: Observer):
-    """``obs.on_block`` when it has one, else a function that calls ``on_step`` per row."""
-    hook = getattr(obs, "on_block", None)
-    if hook is not None:
-        return hook
-    on_step = obs.on_step
-
-    def per_row(k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
-        for i, t in enumerate(t_ns.tolist()):
-            on_step(k0 + i, t, rows[i])
-
-    return per_row
+def on_block(obs: Observer, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+    """Give ``obs`` steps k0, k0+1, ... at once: its ``on_block`` if it has one, else one
+    ``on_step`` per row (the default every observer gets)."""
+    block = getattr(obs, "on_block", None)
+    if block is not None:
+        block(k0, t_ns, rows)
+        return
+    step = obs.on_step
+    for i, t in enumerate(t_ns.tolist()):
+        step(k0 + i, t, rows[i])
 
 
 class Recorder:
@@ -132,13 +130,14 @@ class Recorder:
         self._store(t_ns, bus)
 
     def on_block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
-        n = len(t_ns)
-        while self._n + n > len(self.t_ns):  # a run longer than announced: grow
-            self.t_ns = np.concatenate([self.t_ns, np.zeros_like(self.t_ns)])
-            self.data = np.concatenate([self.data, np.zeros_like(self.data)])
-        self.t_ns[self._n:self._n + n] = t_ns
-        self.data[self._n:self._n + n] = rows
-        self._n += n
+        n, m = self._n, len(t_ns)
+        if n + m > len(self.t_ns):  # a run longer than announced: grow
+            more = max(len(self.t_ns), n + m - len(self.t_ns))
+            self.t_ns = np.concatenate([self.t_ns, np.zeros(more, dtype=np.int64)])
+            self.data = np.concatenate([self.data, np.zeros((more, self.data.shape[1]))])
+        self.t_ns[n:n + m] = t_ns
+        self.data[n:n + m] = rows
+        self._n = n + m
 
     def on_event(self, event: Event) -> None:
         self.events.append(event)

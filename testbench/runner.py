@@ -31,7 +31,7 @@ import numpy as np
 from .algorithm import Algorithm, as_slice
 from .errors import EXIT_CRITERIA, EXIT_PASSED, BenchError, Interrupted
 from .native import block_end
-from .observer import Event, Observer, Recorder, RunInfo, block_hook
+from .observer import Event, Observer, Recorder, RunInfo, on_block
 
 _log = logging.getLogger(__name__)
 
@@ -112,7 +112,6 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
         k = 0
         engine = algorithm.native_engine(bus) if type(clock) is Clock else None
         if engine is not None:  # compiled blocks: observers, edges and signals between them
-            blocks = [block_hook(o) for o in observers]
             while k < n_steps:
                 if stop_requested:
                     raise KeyboardInterrupt
@@ -126,8 +125,9 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
                 n, exc = engine.run(k, k1, externals)
                 if n:
                     t_ns = np.arange(k + 1, k + n + 1, dtype=np.int64) * dt_ns
-                    for f in blocks:
-                        f(k, t_ns, engine.rows[:n])
+                    rows = engine.rows[:n]
+                    for o in observers:
+                        on_block(o, k, t_ns, rows)
                 done = k = k + n
                 if exc is not None:
                     raise exc
