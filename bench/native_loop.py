@@ -2,7 +2,8 @@
 
     .venv/bin/python bench/native_loop.py [--steps N] [--repeats R]
 
-Rows (µs per 1 ms step, best of R, interleaved so load hits all alike):
+Rows (CPU µs per 1 ms step: process time, all threads, so a shared machine's load does not
+count waiting time; best of R, interleaved):
   C loop, Leg.fmu alone      fmi2SetReal / fmi2DoStep / fmi2GetReal in C (bench/c_loop.c)
   LQR leg, no log            testbench run loop: encoder + LQR + plant, scenario table, the
                              in-memory recorder (criteria need it), no MCAP
@@ -70,12 +71,15 @@ def c_loop(path: Path, n: int, internal_step: float | None = None) -> float:
                                                       "com_x")])
     u, y = (fmi2Real * 3)(1.3347, 0.0, 0.0), (fmi2Real * 5)()
     addr = lambda f: ctypes.cast(f, ctypes.c_void_p).value  # noqa: E731
-    el = c_loop_lib().c_loop(s.component, addr(s.dll.fmi2SetReal), addr(s.dll.fmi2DoStep),
-                             addr(s.dll.fmi2GetReal), vin, 3, u, vout, 5, y, n, DT)
+    lib = c_loop_lib()
+    cpu = time.process_time()
+    el = lib.c_loop(s.component, addr(s.dll.fmi2SetReal), addr(s.dll.fmi2DoStep),
+                    addr(s.dll.fmi2GetReal), vin, 3, u, vout, 5, y, n, DT)
+    cpu = time.process_time() - cpu
     s.terminate()
     s.freeInstance()
     assert el > 0, "the FMU returned an error"
-    return el / n
+    return cpu / n
 
 
 def leg(scenario: str, n: int, engine: str, log: bool) -> float:
@@ -84,9 +88,11 @@ def leg(scenario: str, n: int, engine: str, log: bool) -> float:
     asm = assemble(sc)
     with tempfile.TemporaryDirectory() as d:
         obs = [McapLogger(Path(d) / "b.mcap")] if log else []
+        cpu = time.process_time()
         res = run(asm.algorithm, sc.run.n_steps, asm.info, obs, asm.externals, asm.edges)
+        cpu = time.process_time() - cpu
     assert res.fault is None, res.fault
-    return res.wall_s / res.steps
+    return cpu / res.steps
 
 
 def main() -> None:
