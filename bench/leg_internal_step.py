@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 from plant_models.build import ensure_built  # noqa: E402
 from plant_models.leg.fmu_spec import LEG, REFERENCE  # noqa: E402
 from testbench.algorithm import Algorithm  # noqa: E402
-from testbench.assemble import assemble  # noqa: E402
+from rigs.leg.assemble import assemble  # noqa: E402
 from testbench.fmu import FmuComponent  # noqa: E402
 from testbench.observer import RunInfo  # noqa: E402
 from testbench.runner import run  # noqa: E402

@@ -25,10 +25,10 @@ from controllers.lqr import make_lqr
 from controllers.registry import ControllerContext
 from testbench import native_build
 from testbench.algorithm import Algorithm
-from testbench.assemble import assemble
+from rigs.leg.assemble import assemble
 from testbench.component import FunctionComponent
 from testbench.fmu import FmuComponent
-from testbench.mcap_log import McapLogger
+from testbench.log.mcap_log import McapLogger
 from testbench.native import K_FMU2, K_FMU3, K_PY, K_QUANT, K_SS, Engine
 from testbench.observer import RunInfo
 from testbench.runner import run

@@ -57,7 +57,7 @@ class Encoders:
         noise, None: the step stays a Python call (its draws are numpy's generator)."""
         if self._noisy:
             return None
-        from .native_blocks import Quantiser
+        from testbench.native_blocks import Quantiser
 
         return Quantiser(tuple(float(q) if q > 0 else 0.0 for q in self.q))
 
