@@ -5,10 +5,12 @@ does to the scenarios' results, in one run.
 
 For each internal step (the FMU parameter ``internal_step``; default 1e-4 s, 10 RK4 sub-steps
 per 1 ms step, 40 derivative evaluations):
-  error    max |FMU - oracle| over plant_models/leg/reference.csv (the leg falling from near
+  vs csv   max |FMU - oracle| over plant_models/leg/reference.csv (the leg falling from near
            the equilibrium for 5 s, θ sweeping over 1 rad: faster and larger than any scenario;
-           the oracle is DOP853 at 1e-12, tests/test_leg_fmu.py), rad / rad/s / m
-  cost     µs per 1 ms step of the plant alone on the compiled path (best of 3)
+           the oracle is DOP853 at 1e-12, tests/test_leg_fmu.py; the file's printed digits
+           floor this at ~1e-10), rad / rad/s / m
+  vs 1e-6  the same against the FMU at internal_step 1e-6 s (full precision, in memory)
+  cost     CPU µs per 1 ms step of the plant alone on the compiled path (best of 3)
   results  the criteria values of leg_disturbance (LQR) and leg_mu_disturbance (mu)
 """
 
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -37,18 +40,20 @@ DT_NS = 1_000_000
 OUT = ("theta1", "theta2", "omega1", "omega2", "com_x")
 
 
-def open_loop(path: Path, h: float, n: int | None = None) -> tuple[float, float]:
+def open_loop(path: Path, h: float, n: int | None = None) -> tuple[float, float, np.ndarray]:
     sv = dict(REFERENCE.start_values)
     tau = sv.pop("tau_knee")
     ref = np.loadtxt(LEG.folder / LEG.reference_csv, delimiter=",", skiprows=1)
     n = n or int(round(REFERENCE.stop_time / 1e-3))
     plant = FmuComponent("plant", path, {**sv, "internal_step": h}, outputs=OUT)
     system = System([plant], externals=["plant.tau_knee", "plant.d1", "plant.d2"])
-    res = run(Algorithm(system, DT_NS), n, RunInfo("<bench>", DT_NS, n * DT_NS), (),
-              np.tile([tau, 0.0, 0.0], (n, 1)))
+    table = np.tile([tau, 0.0, 0.0], (n, 1))
+    cpu = time.process_time()
+    res = run(Algorithm(system, DT_NS), n, RunInfo("<bench>", DT_NS, n * DT_NS), (), table)
+    cpu = time.process_time() - cpu
     rows = res.recorder.data[: res.recorder._n: 10, : len(OUT)]
     err = float(np.abs(rows[: len(ref)] - ref[:, 1:]).max())
-    return err, res.wall_s / res.steps
+    return err, cpu / res.steps, rows
 
 
 def closed_loop(name: str, h: float) -> list[str]:
@@ -65,14 +70,17 @@ def main() -> None:
     ap.add_argument("--steps", default="1e-5,1e-4,2e-4,2.5e-4,5e-4,1e-3")
     hs = [float(x) for x in ap.parse_args().steps.split(",")]
     path = ensure_built()["Leg"]
-    print(f"{'internal step':>13s} {'sub-steps':>9s} {'error':>9s} {'µs/step':>8s}  "
-          "leg_disturbance (LQR) | leg_mu_disturbance (mu): criteria values")
+    print(f"{'internal step':>13s} {'sub-steps':>9s} {'vs csv':>9s} {'vs 1e-6':>9s} "
+          f"{'µs/step':>8s}  leg_disturbance (LQR) | leg_mu_disturbance (mu): criteria values")
+    tight = open_loop(path, 1e-6)[2]
     for h in hs:
-        err, _ = open_loop(path, h)
+        err, _, rows = open_loop(path, h)
+        err_tight = float(np.abs(rows - tight).max())
         cost = min(open_loop(path, h, 20000)[1] for _ in range(3))
         lqr = closed_loop("leg_disturbance.toml", h)
         mu = closed_loop("leg_mu_disturbance.toml", h)
-        print(f"{h:13.2g} {int(np.ceil(1e-3 / h - 1e-9)):9d} {err:9.2e} {cost * 1e6:8.2f}  "
+        print(f"{h:13.2g} {int(np.ceil(1e-3 / h - 1e-9)):9d} {err:9.2e} {err_tight:9.2e} "
+              f"{cost * 1e6:8.2f}  "
               f"{', '.join(lqr)} | {', '.join(mu)}")
 
 
