@@ -85,7 +85,7 @@ def _addr(fn) -> int:
     return ctypes.cast(fn, _P).value
 
 
-def _fmu_node(c, node: _Node, keep: list) -> bool:
+def _fmu_node(c, node: _Node) -> bool:
     """Fill an FMU node from a started FmuComponent; False when its step is not the plain
     all-Real (FMI 2) / all-Float64 (FMI 3) co-simulation one."""
     from .fmu import FmuComponent
@@ -160,7 +160,7 @@ class Engine:
         self._ext_block = np.zeros((BLOCK_STEPS, max(self.n_ext, 1)))
 
     def _declare(self, c, node: _Node) -> bool:
-        if _fmu_node(c, node, self._keep):
+        if _fmu_node(c, node):
             return True
         spec = getattr(c, "native", None)
         spec = spec() if callable(spec) else None
@@ -228,6 +228,7 @@ class Engine:
         n = self.lib.tb_run(self._ptr, k0, k1, ext, self.rows.ctypes.data)
         self._held()
         if n == k1 - k0:
+            self.algorithm.current = None  # as after Algorithm.step: between steps, the master
             return n, None
         return n, self._fault(k0 + n)
 

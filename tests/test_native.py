@@ -91,7 +91,7 @@ LEG_CASES = {
 def test_the_leg_runs_to_the_same_bits_on_both_paths(fmu_path, case):
     fmu_path("Leg")
     name, sets = LEG_CASES[case]
-    asm_n, native = leg_run(name, "native", sets)
+    _, native = leg_run(name, "native", sets)
     _, python = leg_run(name, "python", sets)
     assert native.outcome != "fault", native.fault
     same_run(native, python)
@@ -259,6 +259,40 @@ def test_a_python_component_raising_inside_a_block(fmu_path):
     f = results[0].fault
     assert (f["component"], f["step"]) == ("ctl", 124)
     assert f["message"] == "ctl: RuntimeError: controller bug"
+
+
+def test_an_observer_failing_after_a_block_is_the_masters_fault_on_both_paths(fmu_path):
+    """Not the fault of the Python component the compiled loop called last."""
+    fmu_path("Leg")
+
+    class Fails:
+        def on_start(self, system, info, bus):
+            pass
+
+        def on_step(self, k, t_ns, bus):
+            if k == 300:
+                raise OSError("disk full")
+
+        def on_event(self, event):
+            pass
+
+        def on_stop(self, summary):
+            pass
+
+    results = []
+    for engine in ("native", "python"):
+        c = FunctionComponent("ctl", ["y"], ["u"], lambda t, u: [1.3347])
+        plant = FmuComponent("plant", ROOT / "build" / "fmus" / "Leg.fmu")
+        system = System([c, plant], ["plant.theta2 -> ctl.y", "ctl.u -> plant.tau_knee"],
+                        ["plant.d1", "plant.d2"])
+        results.append(run(Algorithm(system, DT_NS, engine=engine), 1000,
+                           RunInfo("<t>", DT_NS, 10**9), [Fails()], np.zeros((1000, 2))))
+    a, b = (r.fault for r in results)
+    assert a["component"] == b["component"] == "master"
+    assert a["message"] == b["message"] and a["kind"] == b["kind"]
+    # the run counts the steps every observer had when it failed: the Python path's step 300,
+    # the compiled loop's block that held step 300 (steps 256-511) is counted out whole
+    assert results[1].steps == 300 and results[0].steps == 256
 
 
 # ------------------------------------------------------------------ observers, fallback
