@@ -5,7 +5,8 @@
     (compiled, testbench/native.py, when the clock never waits: for each block of steps up
     to the next edge, at most native.BLOCK_STEPS: the stop check, edge events, the block in
     native code, observers.on_block; a fault inside a block is raised after the observers
-    have the steps before it, so the log and the step count agree as on the Python path)
+    have the steps before it, so the log and the step count agree as on the Python path; an
+    observer failing on a block counts the run's steps up to that block's start)
     (k is the slot: a real-time clock with the ``skip`` overrun policy may return a later
     slot than k+1 after a late step; the slots between are not run and not logged)
     except anything -> the fault (kind, component, step, t, message)
