@@ -25,7 +25,7 @@ from controllers.lqr import make_lqr
 from controllers.registry import ControllerContext
 from testbench import native_build
 from testbench.algorithm import Algorithm
-from rigs.leg.assemble import assemble
+from testbench.rig import assemble
 from testbench.component import FunctionComponent
 from testbench.fmu import FmuComponent
 from testbench.log.mcap_log import McapLogger
