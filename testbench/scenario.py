@@ -36,7 +36,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 # the sections every rig scenario has; a rig adds its own (Rig.sections)
 SECTIONS = ("run", "plant", "controller", "disturbance", "criteria")
 LIST_SECTIONS = ("disturbance", "criteria")
-RUN_KEYS = ("name", "description", "plant", "step", "stop_time", "algorithm", "rig")
+RUN_KEYS = ("name", "description", "plant", "step", "stop_time", "algorithm", "rig",
+            "engine")
 BUILD_HINT = "run `make` or `python -m plant_models.build`"
 _CONTROLLER_TYPE = re.compile(r"^[A-Za-z_][\w-]*$|^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
 _SET_KEY = re.compile(r"^(?P<section>[A-Za-z_]\w*)(?:\[(?P<index>\d+)\])?\.(?P<key>[\w-]+)$")
@@ -58,6 +59,7 @@ class RunConfig:
     n_steps: int
     rig: str = ""  # the rig's name (testbench/rig.py)
     extra: dict[str, Any] = field(default_factory=dict)  # the rig's [run] keys
+    engine: Literal["native", "python"] = "native"  # testbench/native.py, or the Python path
 
     @property
     def stop_ns(self) -> int:
@@ -259,6 +261,7 @@ def _run(t: Table, require_plant: bool, rig: str
     step = _schedule.time_number(t, "step", gt=0.0)
     stop = _schedule.time_number(t, "stop_time", gt=0.0)
     algorithm = t.string("algorithm", "gauss-seidel", ("gauss-seidel", "jacobi"))
+    engine = t.string("engine", "native", ("native", "python"))
     dt_ns, n_steps = _schedule.step_count(c, step, stop)
     kind = target = path = None
     if url is not None:
@@ -272,10 +275,10 @@ def _run(t: Table, require_plant: bool, rig: str
                 c.bad("run.plant", f"an existing FMU file ({BUILD_HINT} to build it)",
                       f"{target!r}, which is missing")
     good_stop = stop if n_steps is not None else None
-    if None in (name, description, kind, algorithm, n_steps):
+    if None in (name, description, kind, algorithm, n_steps, engine):
         return None, dt_ns, good_stop, path
     return (RunConfig(name, description, url, kind, target, path, step, stop, algorithm,
-                      dt_ns, n_steps, rig), dt_ns, good_stop, path)
+                      dt_ns, n_steps, rig, engine=engine), dt_ns, good_stop, path)
 
 
 def _resolve_fmu(target: str) -> Path:
