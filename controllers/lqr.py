@@ -48,6 +48,16 @@ class LqrConfig:
     theta2_resolution: float = 0.000025
     sensor_noise_std: float = 0.0  # rad, extra white noise on both encoders
     model: str = "plant"  # "plant": design on the scenario's parameters; "nominal": the paper's
+    # "kalman" (the filter above) or "difference": filtered differences of the angles, no
+    # model (controllers/lqr_integral.py; robust to the ±5 % box where the filter is not)
+    velocity: str = "kalman"
+    velocity_cutoff_rad_s: float = 100.0  # "difference": the filter's corner
+    integral: bool = False  # integral action on θ1 (needs velocity = "difference")
+    q_integral: float = 1e5  # LQR weight on ∫(θ1 − θ1o) dt, (rad·s)⁻²
+    integral_error_limit_deg: float = 0.05  # the integrated θ1 error is clipped to ± this
+
+
+_CHOICES = {"model": ("plant", "nominal"), "velocity": ("kalman", "difference")}
 
 
 def _config(ctx: ControllerContext, params: dict) -> LqrConfig:
@@ -66,19 +76,29 @@ def _config(ctx: ControllerContext, params: dict) -> LqrConfig:
                 problems.append(ctx.bad(key, "a list of 4 numbers >= 0", value))
                 continue
             value = tuple(float(v) for v in value)
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                problems.append(ctx.bad(key, "true or false", value))
+                continue
         elif isinstance(default, str):
-            if value not in ("plant", "nominal"):
-                problems.append(ctx.bad(key, "'plant' or 'nominal'", value))
+            if value not in _CHOICES[key]:
+                problems.append(ctx.bad(key, " or ".join(map(repr, _CHOICES[key])), value))
                 continue
         elif isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0 or (
-                key in ("r", "torque_limit") and value <= 0):
-            problems.append(ctx.bad(key, "a number > 0" if key in ("r", "torque_limit")
+                key in _POSITIVE and value <= 0):
+            problems.append(ctx.bad(key, "a number > 0" if key in _POSITIVE
                                     else "a number >= 0", value))
             continue
         kw[key] = value
+    if kw.get("integral") and kw.get("velocity", "kalman") != "difference":
+        problems.append(ctx.bad("integral", "integral = true with velocity = 'difference' "
+                                "(the Kalman filter has no integral state)", True))
     if problems:
         raise InputError(problems)
     return LqrConfig(**kw)
+
+
+_POSITIVE = ("r", "torque_limit", "velocity_cutoff_rad_s", "integral_error_limit_deg")
 
 
 def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -194,6 +214,15 @@ def make_lqr(ctx: ControllerContext, params: dict) -> LqrController:
         raise InputError(Problem(ctx.source, "run.step", need, f"{ctx.dt_s:g} s (run.step "
                                  "times the controller.rate_hz divider)"))
     try:
+        if cfg.velocity == "difference":
+            from . import lqr_integral as li
+
+            phys = {k: v for k, v in ctx.plant_params.items() if k in derive.PARAMS}
+            di = li.design(ctx.theta1o, ctx.dt_s, cfg.q, cfg.q_integral if cfg.integral
+                           else None, cfg.r, cfg.velocity_cutoff_rad_s,
+                           phys if cfg.model == "plant" else {})
+            return li.IntegralLqrController(ctx.name, di, cfg.torque_limit,
+                                            math.radians(cfg.integral_error_limit_deg))
         d = design(ctx.theta1o, ctx.dt_s, cfg, dict(ctx.plant_params))
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as e:  # slycot, scipy
         msg = " ".join(str(e).split()) or type(e).__name__
