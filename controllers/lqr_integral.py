@@ -8,7 +8,7 @@ Selected by options of the ``lqr`` controller (``controllers/lqr.py``)::
     velocity_cutoff_rad_s = 100.0  # the first-order filter on those differences
     integral = true               # integral action on θ1, held while the torque saturates
     q_integral = 1e5              # LQR weight on ∫(θ1 − θ1o) dt
-    integral_error_limit_deg = 0.05  # the error integrated is clipped to ± this
+    integral_error_limit_deg = 1.0  # the error integrated is clipped to ± this
 
 Why model-free: on the legs of the ±5 % box the baseline's Kalman filter, built on the
 nominal model, is what loses the loop (shared note "robustness"; controllers/README.md,

@@ -20,6 +20,7 @@ import numpy as np
 
 from controllers.registry import ControllerContext, resolve
 from plant_models.leg import derive
+from rigs.leg.equilibrium import equilibrium as leg_equilibrium
 
 from .algorithm import Algorithm
 from .criteria import check_signals, evaluate
@@ -111,9 +112,9 @@ def assemble(sc: Scenario, hil: str | None = None,
         return assemble_biped(sc)
     run = sc.run
     theta1o = math.radians(run.theta1o_deg)
-    phys = _physical(sc.plant_params)
-    try:
-        th2o, teq = derive.equilibrium(theta1o, phys)
+    try:  # the simulated leg's own equilibrium, from the [plant] values (after --set)
+        eq = leg_equilibrium(theta1o, sc.plant_params)
+        th2o, teq = eq.theta2o, eq.teq
     except ValueError as e:
         raise InputError(Problem(sc.path, "run.theta1o_deg", "an angle with an equilibrium",
                                  f"{run.theta1o_deg} ({e})")) from None
@@ -171,8 +172,7 @@ def assemble(sc: Scenario, hil: str | None = None,
     connections.append("controller.tau -> plant.tau_knee")
     externals = [f"plant.{i}" for i in sc.plant_inputs]
     system = System(components, connections, externals, source=sc.path)
-    equilibrium = {"plant.theta1": theta1o, "plant.theta2": th2o,
-                   "encoder.theta1": theta1o, "encoder.theta2": th2o}
+    equilibrium = eq.signals()  # angles (rad) and the knee torque Teq(p) (N·m)
     problems = check_signals(sc.criteria, system.signal_names, equilibrium, sc.path)
     set_keys = {s.partition("=")[0].strip() for s in sc.sets}
     too_long = recording_problem(run.n_steps, system.size, run.dt_ns, "--set" if set_keys

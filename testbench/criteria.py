@@ -18,7 +18,8 @@ Kinds (angles in degrees where the key says ``_deg``; deviations are ``|signal -
 * ``max_deviation`` — the largest deviation of the signals over ``window = [t0, t1]`` s
   (default: the whole run) is at most ``limit_deg``.
 * ``settle`` — the mean over the last ``window_s`` seconds is within ``tol_deg`` of
-  ``target_deg`` (default: the equilibrium).
+  ``target_deg`` (default: the equilibrium). A torque (``controller.tau``, ``plant.tau_knee``)
+  takes ``tol_nm`` / ``target_nm`` instead; its equilibrium is the simulated leg's Teq(p).
 * ``peak_torque`` — ``max |signal|`` (default ``plant.tau_knee``) is at most ``limit_nm``.
 * ``no_fault`` — the run did not fault.
 
@@ -51,7 +52,7 @@ KINDS = ("recovery", "max_deviation", "settle", "peak_torque", "no_fault")
 KEYS: dict[str, tuple[str, ...]] = {
     "recovery": ("signals", "band_deg", "limit_s", "after", "or_next_disturbance", "band_around"),
     "max_deviation": ("signals", "window", "limit_deg"),
-    "settle": ("signal", "target_deg", "tol_deg", "window_s"),
+    "settle": ("signal", "target_deg", "tol_deg", "window_s", "target_nm", "tol_nm"),
     "peak_torque": ("signal", "limit_nm"),
     "no_fault": (),
 }
@@ -85,7 +86,8 @@ class Settle:
     signal: str
     tol_deg: float
     window_s: float
-    target_deg: float | None = None  # None: the equilibrium
+    target_deg: float | None = None  # None: the equilibrium; N·m when unit is "N.m"
+    unit: str = "deg"  # "N.m": a torque (tol_nm, target_nm; tol_deg then holds N·m)
 
 
 @dataclass(frozen=True)
@@ -168,13 +170,19 @@ def parse_criteria(items: list[Any], c: Checker, disturbances: tuple[Disturbance
                 made = [MaxDeviation(name or "max_deviation_" + "_".join(map(_short, signals)) + w,
                                      signals, limit, window)]
         elif kind == "settle":
-            sig, tol = _signals(t, "signal"), t.number("tol_deg", gt=0.0)
+            sig = _signals(t, "signal")
+            torque = "tol_nm" in raw or "target_nm" in raw
+            tol = t.number("tol_nm" if torque else "tol_deg", gt=0.0)
             shortened = "run.stop_time" in c.from_set  # a longer window is not evaluated
             win = (time_number(t, "window_s", gt=0.0) if shortened
                    else t.number("window_s", gt=0.0, le=stop_time))
-            target = t.number("target_deg", None)
-            if None not in (sig, tol, win):
-                made = [Settle(name or f"settles_{_short(sig[0])}", sig[0], tol, win, target)]
+            target = t.number("target_nm" if torque else "target_deg", None)
+            if torque and ("tol_deg" in raw or "target_deg" in raw):
+                c.bad(f"{prefix}.tol_deg", "tol_nm/target_nm (a torque) or tol_deg/target_deg "
+                      "(an angle), not both", show(raw.get("tol_deg", raw.get("target_deg"))))
+            elif None not in (sig, tol, win):
+                made = [Settle(name or f"settles_{_short(sig[0])}", sig[0], tol, win, target,
+                               "N.m" if torque else "deg")]
         elif kind == "peak_torque":
             sig = _signals(t, "signal", "plant.tau_knee")
             limit = t.number("limit_nm", gt=0.0)
@@ -307,8 +315,8 @@ def evaluate(criteria: Sequence[Criterion], rec: RecorderLike, equilibrium: Mapp
             results.append(_peak(cr, t_ns, np.abs(np.asarray(rec[cr.signal], float))))
         elif isinstance(cr, Settle):
             x = np.asarray(rec[cr.signal], float)
-            target = (math.radians(cr.target_deg) if cr.target_deg is not None
-                      else _eq(equilibrium, cr.signal, cr.name))
+            target = (cr.target_deg if cr.unit == "N.m" else math.radians(cr.target_deg)) \
+                if cr.target_deg is not None else _eq(equilibrium, cr.signal, cr.name)
             results.append(_settle(cr, t_ns, x, target))
         elif isinstance(cr, MaxDeviation):
             results.append(_max_dev(cr, t_ns, _deviation_deg(rec, cr.signals, equilibrium,
@@ -422,6 +430,13 @@ def _settle(cr: Settle, t_ns: np.ndarray, x: np.ndarray, target: float) -> Crite
         return CriterionResult(cr.name, False, None, cr.tol_deg, "no samples")
     i0 = int(np.searchsorted(t_ns, t_ns[-1] - round(cr.window_s * 1e9), "left"))
     mean = float(np.mean(x[i0:]))
+    if cr.unit == "N.m":
+        value = abs(mean - target)
+        ok = bool(value <= cr.tol_deg)
+        return CriterionResult(cr.name, ok, value, cr.tol_deg,
+                               f"{cr.signal} averages {mean:.4f} N.m over the last {cr.window_s:g}"
+                               f" s, {value:.4g} N.m from the target {target:.4f} N.m "
+                               f"(tolerance {cr.tol_deg:g} N.m)")
     value = abs(math.degrees(mean - target))
     ok = bool(value <= cr.tol_deg)
     return CriterionResult(cr.name, ok, value, cr.tol_deg,

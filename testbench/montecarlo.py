@@ -26,6 +26,11 @@ loop with that sample's leg (``controllers/linear_loop.py``; for controllers wit
 how many of those fell, ``linear_unstable_fell``): a fall there is the linear loop's
 instability, not a pulse or the torque limit.
 
+Each failed run lists the criteria it missed (``missed`` in each sample, ``failed_runs`` in the
+report: index, missed, fell_at_s, linear_growth_rad_s); the summary groups the failed runs by
+what they missed (``missed_groups``), so "fails" reads as which part of the protocol each leg
+did not meet, judged against its own equilibrium.
+
 Exit codes: 0 every run passed, 1 any run failed or faulted, 2 bad input, 130 interrupted.
 Runs go over processes (:func:`testbench.sweep.run_all`, the one place that knows the executor); with
 ``--scheduler`` over a dask.distributed cluster (``pip install -e '.[sweep]'``), whose workers
@@ -144,6 +149,7 @@ def run_one(job: Job) -> dict[str, Any]:
                     fell = float(t[over[0]])
     return {**base, "outcome": res.outcome, "exit_code": res.exit_code, "fault": res.fault,
             "criteria": [{**r.to_json(), "message": r.message} for r in res.criteria],
+            "missed": [r.name for r in res.criteria if not r.passed],
             "max_dev_deg": max_dev,
             "final_dev_deg": final_dev, "first": first, "fell_at_s": fell,
             "linear_growth_rad_s": growth, "steps": res.steps,
@@ -273,6 +279,13 @@ def summarise(p: Plan, samples: list[dict], wall_s: float) -> dict[str, Any]:
             if not c["passed"]:
                 by_criterion[c["name"]] = by_criterion.get(c["name"], 0) + 1
     worst = max(samples, key=_badness) if samples else None
+    failed_runs = [{"index": s["index"], "outcome": s["outcome"], "missed": _missed(s),
+                    "fell_at_s": s.get("fell_at_s"),
+                    "linear_growth_rad_s": s.get("linear_growth_rad_s")}
+                   for s in samples if s["outcome"] != "passed"]
+    groups: dict[tuple[str, ...], list[int]] = {}
+    for f in failed_runs:
+        groups.setdefault(tuple(f["missed"]), []).append(f["index"])
     fell = [s["fell_at_s"] for s in samples if s.get("fell_at_s") is not None]
     rates = [s.get("linear_growth_rad_s") for s in samples]
     unstable = [s for s, r in zip(samples, rates) if r is not None and r > 0]
@@ -284,8 +297,20 @@ def summarise(p: Plan, samples: list[dict], wall_s: float) -> dict[str, Any]:
             "linear_unstable": (None if all(r is None for r in rates) else len(unstable)),
             "linear_unstable_fell": (None if all(r is None for r in rates) else
                                      sum(s.get("fell_at_s") is not None for s in unstable)),
-            "failures_by_criterion": by_criterion, "wall_s": round(wall_s, 2),
+            "failures_by_criterion": by_criterion, "failed_runs": failed_runs,
+            "missed_groups": [{"missed": list(k), "runs": v} for k, v in
+                              sorted(groups.items(), key=lambda kv: -len(kv[1]))],
+            "wall_s": round(wall_s, 2),
             "samples": samples, "worst": worst}
+
+
+def _missed(s: dict) -> list[str]:
+    """The criteria a failed run missed; a run that never got to its criteria (bad input, a
+    fault) misses its outcome."""
+    missed = s.get("missed")
+    if missed is None:
+        missed = [c["name"] for c in s["criteria"] if not c["passed"]]
+    return missed or [s["outcome"]]
 
 
 def _quantiles(x: list[float]) -> dict[str, float] | None:
@@ -310,6 +335,13 @@ def _print_summary(rep: dict) -> None:
           f"any disturbance; {rep['linear_unstable_fell']} of them fell)\n")
     for name, n in sorted(rep["failures_by_criterion"].items(), key=lambda kv: -kv[1]):
         w(f"  {name}: failed in {n} runs\n")
+    if rep["missed_groups"]:
+        w("  failed runs by what they missed:\n")
+    for g in rep["missed_groups"]:
+        runs = g["runs"]
+        shown = ", ".join(map(str, runs[:12])) + (f", … ({len(runs) - 12} more)"
+                                                  if len(runs) > 12 else "")
+        w(f"    {len(runs)} missed {' + '.join(g['missed'])}: runs {shown}\n")
     s = rep["worst"]
     if s is not None:
         rel = ", ".join(f"{k} {100 * (v / rep['nominal'][k] - 1):+.1f} %"
