@@ -113,7 +113,7 @@ class IntegralLqrController:
 
     def linear(self):
         """The unsaturated controller y → u = τ − Teq at Ts (``controllers/linear_loop.py``):
-        state [y_prev (2), v (2), z], u = C x + D y."""
+        state [y_prev (2), v (2), z] (without integral [y_prev, v]), u = C x + D y."""
         d, a, b = self.design, self.design.a, self._b
         Ky, Kv, Kz = d.K[:2], d.K[2:4], d.K[4]
         eye = np.eye(2)
@@ -123,6 +123,8 @@ class IntegralLqrController:
         B[0:2], B[2:4], B[4, 0] = eye, b * eye, d.Ts
         C = np.concatenate([b * Kv, -a * Kv, [-Kz]])[None, :]
         D = (-Ky - b * Kv)[None, :]
+        if Kz == 0.0:  # no integral: z is not part of the controller (state [y_prev, v])
+            return A[:4, :4], B[:4], C[:, :4], D, d.Ts
         return A, B, C, D, d.Ts
 
     def start(self, t0_ns: int) -> np.ndarray:
