@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from plant_models.leg import derive
+from rigs.leg.assemble import assemble
 from rigs.leg.equilibrium import equilibrium, physical, teq, theta2o
-from testbench.assemble import assemble
 from testbench.criteria import evaluate
 from testbench.errors import InputError
 from testbench.montecarlo import Plan, _print_summary, summarise
