@@ -54,7 +54,7 @@ class LqrConfig:
     velocity_cutoff_rad_s: float = 100.0  # "difference": the filter's corner
     integral: bool = False  # integral action on θ1 (needs velocity = "difference")
     q_integral: float = 1e5  # LQR weight on ∫(θ1 − θ1o) dt, (rad·s)⁻²
-    integral_error_limit_deg: float = 1.0  # the integrated θ1 error is clipped to ± this
+    integral_error_limit_deg: float = 0.05  # the integrated θ1 error is clipped to ± this
 
 
 _CHOICES = {"model": ("plant", "nominal"), "velocity": ("kalman", "difference")}

@@ -8,7 +8,7 @@ Selected by options of the ``lqr`` controller (``controllers/lqr.py``)::
     velocity_cutoff_rad_s = 100.0  # the first-order filter on those differences
     integral = true               # integral action on θ1, held while the torque saturates
     q_integral = 1e5              # LQR weight on ∫(θ1 − θ1o) dt
-    integral_error_limit_deg = 1.0  # the error integrated is clipped to ± this
+    integral_error_limit_deg = 0.05  # the error integrated is clipped to ± this
 
 Why model-free: on the legs of the ±5 % box the baseline's Kalman filter, built on the
 nominal model, is what loses the loop (shared note "robustness"; controllers/README.md,
@@ -35,7 +35,12 @@ far off for a second would otherwise wind z by ∫y1 dt, and after the pulse the
 unwind the same area, θ1 (and θ2, ×4.5 along the equilibrium family) off on the other side
 for seconds. Within ±e, which holds at rest and for the small-signal loop
 (``linear()``), the integral is exact.
-The filter starts at the first measurement (v = 0, y_prev = y), the integral at 0.
+The filter starts at the first measurement (v = 0, y_prev = y); the integral starts
+bumpless, at the z that makes the first command Teq of the told leg (z = −K_θ·y / K_z). A
+leg released at rest at its own equilibrium (θ1o, θ2o(p)) reads an angle error of
+θ2o(p) − θ2o on link 2, up to several degrees over the ±5 % box, which K_θ would turn into a
+saturated first command; with z preloaded the leg starts near rest, and z then only has to
+take up Teq(p) − Teq.
 """
 
 from __future__ import annotations
@@ -140,6 +145,8 @@ class IntegralLqrController:
         if not self._started:  # at rest: no velocity from the first difference
             self._prev = (y1, y2)
             self._started = True
+            if k[4] != 0.0:  # bumpless: the integral takes up the angle offset at the start
+                self.z = -(k[0] * y1 + k[1] * y2) / k[4]
         v1 = a * self._v[0] + b * (y1 - self._prev[0])
         v2 = a * self._v[1] + b * (y2 - self._prev[1])
         self._v, self._prev = (v1, v2), (y1, y2)
