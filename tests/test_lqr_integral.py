@@ -43,11 +43,23 @@ def _make(**over):
     return make_lqr(ControllerContext("controller", TS, UP, {}), {**PARAMS, **over})
 
 
+def test_the_start_is_bumpless():
+    """Released at rest off the told equilibrium (a leg of other parameters at its own), the
+    first command is the told Teq: the integral takes up the angle error."""
+    c = _make()
+    c.start(0)
+    y = np.array([0.0, math.radians(-2.0)])  # θ2o(p) − θ2o over the box: up to a few degrees
+    assert float(c.step(0, 1_000_000, c.design.theta_o + y)[0]) == pytest.approx(
+        c.design.teq, abs=1e-9)
+
+
 def test_saturated_torque_holds_the_integrator():
     c = _make(integral_error_limit_deg=1.0)
     o1, o2 = c.design.theta_o
     c.start(0)
-    big = math.radians(5.0)  # 5° off: far past the 13.3 N·m limit
+    c.step(0, 1_000_000, np.array([o1, o2]))  # released at the equilibrium: z starts at 0
+    assert c.z == 0.0
+    big = math.radians(5.0)  # then 5° off: far past the 13.3 N·m limit
     for k in range(50):
         tau = float(c.step(k, 1_000_000, np.array([o1 + big, o2]))[0])
         assert abs(tau) == 13.3
@@ -65,14 +77,16 @@ def test_saturated_torque_holds_the_integrator():
 
 
 def test_the_integrated_error_is_clipped():
-    """Below the limit the integral grows by Ts·clip(e) per step, not Ts·e."""
-    c = _make(integral_error_limit_deg=0.01, q=[1.0, 1.0, 1.0, 1.0], q_integral=1e-6)
+    """Below the limit the integral grows by Ts·clip(e) per step, not Ts·e (e = 5× the clip;
+    small enough that the first difference's kick, ~Kθ̇1·ωc·e ≈ 5 N·m, stays below 13.3)."""
+    c = _make(integral_error_limit_deg=0.001)
     o1, o2 = c.design.theta_o
     c.start(0)
-    e = math.radians(0.05)
+    c.step(0, 1_000_000, np.array([o1, o2]))
+    e = math.radians(0.005)
     for k in range(10):
         assert abs(float(c.step(k, 1_000_000, np.array([o1 + e, o2]))[0])) < 13.3
-    assert c.z == pytest.approx(10 * TS * math.radians(0.01), rel=1e-12)
+    assert c.z == pytest.approx(10 * TS * math.radians(0.001), rel=1e-12)
 
 
 def test_linear_is_the_controller_it_steps():
@@ -134,8 +148,9 @@ def _static_offset(K: np.ndarray, params: dict) -> float:
 def test_the_integral_removes_the_offset_of_a_perturbed_leg(fmu_path):
     """FMU, quantised encoders, M2 +5 % (``--set plant.M2=…``), the controller designed on
     the nominal leg (``controller.model = "nominal"``), 16 s before the first pulse. Without
-    the integral the leg rests at the static offset computed above (0.54°); with it, θ1
-    comes back to θ1o. Tolerance: the quantised limit cycle at rest, whose mean over 3 s is
+    the integral the leg rests at the static offset computed above (0.54°); with it (and its
+    bumpless start, which preloads the integral with the start's angle error), θ1 stays at
+    θ1o. Tolerance: the quantised limit cycle at rest, whose mean over 3 s is
     within a count of the θ1 encoder (0.000125 rad = 0.0072°) of its centre; 0.02° allows
     under three counts, against an offset of 0.54°."""
     fmu_path("Leg")
