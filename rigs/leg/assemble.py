@@ -16,7 +16,6 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
-
 from hil.leg_plant import build_plant, physical as _physical
 
 from testbench.algorithm import Algorithm
