@@ -36,6 +36,8 @@ RIG = Rig(
                     "poles, zeros, limits (paper §2–3)"),
         "synth": ("controllers.mu_synthesis", "add_parser", "μ-synthesis (D-K iteration) of "
                   "the leg controller (paper §4–5, Fig. 3)"),
+        "identify": ("rigs.leg.identify_cli", "add_parser", "estimate the leg's physical "
+                     "parameters from a run log (scenarios/leg_identify.toml)"),
     },
     sweep="rigs.leg.assemble:linear_growth",
     nominal_design=True,
