@@ -46,6 +46,8 @@ class Rig:
     run_keys: tuple[str, ...] = ()  # its keys in [run], parsed by `parse`
     sections: tuple[str, ...] = ()  # its own sections (beyond run, plant, controller, ...)
     parse: str | None = None  # "module:function" (raw, checker) -> {section: value}
+    check: str | None = None  # "module:function" (checker, plant, own, disturbances, stop):
+    # bounds on the values as loaded (start values, amplitudes), reported to the checker
     plant_inputs: tuple[str, ...] = ()  # plant inputs a [[disturbance]] may drive
     claims: Callable[[dict[str, Any]], bool] | None = None  # a scenario without [run] rig
     verbs: Mapping[str, tuple[str, str, str]] = field(default_factory=dict)

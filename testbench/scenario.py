@@ -236,10 +236,8 @@ def _build(raw: dict[str, Any], c: Checker, file: str, rig: _rig.Rig,
     disturbances = _schedule.parse_disturbances(items, c, plant_inputs, stop)
     complete = disturbances if len(disturbances) == len(items) else None
     crits = _criteria.parse_criteria(array_of_tables(c, raw, "criteria"), c, complete, stop)
-    if rig.name == "leg" and own is not None and "initial" in own:  # rates, torques bounded
-        from rigs.leg.bounds import check_leg
-
-        check_leg(c, plant, own["initial"], complete or (), stop)
+    if rig.check and own is not None:  # the rig's bounds (the leg's start rates, torques)
+        _rig.load(rig.check)(c, plant, own, complete or (), stop)
     if c.problems or run is None or controller is None or own is None:
         return None
     own = dict(own)

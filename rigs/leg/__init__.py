@@ -26,6 +26,7 @@ RIG = Rig(
     run_keys=("theta1o_deg",),
     sections=("initial", "sensors"),
     parse="rigs.leg.sections:parse",
+    check="rigs.leg.bounds:check",
     plant_inputs=("d1", "d2"),
     claims=_claims,
     verbs={

@@ -114,3 +114,11 @@ def check_leg(c: Checker, plant_params: Mapping[str, object], initial,
             c.bad(f"disturbance[{i}].{key}", f"a torque of at most {limit:.3g} N.m acting for "
                   f"{t:g} s (an angular impulse that leaves the leg, from rest, within "
                   f"{why}; least inertia {j_min:.3g} kg.m2)", show(size))
+
+
+def check(c: Checker, plant_params: Mapping[str, object], own: Mapping[str, object],
+          disturbances: Sequence, stop_time: float | None) -> None:
+    """The leg rig's ``check`` hook (testbench/rig.py): :func:`check_leg` on its
+    ``[initial]`` section, when the scenario has one."""
+    if "initial" in own:
+        check_leg(c, plant_params, own["initial"], disturbances, stop_time)
