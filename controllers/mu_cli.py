@@ -1,0 +1,117 @@
+"""``testbench synth leg-mu``: the command line of the leg's μ design (controllers/mu_synthesis.py).
+
+``add_parser`` registers the verb, ``run_synth`` runs it: D-K iteration, reduction, the
+controller file, the JSON report, and the progress bar on stderr (off with ``-q``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from plant_models.leg import derive
+
+from .mu_synthesis import plot, result_json, synthesize
+from .mu_weights import DEFAULT_ITER, DEFAULT_POINTS
+
+def add_parser(subparsers):
+    """Register ``synth`` on the CLI's subparsers; the handler is ``args.func``."""
+    p = subparsers.add_parser(
+        "synth", help="μ-synthesis (D-K iteration) of the leg controller (paper §4–5, Fig. 3)",
+        description="Build the Fig. 3 interconnection, run D-K iteration (H∞ steps with slycot, "
+                    "μ upper and lower bounds, fitted D-scales), reduce the controller by "
+                    "balanced truncation, and write it as a state-space file. Exit 0 if μ < 1, "
+                    "1 if not, 2 on bad input.")
+    p.add_argument("model", choices=("leg-mu",))
+    p.add_argument("--out", metavar="CONTROLLER_FILE", help="write the (reduced) controller here")
+    p.add_argument("--plot", metavar="MU.png", help="plot μ against frequency")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--iterations", type=int, default=DEFAULT_ITER, help="D-K iterations")
+    p.add_argument("--points", type=int, default=DEFAULT_POINTS, help="frequency grid points")
+    p.add_argument("--weights", default="design", metavar="design|printed|FILE.toml",
+                   help="'printed': the §5 weights as printed; 'design': with the changes "
+                        "listed in controllers/README.md (default); or a weights file "
+                        "(format: controllers/weights_file.py, e.g. controllers/weights/*.toml)")
+    p.add_argument("--theta1-deg", type=float, default=90.0, help="equilibrium θ1o (deg)")
+    p.add_argument("--set", action="append", default=[], metavar="plant.P=VALUE",
+                   help="design for a changed leg: physical parameter P of "
+                        "plant_models/leg/derive.py (" + ", ".join(derive.PARAM_NAMES) +
+                        "), e.g. plant.M1=18.2 or plant.n=50 (a new belt); repeatable; the "
+                        "controller file records the leg it was designed on")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=run_synth)
+    return p
+
+
+def run_synth(args) -> int:
+    import json
+    import sys
+    import time
+
+    from testbench.errors import InputError, Problem
+
+    if args.points < 2:
+        raise InputError(Problem("--points", "", "a frequency grid of at least 2 points",
+                                 str(args.points)))
+    if args.iterations < 0:
+        raise InputError(Problem("--iterations", "", "a number >= 0", str(args.iterations)))
+    from .weights_file import weights_from_arg
+
+    weights, changed = weights_from_arg(args.weights)  # a bad file: exit 2 before any work
+    from testbench.analyze import plant_sets
+
+    params = plant_sets(args.set)
+    theta1o = math.radians(args.theta1_deg)
+    try:
+        derive.equilibrium(theta1o, params)
+    except ValueError as e:
+        raise InputError(Problem("--theta1-deg", "", "an angle with an equilibrium of this leg",
+                                 f"{args.theta1_deg} ({e})")) from None
+    omega = np.logspace(-3, 4, args.points)
+    t0 = time.monotonic()
+    show = not args.quiet and sys.stderr.isatty()
+    total = 2 + 2 * args.iterations + 7
+    done = [0]
+
+    def progress(label: str) -> None:
+        done[0] += 1
+        if show:
+            k = min(done[0], total)
+            bar = "#" * (30 * k // total)
+            sys.stderr.write(f"\rsynth [{bar:<30}] {label:<10} {time.monotonic() - t0:6.1f} s")
+            sys.stderr.flush()
+
+    res = synthesize(theta1o, weights, omega, args.iterations, progress, params)
+    if show:
+        sys.stderr.write("\n")
+    out = result_json(res, changed)
+    out["wall_s"] = round(time.monotonic() - t0, 1)
+    out["plant"] = params  # the --set overrides of the paper's leg ({}: the paper's leg)
+    if args.out:
+        from .mu import write
+
+        leg = res.leg
+        write(args.out, res.K_reduced,
+              {"theta1o": leg.theta1o, "theta2o": leg.theta2o, "teq": leg.teq},
+              {"designed_by": "testbench synth leg-mu", "plant": {**derive.PARAMS, **params},
+               "weights": weights.to_json(),
+               "weights_changed": changed, "mu_upper_peak": res.analysis_reduced.peak,
+               "mu_lower_peak": res.analysis_reduced.peak_lower, "full_order": res.K.nstates,
+               "omega_grid": [float(omega[0]), float(omega[-1]), len(omega)],
+               "iterations": out["iterations"], "gamma_hinf": res.gamma_hinf})
+    if args.plot:
+        plot(res, args.plot)
+    code = 0 if (out["mu_reduced"] or math.inf) < 1 else 1
+    if args.json:  # the CLI's envelope: outcome, exit_code (../shared/CLI.md)
+        out = {"outcome": "passed" if code == 0 else "criteria_failed", "exit_code": code, **out}
+        print(json.dumps(out, allow_nan=False, default=float))
+    elif not args.quiet:
+        w = sys.stderr.write
+        w(f"γ (H∞, first K) = {res.gamma_hinf:.4g}\n")
+        for i, it in enumerate(res.iterations):
+            w(f"  iteration {i}: γ = {it.gamma:.4g}, μ upper = {it.mu_upper:.4g}, "
+              f"lower = {it.mu_lower:.4g}, order {it.order}\n")
+        w(f"best: μ = {out['mu_peak']:.4g} (order {out['order']}); reduced order "
+          f"{out['reduced_order']}: μ = {out['mu_reduced']:.4g}\n")
+    return code
