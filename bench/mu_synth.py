@@ -1,10 +1,13 @@
-"""Wall time of `testbench synth leg-mu` (issue 3: "under 5 minutes on this 2-core machine").
+"""Wall time of `testbench synth leg-mu` (issue 17: under 60 s here), and where it goes.
 
-    python bench/mu_synth.py [--iterations N] [--points N]
+    python bench/mu_synth.py [--iterations N] [--points N] [--profile]
 
 Runs the CLI once as a subprocess (defaults: the committed design's settings), prints wall and
 CPU time, the load average before and after, μ (full and reduced) and the time per D-K
-iteration, and the ratio of the wall time to the 5-minute budget. Prints, never asserts.
+iteration, and the ratio of the wall time to the 60 s goal. ``--profile`` runs the same
+synthesis in this process under cProfile instead and prints the cumulative time of each phase
+(H∞ steps, μ upper and lower bounds, D-scale fits, scaled plant, reduction) as a share of the
+whole, all from one run. Prints, never asserts.
 """
 
 from __future__ import annotations
@@ -25,7 +28,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=None)
     ap.add_argument("--points", type=int, default=None)
+    ap.add_argument("--profile", action="store_true", help="cProfile in process, by phase")
     a = ap.parse_args()
+    if a.profile:
+        return profile(a)
     cmd = [sys.executable, "-m", "testbench.cli", "synth", "leg-mu", "--json", "--quiet"]
     if a.iterations is not None:
         cmd += ["--iterations", str(a.iterations)]
@@ -45,7 +51,51 @@ def main() -> int:
           f"load {load0:.2f} -> {os.getloadavg()[0]:.2f}")
     print(f"  D-K iterations {n_it}, mu {out['mu_peak']:.4f} (order {out['order']}), "
           f"reduced mu {out['mu_reduced']:.4f} (order {out['reduced_order']})")
-    print(f"  wall / 300 s budget = {wall / 300:.2f}; per iteration {wall / max(n_it, 1):.1f} s")
+    print(f"  wall / 60 s goal = {wall / 60:.2f}; per iteration {wall / max(n_it, 1):.1f} s")
+    return 0
+
+
+#: phase -> (file suffix, function name) whose cumulative time is the phase's
+PHASES = {
+    "H-inf steps (slycot SB10AD)": ("robust.py", "hinfsyn"),
+    "mu upper bound (BFGS on log d)": ("mu_bounds.py", "mu_upper"),
+    "mu lower bound (power iteration)": ("mu_bounds.py", "mu_lower"),
+    "D-scale fits": ("mu_dk.py", "_fit_all"),
+    "scaled plant (D P D^-1)": ("mu_dk.py", "scaled_plant"),
+    "reduction (incl. its mu analyses)": ("mu_reduce.py", "reduce"),
+    "balanced truncation (AB09MD)": ("modelsimp.py", "balanced_reduction"),
+    "closed loop + frequency response": ("mu_dk.py", "analyze_mu"),
+}
+
+
+def profile(a) -> int:
+    import cProfile
+    import math
+    import pstats
+
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT))
+    from controllers import mu_synthesis as ms
+
+    n_it = ms.DEFAULT_ITER if a.iterations is None else a.iterations
+    omega = np.logspace(-3, 4, ms.DEFAULT_POINTS if a.points is None else a.points)
+    load0 = os.getloadavg()[0]
+    pr = cProfile.Profile()
+    t0 = time.monotonic()
+    pr.enable()
+    res = ms.synthesize(math.pi / 2, ms.DESIGN_WEIGHTS, omega, n_it)
+    pr.disable()
+    wall = time.monotonic() - t0
+    st = pstats.Stats(pr).stats
+    total = max(v[3] for v in st.values())
+    print(f"synth leg-mu under cProfile: wall {wall:.1f} s (profiled total {total:.1f} s), "
+          f"load {load0:.2f} -> {os.getloadavg()[0]:.2f}; mu {res.analysis.peak:.4f}, reduced "
+          f"{res.analysis_reduced.peak:.4f} ({res.K_reduced.nstates} states)")
+    for label, (suffix, fn) in PHASES.items():
+        cum = sum(v[3] for (f, _, name), v in st.items() if f.endswith(suffix) and name == fn)
+        calls = sum(v[1] for (f, _, name), v in st.items() if f.endswith(suffix) and name == fn)
+        print(f"  {label:<38} {cum:7.1f} s  {cum / total:6.1%}  ({calls} calls)")
     return 0
 
 

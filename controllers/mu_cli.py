@@ -39,7 +39,7 @@ def add_parser(subparsers):
                         "plant_models/leg/derive.py (" + ", ".join(derive.PARAM_NAMES) +
                         "), e.g. plant.M1=18.2 or plant.n=50 (a new belt); repeatable; the "
                         "controller file records the leg it was designed on")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run_synth)
     return p
 

@@ -150,6 +150,33 @@ def _fit_all(omega, an: MuAnalysis, max_order: int, tol: float) -> tuple[list, t
     return fits, tuple(orders)
 
 
+#: first γ tried by each H∞ step, then each next one if SB10AD finds it not admissible
+GAMMA_LADDER = (1e3, 1e6, 1e12, 1e100)
+
+
+def hinf_step(P: control.StateSpace) -> tuple[control.StateSpace, float]:
+    """The γ-optimal H∞ controller of P (SLICOT SB10AD, as ``control.hinfsyn`` calls it) and γ.
+
+    ``control.hinfsyn`` starts SB10AD's bisection at γ = 1e100: ~330 halvings before it reaches
+    γ of order 1, each a pair of Riccati equations (bench/mu_synth.py --profile: the H∞ steps
+    were most of the synthesis). Here it starts at 1e3 and climbs ``GAMMA_LADDER`` while SB10AD
+    reports the start not admissible (γ below optimal). The bisection ends within its own
+    tolerance (gtol = √eps relative) of the same γopt whatever the admissible start, so the
+    result is the same up to that tolerance (measured: 5e-9 relative on the first step)."""
+    from slycot import sb10ad
+
+    A, B, C, D = (np.asarray(m, float) for m in (P.A, P.B, P.C, P.D))
+    err = None
+    for g0 in GAMMA_LADDER:
+        try:
+            out = sb10ad(A.shape[0], B.shape[1], C.shape[0], N_CON, N_MEAS, g0, A, B, C, D)
+        except Exception as e:  # noqa: BLE001  (slycot: γ not admissible, or a failure)
+            err = e
+            continue
+        return control.ss(out[1], out[2], out[3], out[4]), float(out[0])
+    raise err
+
+
 def dk_iteration(leg: LegPlant, weights: Weights = PRINTED, omega: np.ndarray | None = None,
                  n_iter: int = 4, max_d_order: int = 4, fit_tol: float = 0.1,
                  progress=None) -> DkResult:
@@ -157,7 +184,7 @@ def dk_iteration(leg: LegPlant, weights: Weights = PRINTED, omega: np.ndarray | 
     omega = np.logspace(-3, 4, 120) if omega is None else omega
     P = generalized_plant(leg, weights)
     tick = progress or (lambda *_: None)
-    K, _, gamma0, _ = control.hinfsyn(P, N_MEAS, N_CON)
+    K, gamma0 = hinf_step(P)
     tick("K0")
     an = analyze_mu(P, K, omega)
     tick("mu0")
@@ -168,7 +195,7 @@ def dk_iteration(leg: LegPlant, weights: Weights = PRINTED, omega: np.ndarray | 
         dtf, dord = _fit_all(omega, an, max_d_order, fit_tol)
         Ps = scaled_plant(P, dtf)
         try:
-            K, _, gam, _ = control.hinfsyn(Ps, N_MEAS, N_CON)
+            K, gam = hinf_step(Ps)
         except Exception:  # noqa: BLE001  (slycot: no γ found for this scaling) -> stop
             break
         tick("K")
