@@ -91,16 +91,18 @@ def test_parametric_lft_matches_the_leg_to_first_order():
 
 
 def test_vertex_lower_bound_is_a_destabilising_perturbation():
-    """The committed design: the worst vertex scaled by 1/μ_lower makes the first-order loop
-    unstable (growth ≥ 0), and a slightly smaller scale does not."""
+    """The committed design at the box vertex the search found worst (link 2's mass moment up,
+    link 1's down): scaled by α* it makes the first-order loop unstable (growth ≥ 0), slightly
+    less does not, and α* < 1: the ±5 % box is not robustly stable for the nominal design (the
+    Monte Carlo found 27 of 200 legs linearly unstable, controllers/README.md)."""
     from controllers import mu
 
     f = mu.load(mu.DEFAULT_FILE)
     K = (f.A, f.B, f.C, f.D)
     Ns = mp.derivatives()
-    v = np.ones(len(mp.BOX))
+    v = np.array([-1.0, -1, -1, 1, -1, 1, -1, 1, 1])  # L1 … Im, montecarlo.PHYSICAL order
     a = mp.critical_scale(K, f.theta1o, v, 0.05, Ns)
-    assert math.isfinite(a)
+    assert a < 1
     A0, B0, _ = derive.linearize(f.theta1o)
 
     def growth(s):
