@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from controllers.mu_mixed import mixed_mu_upper_grid
+from controllers.mu_mixed import mixed_mu_upper, mixed_mu_upper_grid
 from plant_models.leg import derive
 
 #: the box's parameters, in the Monte Carlo's order (testbench/montecarlo.py PHYSICAL)
@@ -161,6 +161,22 @@ def robust_stability(K: tuple, theta1o: float = math.pi / 2, spread: float = 0.0
             "largest_box_guaranteed_pct": 100 * spread / float(up_mixed.max())}
 
 
+def bounds_at(K: tuple, theta1o: float, spread: float, omegas) -> list[dict]:
+    """Complex and mixed upper bounds at single frequencies (the mixed one warm-started from
+    the complex one's D scales, ĝ = 0)."""
+    facs = factors(derivatives(theta1o, spread))
+    Acl, Bw, Cz = loop_m(K, theta1o, facs)
+    kinds = [("r", 1)] * Bw.shape[1]
+    out = []
+    for w in omegas:
+        M = response(Acl, Bw, Cz, np.array([float(w)]))[0]
+        c, xc = mixed_mu_upper(M, kinds, real_as_complex=True, fixed_last=False)
+        m, _ = mixed_mu_upper(M, kinds, x0=np.concatenate([xc, np.zeros(len(kinds))]),
+                              fixed_last=False)
+        out.append({"omega": float(w), "mu_upper_real_as_complex": c, "mu_upper_mixed": m})
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
     import json
@@ -171,8 +187,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controller", default=str(mu.DEFAULT_FILE))
     ap.add_argument("--spread", type=float, default=0.05)
     ap.add_argument("--points", type=int, default=120)
+    ap.add_argument("--at", type=float, nargs="+", metavar="W",
+                    help="only the complex and mixed upper bounds at these frequencies (rad/s)")
     a = ap.parse_args(argv)
     f = mu.load(a.controller)
+    if a.at:
+        print(json.dumps(bounds_at((f.A, f.B, f.C, f.D), f.theta1o, a.spread, a.at)))
+        return 0
     out = robust_stability((f.A, f.B, f.C, f.D), f.theta1o, a.spread,
                            np.logspace(-3, 4, a.points))
     print(json.dumps(out))
