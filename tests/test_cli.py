@@ -155,7 +155,7 @@ BAD = {
                            r"\[[^]]*'lqr'[^]]*\] or 'module:factory', got 'pid'"),
     "set_unknown_key": (None, ["--set", "run.nosuch=1"],
                         r"--set: run\.nosuch: expected one of the keys name, description, "
-                        r"plant, step, stop_time, algorithm, rig, theta1o_deg\b.*, got 'nosuch'"),
+                        r"plant, step, stop_time, algorithm, rig, engine, theta1o_deg\b.*, got 'nosuch'"),
     "unknown_fmu_parameter": (None, ["--set", "plant.M9=1"],
                               r"--set: plant\.M9: expected a parameter of Leg\.fmu: L1, .*\bM1\b"
                               r".*, got 'M9'"),

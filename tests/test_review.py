@@ -501,7 +501,7 @@ def test_a_real_biped_walk_log(fmu_path, tmp_path, capsys):
     if not scenario.exists():
         pytest.skip("scenarios/biped_walk.toml has not landed")
     fmu_path("Biped")
-    from rigs.leg.assemble import assemble
+    from testbench.rig import assemble  # the scenario's rig (the biped's)
     from testbench.runner import run
     from testbench.scenario import load_scenario
 
