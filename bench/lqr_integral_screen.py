@@ -60,7 +60,7 @@ def legs(runs: int = 200, spread: float = 0.05, seed: int = 0) -> list[dict]:
 
 
 def screen(params: dict, samples: list[dict]) -> dict:
-    c = make_lqr(ControllerContext("controller", TS, UP, {}), params)
+    c = make_lqr(ControllerContext("controller", TS, {}, rig={"theta1o": UP}), params)
     rates = np.array([growth_rate(c, UP, p) for p in samples])
     A, B, C, D, Ts = c.linear()
     Ap, Bp = leg_zoh(UP, Ts)

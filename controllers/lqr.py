@@ -25,7 +25,7 @@ from plant_models.leg import derive
 from testbench.errors import ComponentError, InputError, Problem
 from testbench.native_blocks import StateSpace, contiguous
 
-from .registry import ControllerContext
+from .registry import ControllerContext, theta1o_of
 
 C_MEAS = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
 
@@ -232,17 +232,18 @@ def check_lqr(ctx: ControllerContext, params: dict) -> LqrConfig:
 
 def make_lqr(ctx: ControllerContext, params: dict) -> LqrController:
     cfg = check_lqr(ctx, params)
+    theta1o = theta1o_of(ctx)
     try:
         if cfg.velocity == "difference":
             from . import lqr_integral as li
 
             phys = {k: v for k, v in ctx.plant_params.items() if k in derive.PARAMS}
-            di = li.design(ctx.theta1o, ctx.dt_s, cfg.q, cfg.q_integral if cfg.integral
+            di = li.design(theta1o, ctx.dt_s, cfg.q, cfg.q_integral if cfg.integral
                            else None, cfg.r, cfg.velocity_cutoff_rad_s,
                            phys if cfg.model == "plant" else {})
             return li.IntegralLqrController(ctx.name, di, cfg.torque_limit,
                                             math.radians(cfg.integral_error_limit_deg))
-        d = design(ctx.theta1o, ctx.dt_s, cfg, dict(ctx.plant_params))
+        d = design(theta1o, ctx.dt_s, cfg, dict(ctx.plant_params))
     except (ArithmeticError, ValueError, np.linalg.LinAlgError) as e:  # slycot, scipy
         msg = " ".join(str(e).split()) or type(e).__name__
         raise InputError(Problem(ctx.source, "run.step", "a controller period the LQR can be "

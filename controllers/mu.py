@@ -69,7 +69,7 @@ from testbench.errors import ComponentError, InputError, Problem
 from testbench.native_blocks import StateSpace, contiguous
 
 from .linear_loop import CP, leg_zoh, loop_matrix
-from .registry import ControllerContext
+from .registry import ControllerContext, theta1o_of
 
 if TYPE_CHECKING:
     import control
@@ -311,21 +311,22 @@ def make_mu(ctx: ControllerContext, params: dict, check_only: bool = False) -> M
         problems.append(ctx.bad("file", "a path string", fname))
     if problems:
         raise InputError(problems)
+    theta1o = theta1o_of(ctx)
     path = Path(fname)
     if not path.is_absolute() and not path.exists():
         path = REPO / path
     try:
         st = path.stat()
         key = (str(path.resolve()), st.st_mtime_ns, st.st_size, ctx.name, ctx.dt_s,
-               ctx.theta1o, float(limit), antiwindup)
+               theta1o, float(limit), antiwindup)
     except OSError:
         key = None  # load() reports the file
     proto = _BUILT.get(key) if key is not None else None
     if proto is None:
         f = load(path)
-        if abs(f.theta1o - ctx.theta1o) > 1e-6:
+        if abs(f.theta1o - theta1o) > 1e-6:
             raise InputError(Problem(str(path), "equilibrium.theta1o",
-                                     f"the scenario's theta1o = {ctx.theta1o:.6f} rad",
+                                     f"the scenario's theta1o = {theta1o:.6f} rad",
                                      f"{f.theta1o:.6f} rad (redesign with synth --theta1-deg)"))
         if check_only:
             return None

@@ -20,10 +20,17 @@ Kinds (angles in degrees where the key says ``_deg``; deviations are ``|signal -
 * ``settle`` — the mean over the last ``window_s`` seconds is within ``tol_deg`` of
   ``target_deg`` (default: the equilibrium). A torque (``controller.tau``, ``plant.tau_knee``)
   takes ``tol_nm`` / ``target_nm`` instead; its equilibrium is the simulated leg's Teq(p).
-* ``peak_torque`` — ``max |signal|`` (default ``plant.tau_knee``) is at most ``limit_nm``.
+* ``peak_torque`` — ``max |signal|`` is at most ``limit_nm``. ``signal`` is required unless
+  the scenario's rig gives a default (:attr:`testbench.rig.Rig.criteria_defaults`; the leg's
+  is ``plant.tau_knee``).
 * ``no_fault`` — the run did not fault.
 
 Values: recovery in s, max_deviation and settle in deg, peak_torque in N.m.
+
+The code is in three modules, all re-exported here (import from ``testbench.criteria``):
+``criteria_kinds`` (the dataclasses, results, and the span of a run each needs),
+``criteria_parse`` (the ``[[criteria]]`` tables) and ``criteria_recovery`` (recoveries and the
+deviation helpers); this module evaluates.
 
 A criterion whose span the run does not cover (a recovery from a disturbance that ends at or
 after the last sample, a window reaching past it, a settle window longer than the run, or a
@@ -36,251 +43,25 @@ run that faulted first) is *not evaluated*: its result has ``evaluated = False``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, ClassVar, Mapping, Protocol, Sequence, Union
+from typing import Mapping, Sequence
 
 import numpy as np
 
-from .errors import InputError, Problem
-from .fields import Checker, Table, show
-from .schedule import MAX_TIME_S, Disturbance, time_number
+from .criteria_kinds import (BAND_AROUND, KEYS, KINDS, REST_WINDOW_S, Criterion,
+                             CriterionResult, MaxDeviation, NoFault, PeakTorque, RecorderLike,
+                             Recovery, Settle, _uncovered, not_evaluated, outside_run)
+from .criteria_parse import parse_criteria
+from .criteria_recovery import (Excursion, _deviation_deg, _eq, _recover, _reference, _worst,
+                                late_excursion, recovery_window)
+from .errors import Problem
+from .schedule import Disturbance
+
+__all__ = ["BAND_AROUND", "KEYS", "KINDS", "REST_WINDOW_S", "Criterion", "CriterionResult",
+           "Excursion", "MaxDeviation", "NoFault", "PeakTorque", "RecorderLike", "Recovery",
+           "Settle", "check_signals", "evaluate", "late_excursion", "not_evaluated",
+           "outside_run", "parse_criteria", "recovery_window"]
 
 
-REST_WINDOW_S = 1.0  # recovery with band_around = "rest": the mean over this span before the start
-BAND_AROUND = ("equilibrium", "rest")
-KINDS = ("recovery", "max_deviation", "settle", "peak_torque", "no_fault")
-KEYS: dict[str, tuple[str, ...]] = {
-    "recovery": ("signals", "band_deg", "limit_s", "after", "or_next_disturbance", "band_around"),
-    "max_deviation": ("signals", "window", "limit_deg"),
-    "settle": ("signal", "target_deg", "tol_deg", "window_s", "target_nm", "tol_nm"),
-    "peak_torque": ("signal", "limit_nm"),
-    "no_fault": (),
-}
-
-
-@dataclass(frozen=True)
-class Recovery:
-    kind: ClassVar[str] = "recovery"
-    name: str
-    after: str  # the disturbance label
-    signals: tuple[str, ...]
-    band_deg: float
-    limit_s: float
-    or_next_disturbance: bool = False
-    band_around: str = "equilibrium"  # or "rest" (module docstring)
-
-
-@dataclass(frozen=True)
-class MaxDeviation:
-    kind: ClassVar[str] = "max_deviation"
-    name: str
-    signals: tuple[str, ...]
-    limit_deg: float
-    window: tuple[float, float] | None = None  # s; None: the whole recording
-
-
-@dataclass(frozen=True)
-class Settle:
-    kind: ClassVar[str] = "settle"
-    name: str
-    signal: str
-    tol_deg: float
-    window_s: float
-    target_deg: float | None = None  # None: the equilibrium; N·m when unit is "N.m"
-    unit: str = "deg"  # "N.m": a torque (tol_nm, target_nm; tol_deg then holds N·m)
-
-
-@dataclass(frozen=True)
-class PeakTorque:
-    kind: ClassVar[str] = "peak_torque"
-    name: str
-    limit_nm: float
-    signal: str = "plant.tau_knee"
-
-
-@dataclass(frozen=True)
-class NoFault:
-    kind: ClassVar[str] = "no_fault"
-    name: str = "no_fault"
-
-
-Criterion = Union[Recovery, MaxDeviation, Settle, PeakTorque, NoFault]
-
-
-@dataclass(frozen=True)
-class CriterionResult:
-    name: str
-    passed: bool
-    value: float | None  # inf / nan / None mean "no value" (e.g. never recovered)
-    limit: float | None
-    message: str
-    # False: the run did not cover what the criterion judges (its window, a disturbance's
-    # end): it has not passed, and the message says why it could not be judged
-    evaluated: bool = True
-
-    def to_json(self) -> dict[str, Any]:
-        def num(x: float | None) -> float | None:
-            return x if x is not None and math.isfinite(x) else None
-
-        return {"name": self.name, "passed": self.passed, "value": num(self.value),
-                "limit": num(self.limit), "evaluated": self.evaluated}
-
-
-def not_evaluated(name: str, limit: float | None, why: str) -> CriterionResult:
-    """A criterion the run could not judge (never a pass)."""
-    return CriterionResult(name, False, None, limit, f"not evaluated: {why}", evaluated=False)
-
-
-class RecorderLike(Protocol):
-    @property
-    def t(self) -> np.ndarray: ...  # sample times, s
-
-    def __getitem__(self, signal: str) -> np.ndarray: ...
-
-
-# ------------------------------------------------------------------ parsing
-def _short(signal: str) -> str:
-    return signal.rpartition(".")[2]
-
-
-def parse_criteria(items: list[Any], c: Checker, disturbances: tuple[Disturbance, ...] | None,
-                   stop_time: float | None) -> tuple[Criterion, ...]:
-    """Validate the [[criteria]] tables (problems go to ``c``). ``disturbances`` is None
-    when the [[disturbance]] tables had problems (labels are then not checked)."""
-    out: list[tuple[int, Criterion]] = []
-    for i, raw in enumerate(items):
-        prefix = f"criteria[{i}]"
-        if not isinstance(raw, dict):
-            c.bad(prefix, "a table", show(raw))
-            continue
-        every = tuple(dict.fromkeys(k for ks in KEYS.values() for k in ks))
-        t = c.table(raw, prefix, ("kind", "name") + KEYS.get(raw.get("kind"), every))
-        kind = t.string("kind", choices=KINDS)
-        name = t.string("name", None)
-        if kind is None:
-            continue
-        made: list[Criterion | None] = []
-        if kind == "recovery":
-            made = _recovery(t, name, disturbances, stop_time)
-        elif kind == "max_deviation":
-            signals, limit = _signals(t, "signals"), t.number("limit_deg", gt=0.0)
-            window = _window(t, stop_time, "run.stop_time" in c.from_set)
-            if None not in (signals, limit) and window is not False:
-                w = f"_{window[0]:g}-{window[1]:g}s" if window else ""
-                made = [MaxDeviation(name or "max_deviation_" + "_".join(map(_short, signals)) + w,
-                                     signals, limit, window)]
-        elif kind == "settle":
-            sig = _signals(t, "signal")
-            torque = "tol_nm" in raw or "target_nm" in raw
-            tol = t.number("tol_nm" if torque else "tol_deg", gt=0.0)
-            shortened = "run.stop_time" in c.from_set  # a longer window is not evaluated
-            win = (time_number(t, "window_s", gt=0.0) if shortened
-                   else t.number("window_s", gt=0.0, le=stop_time))
-            target = t.number("target_nm" if torque else "target_deg", None)
-            if torque and ("tol_deg" in raw or "target_deg" in raw):
-                c.bad(f"{prefix}.tol_deg", "tol_nm/target_nm (a torque) or tol_deg/target_deg "
-                      "(an angle), not both", show(raw.get("tol_deg", raw.get("target_deg"))))
-            elif None not in (sig, tol, win):
-                made = [Settle(name or f"settles_{_short(sig[0])}", sig[0], tol, win, target,
-                               "N.m" if torque else "deg")]
-        elif kind == "peak_torque":
-            sig = _signals(t, "signal", "plant.tau_knee")
-            limit = t.number("limit_nm", gt=0.0)
-            if None not in (sig, limit):
-                made = [PeakTorque(name or "peak_torque", limit, sig[0])]
-        else:
-            made = [NoFault(name or "no_fault")]
-        out.extend((i, m) for m in made if m is not None)
-    seen: dict[str, int] = {}
-    for i, cr in out:
-        if cr.name in seen:
-            c.bad(f"criteria[{i}].name", f"a name unused by criteria[{seen[cr.name]}] "
-                  "(set `name`)", repr(cr.name))
-        seen.setdefault(cr.name, i)
-    if disturbances is not None and stop_time is not None:
-        skipped = outside_run([cr for _, cr in out], disturbances, stop_time)
-        for i, cr in out:
-            if cr.name in skipped:
-                c.warn(f"criteria[{i}]", f"{cr.name} will not be evaluated: {skipped[cr.name]}")
-    return tuple(cr for _, cr in out)
-
-
-def _signals(t: Table, key: str, default: Any = None) -> tuple[str, ...] | None:
-    sigs = t.strings(key, t.REQUIRED if default is None else default)
-    if isinstance(sigs, str):
-        sigs = (sigs,)
-    if sigs is None:
-        return None
-    if key == "signal" and len(sigs) != 1:
-        t.checker.bad(t.field(key), "one signal name", repr(list(sigs)))
-        return None
-    bad = [s for s in sigs if "." not in s.strip(".")]
-    if bad:
-        t.checker.bad(t.field(key), "signal names written 'component.signal'", repr(bad))
-        return None
-    return sigs
-
-
-def _window(t: Table, stop: float | None, shortened: bool = False
-            ) -> tuple[float, float] | None | bool:
-    """The window, None when absent, False when bad (reported). ``shortened``: the stop time
-    came from --set, so a window past it is accepted (and not evaluated)."""
-    if "window" not in t.raw:
-        return None
-    w = t.raw["window"]
-    ok = (isinstance(w, list) and len(w) == 2
-          and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-                  for x in w))
-    if ok and 0 <= w[0] < w[1] <= MAX_TIME_S and (stop is None or shortened or w[1] <= stop):
-        return float(w[0]), float(w[1])
-    upper = (f" <= {MAX_TIME_S:g}" if shortened or stop is None
-             else f" <= run.stop_time ({stop:g})")
-    t.checker.bad(t.field("window"), f"[t0, t1] in seconds with 0 <= t0 < t1{upper}", repr(w))
-    return False
-
-
-def _recovery(t: Table, name: str | None, disturbances: tuple[Disturbance, ...] | None,
-              stop: float | None) -> list[Criterion | None]:
-    c = t.checker
-    signals = _signals(t, "signals")
-    band, limit = t.number("band_deg", gt=0.0), time_number(t, "limit_s", gt=0.0)
-    or_next = t.boolean("or_next_disturbance", False)
-    around = t.string("band_around", "equilibrium", choices=BAND_AROUND)
-    after = t.strings("after", None)
-    if disturbances is None or stop is None:
-        return []
-    # a disturbance that ends at or after run.stop_time (e.g. a run shortened by --set) has
-    # nothing to recover from within the run: its result is "not evaluated" (never a pass),
-    # rather than bad input or silence
-    ending = {d.label for d in disturbances if d.end is not None}
-    ends = {d.label: d for d in disturbances if d.end is not None}
-    if after is None:
-        labels = list(ends)
-        if not ending:
-            c.bad(t.field("after") if "after" in t.raw else t.prefix,
-                  "a disturbance that ends before run.stop_time to recover from "
-                  "(a pulse, or a sine or noise with a duration)", "none")
-    else:
-        labels = []
-        known = {d.label for d in disturbances}
-        for label in after:
-            if label not in known:
-                c.bad(t.field("after"), "a disturbance label: " + ", ".join(sorted(known)),
-                      repr(label))
-            elif label not in ending:
-                c.bad(t.field("after"), "a disturbance that ends before run.stop_time",
-                      f"{label!r}, which does not end")
-            elif label in ends:
-                labels.append(label)
-    if None in (signals, band, limit, or_next, around):
-        return []
-    single = after is not None and len(after) == 1
-    return [Recovery(name if name and single else f"{name}_{lb}" if name else
-                     f"recovers_after_{lb}", lb, signals, band, limit, or_next, around)
-            for lb in labels]
-
-
-# ------------------------------------------------------------------ evaluation
 def check_signals(criteria: Sequence[Criterion], signals: Sequence[str],
                   equilibrium: Mapping[str, float], file: str = "<scenario>") -> list[Problem]:
     """Problems with criteria signals that the recording will not have (call before a run)."""
@@ -341,79 +122,6 @@ def _limit(cr: Criterion, by_label: Mapping[str, Disturbance],
     return getattr(cr, key) if key else None
 
 
-def _uncovered(cr: Criterion, t_ns: np.ndarray, by_label: Mapping[str, Disturbance]
-               ) -> str | None:
-    """Why the recording ``t_ns`` does not cover what ``cr`` judges; None when it does."""
-    if isinstance(cr, NoFault):
-        return None
-    if t_ns.size == 0:
-        return "no samples (the run stopped before its first step)"
-    last_ns = int(t_ns[-1])
-    last = f"the run ends at t={last_ns * 1e-9:g} s"
-    if isinstance(cr, Recovery):
-        d = by_label[cr.after]
-        if d.end_ns is not None and d.end_ns >= last_ns:
-            return (f"no samples after {d.label} ended at t={d.end_ns * 1e-9:g} s ({last}; "
-                    "nothing to recover from)")
-    elif isinstance(cr, MaxDeviation) and cr.window is not None:
-        if round(cr.window[1] * 1e9) > last_ns:
-            return (f"its window [{cr.window[0]:g}, {cr.window[1]:g}] s reaches past the run "
-                    f"({last})")
-    elif isinstance(cr, Settle):
-        if round(cr.window_s * 1e9) > last_ns - int(t_ns[0]):
-            return f"its {cr.window_s:g} s window is longer than the run ({last})"
-    return None
-
-
-def outside_run(criteria: Sequence[Criterion], disturbances: Sequence[Disturbance],
-                stop_time: float) -> dict[str, str]:
-    """name -> why, for each criterion that a run reaching ``stop_time`` will not evaluate
-    (its recording spans t = 0 to stop_time)."""
-    t_ns = np.array([0, round(stop_time * 1e9)], dtype=np.int64)
-    by_label = {d.label: d for d in disturbances}
-    found = {}
-    for cr in criteria:
-        why = _uncovered(cr, t_ns, by_label)
-        if why is not None:
-            found[cr.name] = why
-    return found
-
-
-def _reference(cr: Recovery, rec: RecorderLike, t_ns: np.ndarray,
-               equilibrium: Mapping[str, float], d: Disturbance) -> Mapping[str, float]:
-    """What a recovery's band is around, per signal: the equilibrium, or (``"rest"``) the
-    mean over the REST_WINDOW_S before ``d`` starts (from the first sample if the run is
-    younger; the equilibrium if no sample precedes the start)."""
-    if cr.band_around != "rest":
-        return equilibrium
-    i0 = int(np.searchsorted(t_ns, d.start_ns - round(REST_WINDOW_S * 1e9), "left"))
-    i1 = int(np.searchsorted(t_ns, d.start_ns, "left"))
-    if i1 <= i0:
-        return equilibrium
-    return {**equilibrium, **{s: float(np.mean(np.asarray(rec[s], float)[i0:i1]))
-                              for s in cr.signals}}
-
-
-def _eq(equilibrium: Mapping[str, float], signal: str, name: str) -> float:
-    if signal not in equilibrium:
-        raise InputError(Problem("<criteria>", f"{name}.signal", "a signal with a known "
-                                 "equilibrium: " + ", ".join(equilibrium), repr(signal)))
-    return equilibrium[signal]
-
-
-def _deviation_deg(rec: RecorderLike, signals: Sequence[str], eq: Mapping[str, float],
-                   name: str) -> np.ndarray:
-    """(n_samples, n_signals) |signal - equilibrium| in degrees (NaN stays NaN)."""
-    cols = [np.abs(np.asarray(rec[s], float) - _eq(eq, s, name)) for s in signals]
-    return np.degrees(np.column_stack(cols))
-
-
-def _worst(dev: np.ndarray, t_ns: np.ndarray, signals: Sequence[str]) -> tuple[float, str, float]:
-    """(largest deviation, its signal, its time in s); NaN counts as the worst."""
-    filled = np.where(np.isnan(dev), np.inf, dev)
-    i, j = np.unravel_index(int(np.argmax(filled)), dev.shape)
-    return float(dev[i, j]), signals[j], t_ns[i] * 1e-9
-
 
 def _peak(cr: PeakTorque, t_ns: np.ndarray, mag: np.ndarray) -> CriterionResult:
     if mag.size == 0:
@@ -458,95 +166,3 @@ def _max_dev(cr: MaxDeviation, t_ns: np.ndarray, dev: np.ndarray) -> CriterionRe
     return CriterionResult(cr.name, ok, value, cr.limit_deg,
                            f"largest deviation {value:.4g}° ({sig} at t={at:.3f} s), "
                            f"limit {cr.limit_deg:g}°")
-
-
-def recovery_window(cr: Recovery, d: Disturbance, disturbances: Sequence[Disturbance]
-                    ) -> tuple[int, int, int | None]:
-    """(end, deadline, next start or None) in ns: a recovery from ``d`` is judged on the
-    samples from its end to the next disturbance's start (that sample included) or the end
-    of the recording, and must be back inside the band by the deadline."""
-    end_ns = d.end_ns
-    assert end_ns is not None  # parse_criteria only names disturbances that end
-    later = [o.start_ns for o in disturbances if o is not d and o.start_ns >= end_ns]
-    next_ns = min(later) if later else None
-    deadline = end_ns + round(cr.limit_s * 1e9)
-    if cr.or_next_disturbance and next_ns is not None:
-        deadline = min(deadline, next_ns)
-    return end_ns, deadline, next_ns
-
-
-@dataclass(frozen=True)
-class Excursion:
-    """Where a recovery went wrong: its samples outside the band from the deadline on."""
-
-    from_s: float  # the first sample outside the band at or after the deadline
-    to_s: float  # the last sample outside the band in the window
-    worst_deg: float
-    signal: str
-    at_deadline: bool  # already outside at the deadline (slow, or upset just before it)
-
-
-def late_excursion(cr: Recovery, rec: RecorderLike, equilibrium: Mapping[str, float],
-                   disturbances: Sequence[Disturbance]) -> Excursion | None:
-    """The samples that failed ``cr`` after its deadline (None when there are none: it
-    passed, or failed for want of samples). A leg back inside the band in time but pushed
-    out again later (a stall of the run, a bump) fails as surely as a slow one; this says
-    which it was, and when."""
-    d = next(o for o in disturbances if o.label == cr.after)
-    _, deadline, next_ns = recovery_window(cr, d, disturbances)
-    t_ns = np.rint(np.asarray(rec.t) * 1e9).astype(np.int64)
-    i0 = int(np.searchsorted(t_ns, deadline, "left"))
-    i1 = len(t_ns) if next_ns is None else int(np.searchsorted(t_ns, next_ns, "right"))
-    if i1 <= i0:
-        return None
-    ref = _reference(cr, rec, t_ns, equilibrium, d)
-    dev = _deviation_deg(rec, cr.signals, ref, cr.name)[i0:i1]
-    outside = np.flatnonzero(~np.all(dev <= cr.band_deg, axis=1))  # NaN is outside
-    if outside.size == 0:
-        return None
-    a, b = int(outside[0]), int(outside[-1])
-    worst, sig, _ = _worst(dev[a:b + 1], t_ns[i0 + a:i0 + b + 1], cr.signals)
-    return Excursion(float(t_ns[i0 + a]) * 1e-9, float(t_ns[i0 + b]) * 1e-9, worst, sig, a == 0)
-
-
-def _recover(cr: Recovery, t_ns: np.ndarray, dev: np.ndarray, d: Disturbance,
-             disturbances: Sequence[Disturbance]) -> CriterionResult:
-    end_ns, deadline, next_ns = recovery_window(cr, d, disturbances)
-    limit = (deadline - end_ns) * 1e-9
-    i0 = int(np.searchsorted(t_ns, end_ns, "left"))
-    i1 = len(t_ns) if next_ns is None else int(np.searchsorted(t_ns, next_ns, "right"))
-    end_s = end_ns * 1e-9
-    if i1 <= i0:
-        return CriterionResult(cr.name, False, None, limit,
-                               f"no samples after {d.label} ended at t={end_s:g} s")
-    inside = np.all(dev[i0:i1] <= cr.band_deg, axis=1)  # NaN is outside
-    outside = np.flatnonzero(~inside)
-    band = f"±{cr.band_deg:g}° band"
-    if outside.size == 0:
-        value = float(t_ns[i0] - end_ns) * 1e-9
-        return CriterionResult(cr.name, True, value, limit,
-                               f"stayed inside the {band} after {d.label} ended at {end_s:g} s")
-    last = int(outside[-1])
-    closed_ns = int(t_ns[i1 - 1])  # the window's last sample: the next start, or the run's end
-    if last == i1 - i0 - 1 and closed_ns < deadline and (next_ns is None or closed_ns < next_ns):
-        return not_evaluated(cr.name, limit, f"still outside the {band} when the recording "
-                             f"ended at t={closed_ns * 1e-9:g} s, before the deadline "
-                             f"t={deadline * 1e-9:g} s")
-    if last == i1 - i0 - 1:  # still outside when the window closes
-        run_start = int(np.flatnonzero(inside[:last])[-1]) + 1 if inside[:last].any() else 0
-        worst, sig, at = _worst(dev[i0 + run_start:i1], t_ns[i0 + run_start:i1], cr.signals)
-        return CriterionResult(cr.name, False, math.inf, limit,
-                               f"never back inside the {band} after {d.label} ended at "
-                               f"{end_s:g} s: outside from t={t_ns[i0 + run_start] * 1e-9:.3f} s"
-                               f" to t={t_ns[i1 - 1] * 1e-9:.3f} s, by up to {worst:.4g}° "
-                               f"({sig} at t={at:.3f} s)")
-    back_ns = int(t_ns[i0 + last + 1])
-    value = (back_ns - end_ns) * 1e-9
-    ok = back_ns <= deadline
-    worst, sig, at = _worst(dev[i0:i0 + last + 1], t_ns[i0:i0 + last + 1], cr.signals)
-    slowest = cr.signals[int(np.argmax(~(dev[i0 + last] <= cr.band_deg)))]
-    return CriterionResult(cr.name, ok, value, limit,
-                           f"back inside the {band} at t={back_ns * 1e-9:.3f} s, {value:.3f} s "
-                           f"after {d.label} ended (deadline t={deadline * 1e-9:.3f} s; "
-                           f"{slowest} last outside at t={t_ns[i0 + last] * 1e-9:.3f} s); "
-                           f"at worst {worst:.4g}° off ({sig} at t={at:.3f} s)")

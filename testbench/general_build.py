@@ -268,7 +268,7 @@ def build_controllers(built: dict[str, Built], dividers: dict[str, int | None],
         if bad or m is None or dt_ns is None:
             continue
         b.parameters = raw_p
-        ctx = ControllerContext(name, dt_ns * m * 1e-9, 0.0, {}, source)
+        ctx = ControllerContext(name, dt_ns * m * 1e-9, {}, source)
         try:
             comp = resolve(b.target, source)(ctx, dict(raw_p))
         except InputError as e:

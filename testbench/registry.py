@@ -24,16 +24,17 @@ GROUP = "testbench.controllers"
 class ControllerContext:
     """What a controller factory may know about the scenario it runs in.
 
-    ``theta1o`` is the equilibrium angle of link 1 (rad; the leg rig's, 0 elsewhere);
     ``plant_params`` the FMU parameter overrides of the scenario (the real leg's values, if
-    the scenario states them); ``source`` the scenario file, for error messages.
+    the scenario states them); ``source`` the scenario file, for error messages; ``rig`` what
+    the scenario's rig tells its own controllers, by a key of the rig's choosing (the leg's
+    ``theta1o``, the equilibrium angle of link 1 in rad); empty in the general form.
     """
 
     name: str
     dt_s: float  # the controller's own sample period
-    theta1o: float
     plant_params: Mapping[str, float] = field(default_factory=dict)
     source: str = "<scenario>"
+    rig: Mapping[str, Any] = field(default_factory=dict)
 
     def bad(self, key: str, expected: str, found: Any) -> Problem:
         return Problem(self.source, f"controller.{key}", expected, repr(found))

@@ -17,7 +17,8 @@ plant); none or several is bad input, and the error lists the rigs. A file with 
 What a rig gives the loader (testbench/scenario.py): ``run_keys`` (its keys in ``[run]``),
 ``sections`` (its own sections, each parsed once, with ``--set`` applied once, by a function
 of the :class:`~testbench.fields.Table`), ``plant_inputs`` (the plant inputs a
-``[[disturbance]]`` may drive). What it gives the CLI: ``assemble`` (the scenario's
+``[[disturbance]]`` may drive), ``criteria_defaults`` (defaults of ``[[criteria]]`` keys,
+e.g. the leg's ``peak_torque`` signal). What it gives the CLI: ``assemble`` (the scenario's
 components and connections, built: an :class:`~testbench.assembly.Assembly`, which
 ``validate --expand`` writes out in the general form), ``verbs`` and ``review``.
 Every callable is named by its import path, so reading the registry imports no study.
@@ -55,6 +56,9 @@ class Rig:
     review: str | None = None  # "module:object" of its review extension
     sweep: str | None = None  # "module:function" (assembly) -> linear growth rate, or None
     nominal_design: bool = False  # its controller can be designed on other parameters
+    criteria_defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    # kind -> key -> value for [[criteria]] keys its scenarios may leave out (the leg's
+    # peak_torque signal); the general form has none, so there every such key is required
 
 
 def load(target: str) -> Any:

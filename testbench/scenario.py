@@ -235,7 +235,8 @@ def _build(raw: dict[str, Any], c: Checker, file: str, rig: _rig.Rig,
     items = array_of_tables(c, raw, "disturbance")
     disturbances = _schedule.parse_disturbances(items, c, plant_inputs, stop)
     complete = disturbances if len(disturbances) == len(items) else None
-    crits = _criteria.parse_criteria(array_of_tables(c, raw, "criteria"), c, complete, stop)
+    crits = _criteria.parse_criteria(array_of_tables(c, raw, "criteria"), c, complete, stop,
+                                     rig.criteria_defaults)
     if rig.check and own is not None:  # the rig's bounds (the leg's start rates, torques)
         _rig.load(rig.check)(c, plant, own, complete or (), stop)
     if c.problems or run is None or controller is None or own is None:

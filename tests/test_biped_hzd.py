@@ -24,7 +24,7 @@ SCENARIO = "scenarios/biped_poincare.toml"
 
 
 def ctx():
-    return ControllerContext("controller", 2e-4, 0.0, {}, "s.toml")
+    return ControllerContext("controller", 2e-4, {}, "s.toml")
 
 
 def test_registered_observer_by_default_plant_velocities_only_when_asked():

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from testbench.criteria import (CriterionResult, Excursion, MaxDeviation, NoFault, PeakTorque,
-                                Recovery, Settle, check_signals, evaluate, late_excursion)
+                                Recovery, Settle, check_signals, evaluate, late_excursion,
+                                parse_criteria)
 from testbench.errors import InputError
+from testbench.fields import Checker
 from testbench.schedule import Disturbance
 
 EQ = {"plant.theta1": math.pi / 2, "plant.theta2": -0.0548}
@@ -201,7 +203,7 @@ def test_unknown_equilibrium_is_bad_input():
 
 
 def test_check_signals_before_a_run():
-    crit = [MaxDeviation("m", ("plant.theta1",), 1.0), PeakTorque("p", 13.3),
+    crit = [MaxDeviation("m", ("plant.theta1",), 1.0), PeakTorque("p", 13.3, "plant.tau_knee"),
             Settle("s", "plant.com_x", 0.1, 1.0)]
     got = [str(p) for p in check_signals(crit, ["plant.theta1", "plant.com_x", "controller.tau"],
                                          EQ, "x.toml")]
@@ -299,3 +301,18 @@ def test_a_recovery_judged_at_the_next_start_is_still_evaluated():
     rec = FakeRecorder(36.0, theta1=lambda t: np.where(t >= 29.0, 1.0, 0.0))
     (r,) = evaluate([recovery("b")], rec, EQ, FIG6, fault=False)
     assert r.evaluated and not r.passed and r.value == math.inf
+
+
+def test_peak_torque_signal_is_the_rigs_default_or_required():
+    """The master knows no robot's torque: without a rig's default (the general form) a
+    peak_torque needs its ``signal``; with the leg's default (rigs/leg/__init__.py) it judges
+    plant.tau_knee, as every leg scenario without ``signal`` always has."""
+    table = [{"kind": "peak_torque", "limit_nm": 13.3}]
+    c = Checker("x.toml")
+    assert parse_criteria(table, c, (), 10.0) == ()
+    assert [p.field for p in c.problems] == ["criteria[0].signal"]
+    c = Checker("x.toml")
+    leg = {"peak_torque": {"signal": "plant.tau_knee"}}
+    assert parse_criteria(table, c, (), 10.0, leg) == (PeakTorque("peak_torque", 13.3,
+                                                                  "plant.tau_knee"),)
+    assert c.problems == []

@@ -40,7 +40,8 @@ HEAVY_LINK2 = {"Lc2": derive.PARAMS["Lc2"] * 1.05, "M2": derive.PARAMS["M2"] * 1
 
 
 def _make(**over):
-    return make_lqr(ControllerContext("controller", TS, UP, {}), {**PARAMS, **over})
+    return make_lqr(ControllerContext("controller", TS, {}, rig={"theta1o": UP}),
+                    {**PARAMS, **over})
 
 
 def test_the_start_is_bumpless():
@@ -118,14 +119,14 @@ def test_growth_rate_is_the_feedback_loops_slowest_pole(params):
     rate = growth_rate(c, UP, params)
     assert rate == pytest.approx(slowest, abs=1e-6)
     assert rate < 0
-    baseline = make_lqr(ControllerContext("controller", TS, UP, {}), {})
+    baseline = make_lqr(ControllerContext("controller", TS, {}, rig={"theta1o": UP}), {})
     if params:
         assert growth_rate(baseline, UP, params) > 0  # the leg the baseline loses
 
 
 def test_integral_needs_the_difference_velocity():
     with pytest.raises(InputError) as e:
-        make_lqr(ControllerContext("controller", TS, UP, {}), {"integral": True})
+        make_lqr(ControllerContext("controller", TS, {}, rig={"theta1o": UP}), {"integral": True})
     assert "controller.integral" in str(e.value)
     with pytest.raises(InputError) as e:
         _make(velocity="filter", integral="yes")

@@ -223,7 +223,8 @@ def test_a_non_finite_torque_is_the_controllers_fault_on_both_paths(fmu_path):
     n, bad = 100, 40
     results = []
     for engine in ("native", "python"):
-        ctl = make_lqr(ControllerContext("controller", 1e-3, math.pi / 2, {}, "<t>"), {})
+        ctl = make_lqr(ControllerContext("controller", 1e-3, {}, "<t>",
+                                         {"theta1o": math.pi / 2}), {})
         plant = FmuComponent("plant", ROOT / "build" / "fmus" / "Leg.fmu")
         system = System([ctl, plant], ["controller.tau -> plant.tau_knee"],
                         ["controller.theta1", "controller.theta2", "plant.d1", "plant.d2"])

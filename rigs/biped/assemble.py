@@ -225,7 +225,7 @@ def assemble_biped(sc: Scenario, hil: str | None = None,
     params = dict(sc.plant_params)
     for n, v in zip(STATES, xp):
         params.setdefault(f"{n}_0", float(v))  # an explicit [plant] theta1_0 wins
-    ctx = ControllerContext("controller", run.dt_ns * sc.controller.divider * 1e-9, 0.0,
+    ctx = ControllerContext("controller", run.dt_ns * sc.controller.divider * 1e-9,
                             {**sc.plant_params, "theta1d": theta1d}, sc.path)
     controller = resolve(sc.controller.type, sc.path)(ctx, dict(sc.controller.params))
     plant = FmuComponent("plant", run.plant_path, params, inputs=("u1", "u2"),

@@ -95,7 +95,7 @@ def one_step(s: Setup, omega: float, x_minus: np.ndarray | None = None) -> Step:
     plant = FmuComponent("plant", s.fmu, params, inputs=("u1", "u2"),
                          outputs=(*STATES, "impacts", "omega1_minus", "t_impact",
                                                "force_ratio", "swing_foot_vz"))
-    ctx = ControllerContext("controller", s.dt_ns * s.divider * 1e-9, 0.0,
+    ctx = ControllerContext("controller", s.dt_ns * s.divider * 1e-9,
                             {**s.plant_params, "theta1d": s.theta1d}, s.source)
     controller = resolve(s.controller_type, s.source)(ctx, dict(s.controller_params))
     conns = [f"plant.{n} -> controller.{n}" for n in controller.inputs]
@@ -268,7 +268,7 @@ def setup_and_scenario(path: str, sets: list[str], overrides: dict):
                   sc.run.dt_ns, sc.controller.divider, theta1d,
                   float(ctl.get("theta3d", math.pi / 6)), source=path, **vals)
     # build the controller once, so its own parameter checks report as bad input
-    ctx = ControllerContext("controller", setup.dt_ns * setup.divider * 1e-9, 0.0,
+    ctx = ControllerContext("controller", setup.dt_ns * setup.divider * 1e-9,
                             {**setup.plant_params, "theta1d": theta1d}, path)
     try:
         resolve(setup.controller_type, path)(ctx, dict(ctl))

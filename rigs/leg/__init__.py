@@ -42,4 +42,5 @@ RIG = Rig(
     },
     sweep="rigs.leg.assemble:linear_growth",
     nominal_design=True,
+    criteria_defaults={"peak_torque": {"signal": "plant.tau_knee"}},
 )

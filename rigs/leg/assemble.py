@@ -93,8 +93,8 @@ def assemble(sc: Scenario, hil: str | None = None,
         raise InputError(Problem(sc.path, "run.theta1o_deg", "an angle with an equilibrium",
                                  f"{run.theta1o_deg} ({e})")) from None
     told = dict(sc.plant_params if design_params is None else design_params)
-    ctx = ControllerContext("controller", run.dt_ns * sc.controller.divider * 1e-9, theta1o,
-                            told, sc.path)
+    ctx = ControllerContext("controller", run.dt_ns * sc.controller.divider * 1e-9, told,
+                            sc.path, {"theta1o": theta1o})
     try:
         factory = resolve(sc.controller.type, sc.path)
         check = getattr(factory, "check", None) if check_only else None

@@ -90,7 +90,7 @@ def assemble(sc, hil: str | None = None, design_params=None) -> Assembly:
     v = sc.sections["vdp"]
     run = sc.run
     plant = FmuComponent("plant", run.plant_path, {**sc.plant_params, "mu": v["mu"]})
-    ctx = ControllerContext("controller", run.dt_ns * sc.controller.divider * 1e-9, 0.0,
+    ctx = ControllerContext("controller", run.dt_ns * sc.controller.divider * 1e-9,
                             dict(sc.plant_params), sc.path)
     controller = resolve(sc.controller.type, sc.path)(ctx, dict(sc.controller.params))
     system = System([plant, controller], ["plant.x0 -> controller.x0",
