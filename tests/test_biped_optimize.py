@@ -91,10 +91,12 @@ def test_paper_optimum_meets_c1_only_from_the_section_v_sigma():
     ("optimize.start=paper", "optimize.start"), ("optimize.a0=[1,2]", "optimize.a0"),
     ("controller.epsilon=-0.1", "controller.epsilon"), ("plant.theta1d=2.0", "plant.theta1d")])
 def test_bad_input_names_file_and_field(capsys, item, field):
+    # a value given by --set is reported against "--set" (the loader's fields checker, as for
+    # every section); a bad value in the file itself: tests/test_biped_sections.py
     assert main(["optimize-gait", SCENARIO, "--json", "--set", item]) == 2
     out = json.loads(capsys.readouterr().out)
     assert out["outcome"] == "bad_input"
-    assert f"{SCENARIO}: {field}: expected" in out["message"]
+    assert f"--set: {field}: expected" in out["message"]
 
 
 def test_bad_input_collects_every_problem(capsys):

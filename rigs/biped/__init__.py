@@ -1,14 +1,13 @@
 """The biped's rig: wiring (assemble), Poincaré map, gait optimisation, plots, review.
 Registered as ``biped`` in the entry-point group ``testbench.rigs`` (pyproject.toml); a
 scenario says ``[run] rig = "biped"``; its own sections are ``[walk]``, ``[poincare]`` and
-``[optimize]``, each read once by the loader (:func:`parse`) and checked where it is used."""
+``[optimize]``, each read once and checked by the loader (rigs/biped/sections.py, ``parse``)."""
 
 from __future__ import annotations
 
 from pathlib import PurePath
 from typing import Any
 
-from testbench.fields import Checker
 from testbench.rig import Rig
 
 SECTIONS = ("walk", "poincare", "optimize")
@@ -24,24 +23,11 @@ def _claims(raw: dict[str, Any]) -> bool:
                                                and PurePath(target).stem == "Biped")
 
 
-def parse(raw: dict[str, Any], c: Checker) -> dict[str, Any]:
-    """The biped's sections as given (``--set`` applied): each is checked by its user
-    (assemble.load_walk, poincare.load_setup, optimize_gait.load), which reads it from here."""
-    out = {}
-    for s in SECTIONS:
-        t = raw.get(s, {})
-        if not isinstance(t, dict):
-            c.bad(s, "a table", repr(t))
-            t = {}
-        out[s] = dict(t)
-    return out
-
-
 RIG = Rig(
     name="biped",
     assemble="rigs.biped.assemble:assemble_biped",
     sections=SECTIONS,
-    parse="rigs.biped:parse",
+    parse="rigs.biped.sections:parse",
     claims=_claims,
     verbs={
         "poincare": ("rigs.biped.poincare", "add_parser", "biped: Poincaré map λ(ω1⁻), fixed "

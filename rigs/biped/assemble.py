@@ -7,7 +7,7 @@ The biped system, in Gauss-Seidel order::
 
 A scenario is a biped one when it says ``[run] rig = "biped"`` (or has a biped section, or
 Biped.fmu as its plant: rigs/biped/__init__.py). Its ``[walk]`` section, read once by the
-scenario loader (``sc.walk``) and checked here:
+scenario loader and checked there (rigs/biped/sections.py; ``sc.walk``):
 
 - ``omega_start`` (rad/s, default 1.9): the run starts at Δ(σ(omega_start)), i.e. just after
   an impact with ω1⁻ = omega_start (off the fixed point ≈ 1.60 rad/s: a perturbed start);
@@ -37,7 +37,7 @@ import numpy as np
 from plant_models.biped import derive
 
 from testbench.algorithm import Algorithm
-from testbench.assembly import Assembly
+from testbench.assembly import Assembly, run_metadata
 from testbench.criteria import CriterionResult, check_signals, evaluate
 from testbench.errors import InputError, Problem
 from testbench.fmu import FmuComponent
@@ -48,7 +48,6 @@ from testbench.system import System
 
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
 IMPACT_OUTPUTS = ("impacts", "t_impact", "omega1_minus", "force_ratio", "swing_foot_vz")
-WALK_KEYS = ("omega_start", "theta3_offset", "steps", "tol", "bracket")
 
 
 @dataclass(frozen=True)
@@ -64,54 +63,9 @@ def is_biped(sc: Scenario) -> bool:
     return sc.run.rig == "biped"
 
 
-def _rate_limit(sc: Scenario) -> float:
-    """rad/s: 1 / internal_step (the Biped FMU's start value, 1e-4 s, unless [plant] sets it)."""
-    h = sc.plant_params.get("internal_step", 1e-4)
-    return 1.0 / (float(h) if isinstance(h, (int, float)) and h > 0 else 1e-4)
-
-
 def load_walk(sc: Scenario) -> Walk:
-    """The [walk] section (as the loader read it, --set applied), checked."""
-    w = sc.sections.get("walk", {})
-    problems, kw = [], {}
-
-    def bad(key, expected, got):
-        problems.append(Problem(sc.path, f"walk.{key}", expected, repr(got)))
-
-    for key, v in w.items():
-        if key not in WALK_KEYS:
-            bad(key, f"one of {list(WALK_KEYS)}", key)
-        elif key == "bracket":
-            if (isinstance(v, list) and len(v) == 2 and all(isinstance(x, (int, float))
-                                                            and not isinstance(x, bool) for x in v)
-                    and 0 < v[0] < v[1]):
-                kw[key] = (float(v[0]), float(v[1]))
-            else:
-                bad(key, "[omega_lo, omega_hi] with 0 < omega_lo < omega_hi (rad/s)", v)
-        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            bad(key, "a number", v)
-        elif key == "steps" and (int(v) != v or v < 1):
-            bad(key, "a whole number >= 1", v)
-        elif key in ("omega_start", "tol") and not v > 0:
-            bad(key, "a number > 0", v)
-        elif key == "omega_start" and v > _rate_limit(sc):
-            bad(key, f"a rate of at most {_rate_limit(sc):g} rad/s (one radian per RK4 "
-                "sub-step of the Biped FMU's internal_step, as the leg's start rates: "
-                "rigs/leg/bounds.py)", v)
-        elif key == "theta3_offset" and abs(v) > math.pi:
-            bad(key, "an angle within ±pi rad (half a turn either way)", v)
-        else:
-            kw[key] = int(v) if key == "steps" else float(v)
-    theta1d = float(sc.plant_params.get("theta1d", math.pi / 8))
-    if not 0 < theta1d < math.pi / 2:
-        problems.append(Problem(sc.path, "plant.theta1d", "an angle in (0, pi/2) rad",
-                                repr(theta1d)))
-    eps = sc.controller.params.get("epsilon")
-    if eps is not None and not (isinstance(eps, (int, float)) and eps > 0):
-        problems.append(Problem(sc.path, "controller.epsilon", "a number > 0", repr(eps)))
-    if problems:
-        raise InputError(problems)
-    return Walk(**kw)
+    """The [walk] section as the loader checked it (rigs/biped/sections.py), with defaults."""
+    return Walk(**sc.sections.get("walk", {}))
 
 
 class ImpactEvents:
@@ -241,11 +195,7 @@ def assemble_biped(sc: Scenario, hil: str | None = None,
                                  "has no disturbance inputs)", f"{len(sc.disturbances)} given"))
     algorithm = Algorithm(system, run.dt_ns, run.algorithm, {"controller": sc.controller.divider},
                           run.engine)
-    from rigs.leg.assemble import run_metadata
-
-    md = run_metadata(sc, plant, math.nan, math.nan)
-    for k in ("equilibrium.theta1o", "equilibrium.theta2o", "equilibrium.teq"):
-        md.pop(k, None)
+    md = run_metadata(sc, plant)
     md.update({f"walk.{k}": str(v) for k, v in vars(walk).items()})
     md["initial_state"] = " ".join(repr(float(v)) for v in xp)
     info = RunInfo(sc.path, run.dt_ns, run.stop_ns, md, ((Path(sc.path).name, sc.source),))

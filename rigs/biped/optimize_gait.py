@@ -40,36 +40,19 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, replace
-from typing import Literal
+from dataclasses import replace
 
 import numpy as np
 
 from plant_models.biped import derive
 
-from testbench.errors import InputError, Problem
+from testbench.errors import InputError
 from rigs.biped.poincare import Setup, one_step, setup_and_scenario
+from rigs.biped.sections import Options, Start
 
-Start = Literal["zero_dynamics", "sigma"]
-STARTS = ("zero_dynamics", "sigma")
-NUMBER_KEYS = ("mu", "omega_hat", "maxiter", "ftol", "fd_step", "omega_min", "omega_max")
-KEYS = (*NUMBER_KEYS, "start", "a0")
 PAPER = {"J_before": 1360, "J_after": 761, "peak_torque_before": 800, "peak_torque_after": 85,
          "fixed_point_after": 1.56,
          "a_after": [0.512, 0.073, 0.035, -0.819, -2.27, 3.26, 3.11, 1.89]}
-
-
-@dataclass(frozen=True)
-class Options:
-    mu: float = 0.7  # friction coefficient of c3 (the paper gives none)
-    omega_hat: float = 1.55  # rad/s, ω̂1⁻ of §VI
-    maxiter: int = 100  # SLSQP iterations
-    ftol: float = 1e-6  # SLSQP stopping tolerance on J/J(a0)
-    fd_step: float = 1e-6  # forward-difference step in the scaled variables z
-    omega_min: float = 1.3  # rad/s, bracket searched for the fixed point
-    omega_max: float = 1.9
-    start: Start = "zero_dynamics"  # x0 = Δ(σ_a(ω̂)), or "sigma": Δ(σ(ω̂)) of §V
-    a0: tuple[float, ...] | None = None  # start of the search; None: outputs (6)
 
 
 def original_a(setup: Setup) -> np.ndarray:
@@ -251,46 +234,13 @@ def optimize(setup: Setup, opts: Options, with_fixed_point: bool = True) -> dict
     return out
 
 
-def _options(path: str, raw: dict, problems: list[Problem]) -> Options:
-    kw: dict = {}
-    for k, v in raw.items():
-        if k not in KEYS:
-            problems.append(Problem(path, f"optimize.{k}", f"one of {list(KEYS)}", repr(k)))
-        elif k == "start":
-            if v not in STARTS:
-                problems.append(Problem(path, "optimize.start", "'zero_dynamics' (Δ(σ_a), on "
-                                        "the outputs' manifold) or 'sigma' (Δ(σ) of §V)", repr(v)))
-            else:
-                kw[k] = v
-        elif k == "a0":
-            if (isinstance(v, list) and len(v) == 8 and all(
-                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-                    for x in v)):
-                kw[k] = tuple(float(x) for x in v)
-            else:
-                problems.append(Problem(path, "optimize.a0", "a list of 8 numbers "
-                                        "a1_0..a1_3, a2_0..a2_3", repr(v)))
-        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-            problems.append(Problem(path, f"optimize.{k}", "a number > 0", repr(v)))
-        elif k == "maxiter" and int(v) != v:
-            problems.append(Problem(path, "optimize.maxiter", "a whole number >= 1", repr(v)))
-        else:
-            kw[k] = int(v) if k == "maxiter" else float(v)
-    opts = Options(**kw)
-    if opts.omega_min >= opts.omega_max:
-        problems.append(Problem(path, "optimize.omega_min", "omega_min < omega_max",
-                                f"{opts.omega_min} >= {opts.omega_max}"))
-    return opts
-
-
 def load(path: str, sets: list[str]) -> tuple[Setup, Options]:
     """The poincare setup (time_limit 2 s: T̂ of eq. 22) and the [optimize] options; bad input
     of both parts is reported together, each problem naming the file and the field."""
-    setup, sc, problems = setup_and_scenario(path, sets, {})
-    opts = _options(path, sc.sections.get("optimize", {}), problems)
+    setup, sc, problems = setup_and_scenario(path, sets, {})  # [optimize] checked there too
     if problems:
         raise InputError(problems)
-    return replace(setup, time_limit=2.0), opts
+    return replace(setup, time_limit=2.0), Options(**sc.sections.get("optimize", {}))
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

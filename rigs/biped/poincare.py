@@ -46,7 +46,6 @@ from testbench.fmu_archive import reuse_extractions
 from testbench.system import System
 
 STATES = ("theta1", "theta2", "theta3", "omega1", "omega2", "omega3")
-POINCARE_KEYS = ("omega_min", "omega_max", "points", "y_tol", "time_limit")
 
 
 @dataclass(frozen=True)
@@ -226,42 +225,23 @@ def setup_and_scenario(path: str, sets: list[str], overrides: dict):
     InputError if the scenario itself is bad input."""
     from testbench.scenario import load_scenario
 
-    sc = load_scenario(path, sets)
-    pc = dict(sc.sections.get("poincare", {}))
-    pc.update({k: v for k, v in overrides.items() if v is not None})
-    from rigs.biped.assemble import _rate_limit
-
+    sc = load_scenario(path, sets)  # [poincare], plant.theta1d, controller.epsilon checked
+    vals = dict(sc.sections.get("poincare", {}))
+    given = {k: v for k, v in overrides.items() if v is not None}
     problems = []
-    for key in pc:
-        if key not in POINCARE_KEYS:
-            problems.append(Problem(path, f"poincare.{key}", f"one of {list(POINCARE_KEYS)}", repr(key)))
-    vals = {}
-    for key in POINCARE_KEYS:
-        if key not in pc:
-            continue
-        v = pc[key]
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            problems.append(Problem(path, f"poincare.{key}", "a number", repr(v)))
-        elif key == "points" and (int(v) != v or v < 2):
-            problems.append(Problem(path, "poincare.points", "a whole number >= 2", repr(v)))
-        elif key in ("y_tol", "time_limit", "omega_min", "omega_max") and not v > 0:
-            problems.append(Problem(path, f"poincare.{key}", "a number > 0", repr(v)))
-        elif key in ("omega_min", "omega_max") and v > _rate_limit(sc):
-            problems.append(Problem(path, f"poincare.{key}", f"a rate of at most "
-                                    f"{_rate_limit(sc):g} rad/s (one radian per RK4 sub-step "
-                                    "of the Biped FMU)", repr(v)))
-        else:
-            vals[key] = int(v) if key == "points" else float(v)
-    if vals.get("omega_min", 1.0) >= vals.get("omega_max", 2.2):
-        problems.append(Problem(path, "poincare.omega_min", "omega_min < omega_max",
-                                f"{vals.get('omega_min', 1.0)} >= {vals.get('omega_max', 2.2)}"))
+    if given:  # the CLI's flags over the section: checked again, reported against the flag
+        from testbench.fields import Checker
+
+        from rigs.biped.sections import check_poincare, rate_limit
+
+        c = Checker(path)
+        vals = check_poincare(c.table({**vals, **given}, "poincare", None),
+                              rate_limit(sc.plant_params))
+        flags = {f"poincare.{k}": "--" + k.replace("_", "-") for k in given}
+        problems = [replace(p, file=flags[p.field]) if p.field in flags else p
+                    for p in c.problems]
     theta1d = float(sc.plant_params.get("theta1d", math.pi / 8))
-    if not 0 < theta1d < math.pi / 2:
-        problems.append(Problem(path, "plant.theta1d", "an angle in (0, pi/2) rad", repr(theta1d)))
     ctl = dict(sc.controller.params)
-    for key in ("epsilon",):
-        if key in ctl and not (isinstance(ctl[key], (int, float)) and ctl[key] > 0):
-            problems.append(Problem(path, f"controller.{key}", "a number > 0", repr(ctl[key])))
     if problems:
         return None, sc, problems
     setup = Setup(sc.run.plant_path, dict(sc.plant_params), sc.controller.type, ctl,

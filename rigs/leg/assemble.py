@@ -20,12 +20,11 @@ from hil.leg_plant import build_plant, physical as _physical
 
 from testbench.algorithm import Algorithm
 from testbench.component import FunctionComponent
-from testbench.assembly import Assembly
+from testbench.assembly import Assembly, run_metadata
 from testbench.criteria import check_signals, evaluate
 from testbench.registry import ControllerContext, resolve
 from testbench.errors import InputError, Problem
 from testbench.observer import RunInfo, recording_problem
-from testbench.provenance import provenance
 from testbench.scenario import Scenario
 from rigs.leg.equilibrium import equilibrium as leg_equilibrium
 from rigs.leg.sensors import Encoders
@@ -165,7 +164,7 @@ def assemble(sc: Scenario, hil: str | None = None,
     schedule = sc.schedule()
     table = schedule.stream(run.dt_ns, run.n_steps)  # a chunk at a time: any run length
     edges = schedule.events(run.dt_ns, run.n_steps)
-    md = run_metadata(sc, plant, th2o, teq)
+    md = leg_metadata(sc, plant, th2o, teq)
     if design_params is not None:
         md["controller.design_params"] = json.dumps(told, sort_keys=True)
     info = RunInfo(sc.path, run.dt_ns, run.stop_ns, md,
@@ -174,21 +173,10 @@ def assemble(sc: Scenario, hil: str | None = None,
                     criteria=_criteria, data={"teq": teq})
 
 
-def run_metadata(sc: Scenario, plant, th2o: float, teq: float) -> dict[str, str]:
-    md = {
-        "scenario": sc.path,
-        "scenario.name": sc.run.name,
-        "plant": sc.run.plant,
-        "plant.fmu_guid": getattr(plant, "guid", ""),
-        "step_ns": str(sc.run.dt_ns),
-        "stop_ns": str(sc.run.stop_ns),
-        "algorithm": sc.run.algorithm,
-        "controller": sc.controller.type,
+def leg_metadata(sc: Scenario, plant, th2o: float, teq: float) -> dict[str, str]:
+    """The generic run metadata (testbench/assembly.py) with the leg's equilibrium."""
+    return run_metadata(sc, plant, {
         "equilibrium.theta1o": repr(math.radians(getattr(sc.run, "theta1o_deg", math.nan))),
         "equilibrium.theta2o": repr(th2o),
         "equilibrium.teq": repr(teq),
-        "sets": " ".join(sc.sets),
-        **provenance(("fmpy", "numpy", "scipy", "control", "mcap", "sympy")),
-    }
-    md.update({f"resolved.{k}": v for k, v in sc.metadata().items()})
-    return md
+    })
