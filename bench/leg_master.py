@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -74,6 +75,7 @@ def bare(path: Path, n: int, do_only: bool = False) -> float:
     el = time.perf_counter() - t0
     s.terminate()
     s.freeInstance()
+    shutil.rmtree(unzip, ignore_errors=True)
     return el / n
 
 

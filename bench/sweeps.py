@@ -35,9 +35,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fmpy import extract, read_model_description  # noqa: E402
-from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2ValueReference  # noqa: E402
-
 MC_SCENARIO = "scenarios/leg_mu_disturbance.toml"
 PC_SCENARIO = "scenarios/biped_poincare.toml"
 LEG = ROOT / "build/fmus/Leg.fmu"
@@ -50,33 +47,11 @@ def load() -> str:
 
 
 def bare_loop(n: int) -> float:
-    """Seconds per step of fmpy's bare co-simulation loop on Leg.fmu (one core)."""
-    md = read_model_description(str(LEG))
-    unzip = extract(str(LEG))
-    s = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bare")
-    s.instantiate()
-    s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
-    s.exitInitializationMode()
-    vrs = {v.name: v.valueReference for v in md.modelVariables}
-    vin = (fmi2ValueReference * 3)(*[vrs[x] for x in ("tau_knee", "d1", "d2")])
-    vout = (fmi2ValueReference * 5)(*[vrs[x] for x in ("theta1", "theta2", "omega1", "omega2",
-                                                      "com_x")])
-    bin_, bout = (fmi2Real * 3)(1.3347, 0.0, 0.0), (fmi2Real * 5)()
-    comp = s.component
-    t0 = time.perf_counter()
-    for k in range(n):
-        s.fmi2SetReal(comp, vin, 3, bin_)
-        s.fmi2DoStep(comp, k * DT, DT, 1)
-        s.fmi2GetReal(comp, vout, 5, bout)
-    el = time.perf_counter() - t0
-    s.terminate()
-    s.freeInstance()
-    import shutil
+    """Seconds per step of fmpy's bare co-simulation loop on Leg.fmu (one core): the same
+    loop as bench/leg_master.py's "bare fmpy loop"."""
+    from leg_master import bare  # bench/ is the script's folder, first on sys.path
 
-    shutil.rmtree(unzip, ignore_errors=True)
-    return el / n
+    return bare(LEG, n)
 
 
 def montecarlo_cli(runs: int, workers: int) -> tuple[float, dict]:
