@@ -27,7 +27,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 TESTBENCH = str(Path(sys.executable).parent / "testbench")
 DROP = {"wall_s", "wall_time_s", "elapsed_s", "log", "out", "version", "provenance",
-        "realtime_factor", "duration_s", "time_s", "seconds", "log_bytes", "plot"}
+        "realtime_factor", "duration_s", "time_s", "seconds", "log_bytes", "plot",
+        "solver_wall_s"}
 
 
 def _clean(x):
