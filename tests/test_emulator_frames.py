@@ -15,7 +15,7 @@ from __future__ import annotations
 import serial
 
 from hil import protocol as p
-from tests.hil_compare import ROOT, Emulator
+from tests.hil_compare import ROOT, Emulator, relax
 
 
 
@@ -45,13 +45,8 @@ def test_the_board_counts_the_bad_frames_it_receives(fmu_path):
 
 def test_a_corrupt_fault_is_counted_by_the_board_and_the_host(fmu_path, tmp_path):
     fmu_path("Leg")
-    text = (ROOT / "hil/leg.toml").read_text()
-    for a, b in (("overrun_limit = 10", "overrun_limit = 100000"),  # as tests/test_hil_run
-                 ("host_watchdog_ms = 10", "host_watchdog_ms = 200"),
-                 ("board_watchdog_ms = 20", "board_watchdog_ms = 300")):
-        text = text.replace(a, b)
-    hil = tmp_path / "leg.toml"
-    hil.write_text(text)
+    hil = tmp_path / "leg.toml"  # every safe stop of both host profiles, the watchdogs
+    hil.write_text(relax((ROOT / "hil/leg.toml").read_text()))
     emu = Emulator("--fault", "corrupt:0.05")
     code, rep = emu.run(hil, tmp_path / "corrupt.mcap", "--set", "run.stop_time=3")
     summary = [e for e in emu.events if e["event"] == "summary"][-1]

@@ -28,6 +28,7 @@ from testbench.log.logread import read_log
 from testbench.log.mcap_log import McapLogger
 from testbench.observer import Event, RunInfo
 from testbench.system import System
+from tests.hil_compare import relax  # hil/leg.toml's safe stops raised for a loaded machine
 
 ROOT = Path(__file__).resolve().parents[1]
 STOP = 25.0
@@ -537,12 +538,7 @@ def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
     measured after its log row (so: one sample of 2000)."""
     fmu_path("Leg")
     relaxed = tmp_path / "leg.toml"  # a loaded CI machine must not trip the watchdogs
-    text = (ROOT / "hil/leg.toml").read_text()
-    for key, value in (("overrun_limit", 100000), ("host_watchdog_ms", 200),
-                       ("board_watchdog_ms", 300)):
-        text = "\n".join(f"{key} = {value}" if line.split("=")[0].strip() == key else line
-                         for line in text.splitlines())
-    relaxed.write_text(text + "\n")
+    relaxed.write_text(relax((ROOT / "hil/leg.toml").read_text()))
     cli = [sys.executable, "-m", "testbench.cli"]
     emu = subprocess.Popen([*cli, "emulate", "--pty", "--scenario", "scenarios/leg_settle.toml"],
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -560,6 +556,7 @@ def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
     run_json = json.loads(r.stdout)
     run_rt = run_json["realtime"]
     assert run_rt is not None, r.stderr
+    assert run_json["fault"] is None, run_json  # a safe stop would end it before 2000 steps
     code, rep, _ = review_json(capsys, str(hil))
     assert code == 0 and rep["plant"].startswith("serial:")
     rt = rep["realtime"]
@@ -575,7 +572,9 @@ def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
     clock = next(c for c in data.channels.values() if all(k in c.outputs for k in CLOCK))
     rt = clock_stats(clock, int(float(data.metadata["run"]["dt_ns"])))
     assert rt["steps"] == ran - 1 and rt["source"] == "the /clock channel"
-    assert rt["skipped_steps"] == run_rt["skipped_steps"]
+    # slots skipped after the last step that ran have no row (no step follows to log them)
+    tail = run_rt["skipped_steps"] - rt["skipped_steps"]
+    assert tail >= 0
     assert rt["period_us"] == run_rt["period_us"] == 1000.0
     for key in ("lateness_us", "compute_us"):
         ours, theirs = rt[key], run_rt[key]
@@ -585,7 +584,7 @@ def test_a_real_hil_run_over_the_emulator_pty(fmu_path, tmp_path, capsys):
         assert ours["p50"] == pytest.approx(theirs["p50"], rel=0.05, abs=2.0), key
         assert ours["p50"] <= ours["p99"] <= theirs["max"], key
     assert 0 <= run_rt["overruns"] - rt["overruns"] <= 1
-    assert 0 <= run_rt["lost_steps"] - rt["lost_steps"] <= 1
+    assert 0 <= run_rt["lost_steps"] - tail - rt["lost_steps"] <= 1
     from test_recover import foxglove_problems
 
     assert foxglove_problems(hil, stride=10) == []  # the HIL log, /clock included
