@@ -48,7 +48,9 @@ DT = 1e-3
 DT_NS = 1_000_000
 
 
-def bare(path: Path, n: int, do_only: bool = False) -> float:
+def bare(path: Path, n: int, do_only: bool = False, clock=time.perf_counter) -> float:
+    """Seconds per step of the bare loop by ``clock`` (wall; bench/native_loop.py also
+    passes time.process_time)."""
     md = read_model_description(str(path))
     unzip = extract(str(path))
     s = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
@@ -63,7 +65,7 @@ def bare(path: Path, n: int, do_only: bool = False) -> float:
                                                       "com_x")])
     bin_, bout = (fmi2Real * 3)(1.3347, 0.0, 0.0), (fmi2Real * 5)()
     comp = s.component
-    t0 = time.perf_counter()
+    t0 = clock()
     if do_only:
         for k in range(n):
             s.fmi2DoStep(comp, k * DT, DT, 1)
@@ -72,7 +74,7 @@ def bare(path: Path, n: int, do_only: bool = False) -> float:
             s.fmi2SetReal(comp, vin, 3, bin_)
             s.fmi2DoStep(comp, k * DT, DT, 1)
             s.fmi2GetReal(comp, vout, 5, bout)
-    el = time.perf_counter() - t0
+    el = clock() - t0
     s.terminate()
     s.freeInstance()
     shutil.rmtree(unzip, ignore_errors=True)

@@ -10,6 +10,9 @@ Call sequence, driven by :mod:`testbench.runner`::
                                         # below, which falls back to on_step per row
                                         # (real time, ``skip`` policy: k may jump past slots
                                         # the clock skipped; testbench/realtime.py)
+    obs.sync()                          # optional, after the last on_block: wait for work
+                                        # done beside the run (a writer thread); raise its
+                                        # failure, which becomes the run's fault
     obs.on_event(event)                 # any time: disturbance edges, criteria, faults
     obs.on_stop(summary)                # once, from a ``finally``: on every exit path
 

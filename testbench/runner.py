@@ -6,7 +6,9 @@
     to the next edge, at most native.BLOCK_STEPS: the stop check, edge events, the block in
     native code, observers.on_block; a fault inside a block is raised after the observers
     have the steps before it, so the log and the step count agree as on the Python path; an
-    observer failing on a block counts the run's steps up to that block's start)
+    observer failing on a block counts the run's steps up to that block's start; after the
+    last block, observers.sync where they have it: the MCAP logger's writer thread has
+    written everything, or its error is the run's fault)
     (k is the slot: a real-time clock with the ``skip`` overrun policy may return a later
     slot than k+1 after a late step; the slots between are not run and not logged)
     except anything -> the fault (kind, component, step, t, message)
@@ -132,6 +134,10 @@ def run(algorithm: Algorithm, n_steps: int, info: RunInfo, observers: Sequence[O
                 done = k = k + n
                 if exc is not None:
                     raise exc
+            for o in observers:  # a writer thread's last blocks: its failure is a fault
+                sync = getattr(o, "sync", None)
+                if sync is not None:
+                    sync()
         while k < n_steps:
             if stop_requested:  # a signal came in: stop before step k, the log is whole
                 raise KeyboardInterrupt

@@ -35,6 +35,7 @@ import numpy as np
 import orjson
 
 from .mcap_block import BlockEncoder
+from .mcap_thread import WriterThread
 from .mcap_writer import Compression, McapWriter
 from ..observer import Event, RunInfo
 from ..system import System
@@ -165,15 +166,25 @@ class McapLogger:
     in the block or in the writer's chunk buffer, neither of which is on disk).
     ``bulk=False`` encodes and appends every step's messages as the step comes (the path a
     sink without ``add_encoded``, the live view's, always takes).
+
+    ``on_block`` (the compiled loop's blocks, bulk path) encodes each block whole, and with
+    ``thread=True`` (the default) on a writer thread (:mod:`testbench.log.mcap_thread`) while
+    the next block is stepped: the file is byte for byte the same; a hard kill may then also
+    lose the blocks in flight (at most ``mcap_thread.DEPTH + 1`` blocks). The thread's first
+    error is raised by the next ``on_block`` or by :meth:`sync`, which the run loop calls
+    after the last block, so a failed write is the run's fault as it is without the thread.
     """
 
     def __init__(self, path: str | Path, chunk_size: int | None = None,
                  compression: Compression = "lz4", max_chunk_ns: int = DEFAULT_MAX_CHUNK_NS,
-                 bulk: bool = True):
+                 bulk: bool = True, thread: bool = True):
         self.path = Path(path)
         self._grow = chunk_size is None  # the default: DEFAULT_CHUNK_SIZE or MIN_CHUNK_STEPS
         chunk_size = DEFAULT_CHUNK_SIZE if chunk_size is None else chunk_size
         self._bulk = bulk
+        self._threaded = thread
+        self._thread: WriterThread | None = None  # started by the first on_block
+        self._raised = False  # the thread's error reached the run (on_block or sync)
         self._ts: list[int] = []  # times of the steps in the block (bulk path)
         self._ks: list[int] = []
         self._chunk_size = chunk_size
@@ -266,22 +277,50 @@ class McapLogger:
             self._drain()
 
     def _block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
-        """Many steps at once: rows[i] is the bus after step k0 + i, at t_ns[i]."""
-        m, i = len(t_ns), 0
+        """Many steps at once: rows[i] is the bus after step k0 + i, at t_ns[i] (the
+        caller may reuse both arrays: the writer thread gets copies)."""
+        if not len(t_ns):
+            return
+        self._t_last = int(t_ns[-1])
+        if not self._threaded:
+            self._block_now(k0, t_ns, rows)
+            return
+        if self._thread is None:
+            self._thread = WriterThread(f"mcap {self.path.name}")
+        try:
+            self._thread.submit(self._block_now, k0, np.array(t_ns, dtype=np.int64),
+                                np.array(rows, dtype=np.float64))
+        except BaseException:
+            self._raised = True
+            raise
+
+    def _block_now(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
+        """Encode the block whole (at most MAX_BLOCK_STEPS at a time): the writer closes
+        chunks at the same steps as for any other cut (``add_encoded``), so the file is the
+        same as the per-step path's."""
+        if self._ts:
+            self._drain()  # the steps before, as they came (the t0 sample)
         rows = np.ascontiguousarray(rows, dtype=np.float64)
-        while i < m:
-            take = min(self._cap - len(self._ts), m - i)
-            span = t_ns[i:i + take]
-            due = int(np.searchsorted(span, self._deadline))  # first step at the time bound
-            if due < take:
-                take = due + 1
-            self._raw += rows[i:i + take].tobytes()
-            self._ts += span[:take].tolist()
-            self._ks += range(k0 + i, k0 + i + take)
-            i += take
-            self._t_last = self._ts[-1]
-            if len(self._ts) >= self._cap or due < take:
-                self._drain()
+        t_ns = np.asarray(t_ns, dtype=np.int64)
+        for i in range(0, len(t_ns), MAX_BLOCK_STEPS):
+            j = min(len(t_ns), i + MAX_BLOCK_STEPS)
+            t = t_ns[i:j]
+            records, starts = self._enc.encode(t, np.arange(k0 + i + 1, k0 + j + 1),
+                                               rows[i:j, self._gather])
+            self._per_row = len(records) / (j - i)
+            self._w.add_encoded(records, starts, t, self._channels)
+        self._deadline = self._w.deadline
+        self._cap = self._room()
+
+    def sync(self) -> None:
+        """Wait until the writer thread has written every block handed over; raise its
+        error (the run loop calls this after the last block, inside its fault path)."""
+        if self._thread is not None:
+            try:
+                self._thread.sync()
+            except BaseException:
+                self._raised = True
+                raise
 
     def _drain(self) -> None:
         """Encode the block's steps and hand them to the writer (which may close a chunk)."""
@@ -306,6 +345,8 @@ class McapLogger:
         """Messages not yet on disk: those of the block and of the writer's open chunk."""
         if self._w is None:
             return len(self._pending)
+        if self._thread is not None:
+            self._thread.sync()
         return self._w.open_messages() + len(self._ts) * len(getattr(self, "_channels", ()))
 
     def on_block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
@@ -328,6 +369,13 @@ class McapLogger:
         if self._w is None:
             self._pending.append(event)
             return
+        if self._thread is not None:  # after the blocks before it; dropped once it failed
+            if self._thread.error is None:
+                self._thread.submit(self._event_now, event)
+            return
+        self._event_now(event)
+
+    def _event_now(self, event: Event) -> None:
         if self._ts:
             self._drain()  # the steps before the event go first, as they came
         body = _dumps({"t_ns": event.t_ns, "kind": event.kind, "source": event.source,
@@ -340,6 +388,11 @@ class McapLogger:
     def on_stop(self, summary: dict[str, Any]) -> None:
         if self._stopped:
             return
+        if self._thread is not None:  # everything handed over is written first
+            thread, self._thread = self._thread, None
+            thread.close()
+            if thread.error is not None and not self._raised:
+                _report(self.path, "the writer thread failed", thread.error)
         try:
             w = self._w or self._open()  # a run that failed before on_start still gets a file
             self.on_event(Event(self._t_last, "run_end", "testbench", "", dict(summary)))
