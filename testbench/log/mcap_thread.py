@@ -11,7 +11,8 @@ calls would write synchronously. At most ``depth`` pieces wait while one runs: w
 B steps, a hard kill loses at most (depth + 1)·B steps beyond the writer's open chunk. The
 first exception a piece raises (disk full, /dev/full, a closed file) is kept and every later
 piece is dropped, so nothing hangs: :meth:`submit` and :meth:`sync` raise it in the caller's
-thread, where the run loop makes it the run's fault (the same exception object).
+thread, where the run loop makes it the run's fault (the same exception object), at most
+depth + 1 pieces after the one that failed.
 
     w = WriterThread("mcap")
     w.submit(fn, *args)     # raises the thread's first error, if any
@@ -68,6 +69,7 @@ class WriterThread:
         if self._closed:
             raise RuntimeError("the writer thread is closed")
         self._q.put((fn, args))
+        self.check()  # it may have failed while we waited: say so now, not a block later
 
     def sync(self) -> None:
         """Wait until every piece handed over has run; raise the first error."""

@@ -101,12 +101,19 @@ class McapWriter:
         self._t_min: int | None = None
         self._t_max = 0
         self.finished = False
+        self._failed: BaseException | None = None  # a write failed: every later one raises it
         self._write(_MAGIC)
         self._write(_encode(Header(profile="", library=f"testbench/{__version__}")))
 
     def _write(self, data: bytes) -> int:
+        if self._failed is not None:  # the file's state after a failed write is unknown
+            raise self._failed
         offset = self._pos
-        self._f.write(data)
+        try:
+            self._f.write(data)
+        except BaseException as e:
+            self._failed = e
+            raise
         self._pos += len(data)
         self._crc = zlib.crc32(data, self._crc)
         return offset
@@ -217,6 +224,8 @@ class McapWriter:
         """Compress the open chunk, write it with its message indexes, flush the file."""
         if not self._buf:
             return
+        if self._failed is not None:
+            raise self._failed
         data = bytes(self._buf)
         entries: dict[int, np.ndarray] = {}  # channel -> (t, offset) pairs, in file order
         for cid, listed in self._index.items():
@@ -249,7 +258,11 @@ class McapWriter:
             out.append(rec)
             self._counts[cid] += len(pairs)
         self._write(b"".join(out))
-        self._f.flush()
+        try:
+            self._f.flush()
+        except BaseException as e:
+            self._failed = e
+            raise
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_offset,
             chunk_length=chunk_len, message_index_offsets=offsets,
