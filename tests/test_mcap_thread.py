@@ -29,7 +29,7 @@ import test_mcap_block
 from testbench import native_build
 from testbench.log.logread import read_log
 from testbench.log.mcap_log import McapLogger
-from testbench.log.mcap_thread import DEPTH
+from testbench.log.mcap_thread import IN_FLIGHT
 from testbench.observer import Recorder
 from testbench.rig import assemble
 from testbench.runner import run
@@ -178,8 +178,8 @@ def test_a_write_failing_in_the_writer_thread_is_the_runs_fault(fmu_path, tmp_pa
     assert threaded["fault"]["message"] == sync["fault"]["message"]
     if stop * 1000 <= 256:  # one block: the run thread's failure counts up to its start;
         assert sync["steps"] == 0 and threaded["steps"] == n  # the sync after it, every step
-    else:  # the thread's error is seen at most DEPTH + 1 blocks later than the run thread's
-        assert sync["steps"] <= threaded["steps"] <= sync["steps"] + (DEPTH + 1) * 256
+    else:  # the thread's error is seen IN_FLIGHT blocks later than the run thread's
+        assert threaded["steps"] == sync["steps"] + IN_FLIGHT * 256
     # the same bytes reached the file up to the limit, with or without the thread
     files = [(tmp_path / f"limited_{i}.mcap").read_bytes() for i in range(2)]
     assert files[0] == files[1]

@@ -170,7 +170,7 @@ class McapLogger:
     ``on_block`` (the compiled loop's blocks, bulk path) encodes each block whole, and with
     ``thread=True`` (the default) on a writer thread (:mod:`testbench.log.mcap_thread`) while
     the next block is stepped: the file is byte for byte the same; a hard kill may then also
-    lose the blocks in flight (at most ``mcap_thread.DEPTH + 1`` blocks). The thread's first
+    lose the block being written (``mcap_thread.IN_FLIGHT``). The thread's first
     error is raised by the next ``on_block`` or by :meth:`sync`, which the run loop calls
     after the last block, so a failed write is the run's fault as it is without the thread.
     """

@@ -7,15 +7,16 @@ while the next block is stepped. The wall time per step is then about the larger
 and logging rather than their sum.
 
 Work runs in the order it was handed over, so the file is byte for byte the one the same
-calls would write synchronously. At most ``depth`` pieces wait while one runs: with blocks of
-B steps, a hard kill loses at most (depth + 1)·B steps beyond the writer's open chunk. The
-first exception a piece raises (disk full, /dev/full, a closed file) is kept and every later
-piece is dropped, so nothing hangs: :meth:`submit` and :meth:`sync` raise it in the caller's
-thread, where the run loop makes it the run's fault (the same exception object), at most
-depth + 1 pieces after the one that failed.
+calls would write synchronously. A double buffer: one piece is written while the caller
+prepares the next, and :meth:`submit` waits for the one before to be written. So with blocks
+of B steps a hard kill loses at most B steps more than without the thread (the block being
+written, beside the writer's open chunk). The first exception a piece raises (disk full,
+/dev/full, a closed file) is kept and every later piece is dropped, so nothing hangs:
+:meth:`submit` and :meth:`sync` raise it in the caller's thread (the same exception object),
+where the run loop makes it the run's fault, one block after the one that failed.
 
     w = WriterThread("mcap")
-    w.submit(fn, *args)     # raises the thread's first error, if any
+    w.submit(fn, *args)     # waits for the piece before; raises the thread's first error
     w.sync()                # waits for everything handed over; raises the first error
     w.close()               # waits and ends the thread; never raises
 """
@@ -27,15 +28,15 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-#: pieces that may wait while one is being written (bounds memory and a hard kill's loss)
-DEPTH = 1
+#: pieces being written while the caller prepares the next (the double buffer)
+IN_FLIGHT = 1
 
 
 class WriterThread:
     """Runs callables one after another on a daemon thread (module docstring)."""
 
-    def __init__(self, name: str, depth: int = DEPTH):
-        self._q: queue.Queue = queue.Queue(maxsize=depth)
+    def __init__(self, name: str):
+        self._q: queue.Queue = queue.Queue()  # holds at most IN_FLIGHT pieces (submit waits)
         self.error: BaseException | None = None
         self._closed = False
         self._t = threading.Thread(target=self._loop, name=name, daemon=True)
@@ -64,12 +65,12 @@ class WriterThread:
             raise self.error
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> None:
-        """Hand ``fn(*args)`` over; waits while ``depth`` pieces are waiting already."""
-        self.check()
+        """Hand ``fn(*args)`` over, once the piece before it is written."""
         if self._closed:
             raise RuntimeError("the writer thread is closed")
+        self._q.join()
+        self.check()
         self._q.put((fn, args))
-        self.check()  # it may have failed while we waited: say so now, not a block later
 
     def sync(self) -> None:
         """Wait until every piece handed over has run; raise the first error."""
@@ -90,4 +91,4 @@ class WriterThread:
         return self._t.is_alive()
 
 
-__all__ = ["DEPTH", "WriterThread"]
+__all__ = ["IN_FLIGHT", "WriterThread"]
