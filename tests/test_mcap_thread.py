@@ -30,6 +30,7 @@ from testbench import native_build
 from testbench.log.logread import read_log
 from testbench.log.mcap_log import McapLogger
 from testbench.log.mcap_thread import IN_FLIGHT
+from testbench.log.mcap_writer import _encode
 from testbench.observer import Recorder
 from testbench.rig import assemble
 from testbench.runner import run
@@ -94,12 +95,16 @@ def test_uneven_blocks_through_the_thread_write_the_same_bytes(tmp_path, sizes, 
     """test_mcap_block's system (NaN, inf, -0, subnormal and max values; events between
     blocks; blocks that cut across chunk and time bounds): the thread against the run's
     thread and against the per-step bulk path."""
-    paths = {}
+    paths, loggers = {}, {}
     for how in ("thread", "sync"):
         paths[how] = tmp_path / f"{how}.mcap"
-        test_mcap_block.run_blocks(test_mcap_block.make_system(), [
-            Recorder(), McapLogger(paths[how], max_chunk_ns=max_chunk_ns,
-                                   thread=how == "thread")], sizes)
+        loggers[how] = McapLogger(paths[how], max_chunk_ns=max_chunk_ns, thread=how == "thread")
+        test_mcap_block.run_blocks(test_mcap_block.make_system(), [Recorder(), loggers[how]],
+                                   sizes)
+    # the writer packs its Chunk Index records itself: as mcap's own record writer does
+    w = loggers["thread"]._w
+    assert len(w._chunk_indexes) > 3
+    assert w._chunk_index_raw == [_encode(c) for c in w._chunk_indexes]
     paths["steps"] = tmp_path / "steps.mcap"
     test_mcap_block.run_blocks(test_mcap_block.make_system(), [
         StepsOnly(McapLogger(paths["steps"], max_chunk_ns=max_chunk_ns))], sizes)

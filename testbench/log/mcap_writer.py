@@ -48,6 +48,13 @@ _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _INDEX_HEADER = struct.Struct("<BQHI").pack  # Message Index: opcode, length, channel, bytes
 _FOOTER_PREFIX = struct.Struct("<BQQQ").pack
 _CHUNK_FIELDS = struct.Struct("<QQQII").pack  # start, end, size, CRC, compression length
+# Chunk Index record (MCAP spec), as mcap.records.ChunkIndex.write lays it out: start and end
+# time, chunk offset and length, the u32-prefixed (channel u16, offset u64) map, index
+# length, the u32-prefixed compression, compressed and uncompressed size
+_CHUNK_INDEX_HEAD = struct.Struct("<BQQQQQI").pack
+_CHUNK_INDEX_OFFSET = struct.Struct("<HQ").pack
+_CHUNK_INDEX_TAIL = struct.Struct("<QI").pack
+_CHUNK_INDEX_SIZES = struct.Struct("<QQ").pack
 _SEQ_MASK = 0xFFFFFFFF
 _OP_MESSAGE = int(Opcode.MESSAGE)  # a plain int: enum lookups cost on the hot path
 
@@ -95,6 +102,7 @@ class McapWriter:
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_index_raw: list[bytes] = []  # the same, packed (finish writes these)
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: dict[int, int] = {}
@@ -269,6 +277,13 @@ class McapWriter:
             message_index_length=at - chunk_offset - chunk_len,
             compression=self._compression, compressed_size=len(packed),
             uncompressed_size=len(data)))
+        # packed here by struct: mcap's RecordBuilder took ~1/4 of finish() for a long run
+        pairs = b"".join([_CHUNK_INDEX_OFFSET(cid, off) for cid, off in offsets.items()])
+        tail = (_CHUNK_INDEX_TAIL(at - chunk_offset - chunk_len, len(comp)) + comp
+                + _CHUNK_INDEX_SIZES(len(packed), len(data)))
+        self._chunk_index_raw.append(_CHUNK_INDEX_HEAD(
+            Opcode.CHUNK_INDEX, 8 * 4 + 4 + len(pairs) + len(tail), t0, t1, chunk_offset,
+            chunk_len, len(pairs)) + pairs + tail)
         self._t_min = t0 if self._t_min is None else min(self._t_min, t0)
         self._t_max = max(self._t_max, t1)
         self._deadline = t1 + self._max_chunk_ns
@@ -284,9 +299,9 @@ class McapWriter:
         groups: list[SummaryOffset] = []
         section = bytearray()
 
-        def group(opcode: Opcode, records: Sequence[McapRecord]) -> None:
+        def group(opcode: Opcode, records: Sequence[McapRecord | bytes]) -> None:
             if records:
-                raw = b"".join(_encode(r) for r in records)
+                raw = b"".join(r if isinstance(r, bytes) else _encode(r) for r in records)
                 groups.append(SummaryOffset(group_opcode=opcode,
                                             group_start=summary_start + len(section),
                                             group_length=len(raw)))
@@ -301,7 +316,7 @@ class McapWriter:
         group(Opcode.SCHEMA, self._schemas)
         group(Opcode.CHANNEL, self._channels)
         group(Opcode.STATISTICS, [stats])
-        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.CHUNK_INDEX, self._chunk_index_raw)
         group(Opcode.ATTACHMENT_INDEX, self._attachment_indexes)
         group(Opcode.METADATA_INDEX, self._metadata_indexes)
         offsets_start = summary_start + len(section)
