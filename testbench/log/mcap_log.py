@@ -155,8 +155,10 @@ class McapLogger:
 
     def on_start_failed(self, system: System, info: RunInfo) -> None:
         """The run faulted before its first sample: write its metadata, attachments and
-        channels (which hold no message), so the log says what was run."""
-        self.on_start(system, info, None)
+        channels (which hold no message), so the log says what was run; nothing more when
+        our own on_start failed part way (the file is open: it holds what could be written)."""
+        if self._w is None:
+            self.on_start(system, info, None)
 
     def _start_block(self, size: int, slow: list[str]) -> None:
         self._enc = BlockEncoder(self._channels, slow)
