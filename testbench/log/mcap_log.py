@@ -14,7 +14,8 @@ Non-finite values are written as JSON ``null``; the schemas allow it. Read a log
 
 Two encoders write the same messages: the bulk path (the default for a file) copies each
 step's bus into a block and encodes a chunk's worth of steps at once
-(:mod:`testbench.log.mcap_block`; also ``on_block`` for many steps from one call); the
+(:mod:`testbench.log.mcap_block`; also ``on_block`` for many steps from one call, the
+compiled loop's blocks, encoded whole on a writer thread: :mod:`testbench.log.mcap_thread`); the
 per-message path (``bulk=False``, and always for the live view's socket) formats each step
 as it comes. Both write every number as orjson does (the shortest text that reads back as
 the same float64, ``null`` for NaN/inf), so file and socket carry the same bytes; until
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +79,8 @@ class McapLogger:
     sink without ``add_encoded``, the live view's, always takes).
 
     ``on_block`` (the compiled loop's blocks, bulk path) encodes each block whole, and with
-    ``thread=True`` (the default) on a writer thread (:mod:`testbench.log.mcap_thread`) while
+    ``thread=True`` (the default when the process may run on more than one CPU: with one,
+    a thread only adds its hand-overs) on a writer thread (:mod:`testbench.log.mcap_thread`) while
     the next block is stepped: the file is byte for byte the same; a hard kill may then also
     lose the block being written (``mcap_thread.IN_FLIGHT``). The thread's first
     error is raised by the next ``on_block`` or by :meth:`sync`, which the run loop calls
@@ -86,12 +89,12 @@ class McapLogger:
 
     def __init__(self, path: str | Path, chunk_size: int | None = None,
                  compression: Compression = "lz4", max_chunk_ns: int = DEFAULT_MAX_CHUNK_NS,
-                 bulk: bool = True, thread: bool = True):
+                 bulk: bool = True, thread: bool | None = None):
         self.path = Path(path)
         self._grow = chunk_size is None  # the default: DEFAULT_CHUNK_SIZE or MIN_CHUNK_STEPS
         chunk_size = DEFAULT_CHUNK_SIZE if chunk_size is None else chunk_size
         self._bulk = bulk
-        self._threaded = thread
+        self._threaded = _cpus() > 1 if thread is None else thread
         self._thread: WriterThread | None = None  # started by the first on_block
         self._raised = False  # the thread's error reached the run (on_block or sync)
         self._ts: list[int] = []  # times of the steps in the block (bulk path)
@@ -321,6 +324,14 @@ class McapLogger:
                 self._w.close()
             except Exception:
                 pass
+
+
+def _cpus() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _report(path: Path, what: str, exc: BaseException) -> None:
