@@ -1,6 +1,7 @@
 """Validation of ``testbench identify leg`` on simulated legs it was not designed for.
 
-    python bench/identify_legs.py [--runs 20] [--seed 1515] [--spread 0.05] [--workers 2] [--json]
+    python bench/identify_legs.py [--runs 20] [--seed 1515] [--spread 0.05] [--workers 2]
+                                  [--scenario scenarios/leg_identify.toml] [--json]
 
 Draws ``--runs`` legs from the ±spread box on L1, Lc1x, Lc1y, Lc2, M1, M2, I1, I2, Im with the
 Monte Carlo sampler (testbench.montecarlo.plan; seeds other than the Monte Carlo's 0), runs
@@ -58,12 +59,14 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1515)
     ap.add_argument("--spread", type=float, default=0.05)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--scenario", default="scenarios/leg_identify.toml",
+                    help="the experiment (default scenarios/leg_identify.toml)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     from testbench.montecarlo import plan
 
     with tempfile.TemporaryDirectory() as tmp:
-        p = plan("scenarios/leg_identify.toml", a.runs, a.spread, seed=a.seed, out_dir=tmp)
+        p = plan(a.scenario, a.runs, a.spread, seed=a.seed, out_dir=tmp)
         t0 = time.perf_counter()
         with ProcessPoolExecutor(a.workers) as ex:
             rows = list(ex.map(one, p.jobs))
