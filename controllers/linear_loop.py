@@ -3,7 +3,7 @@
 A leg controller may offer ``linear() -> (A, B, C, D, Ts)``: itself, unsaturated, as the
 discrete system from y = θ − θo (rad, the two encoder angles) to u = τ − Teq (N·m) at its
 period Ts (``controllers/lqr.py``, ``controllers/mu.py``). With the leg linearised at θ1o
-(``plant_models/leg/derive.linearize``, ZOH at Ts: the torque is held over a period) the loop
+(``plant_models/leg/linear.py``, ZOH at Ts: the torque is held over a period) the loop
 is one matrix, state [xp; xk] with xp = (θ1, θ2, θ̇1, θ̇2) − equilibrium:
 
     xp⁺ = (Ap + Bp D Cp) xp + Bp C xk,    xk⁺ = B Cp xp + A xk,    Cp = [I₂ 0].
@@ -20,19 +20,14 @@ import math
 
 import numpy as np
 
-from plant_models.leg import derive
-
-CP = np.eye(2, 4)  # the encoders measure the two angles
+from plant_models.leg.linear import C as CP  # the encoders measure the two angles
+from plant_models.leg.linear import linear_leg
 
 
 def leg_zoh(theta1o: float, Ts: float, params: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(Ap, Bp): the leg (``params``: physical overrides, default the paper's) linearised at
-    theta1o, torque input, ZOH at Ts."""
-    import control  # here, not at import: `testbench validate` needs none of it
-
-    A, B, _ = derive.linearize(theta1o, params or {})
-    d = control.c2d(control.ss(A, B, np.eye(4), 0), Ts)
-    return np.asarray(d.A), np.asarray(d.B)
+    theta1o, torque input, ZOH at Ts (``LinearLeg.zoh``)."""
+    return linear_leg(theta1o, params).zoh(Ts)
 
 
 def loop_matrix(A, B, C, D, Ap, Bp) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Baseline: discrete LQR on the linearised leg, with a Kalman filter for the velocities.
 
 Design (python-control): the continuous linearisation A, B, E at the scenario's equilibrium
-(``plant_models.leg.derive.linearize``) is discretised by zero-order hold at the controller
+(``plant_models/leg/linear.py``) is discretised by zero-order hold at the controller
 period Ts; K = dlqr(Ad, Bd, Q, R). The controller sees only the two encoder angles, so the
 state is estimated by a steady-state Kalman filter in *current-estimator* form (the estimate
 at t_k uses the measurement at t_k): process noise = disturbance torques on both links
@@ -21,13 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant_models.leg import derive
+from plant_models.leg.linear import C as C_MEAS
+from plant_models.leg.linear import linear_leg, zoh  # noqa: F401  (zoh: re-exported)
 from testbench.errors import ComponentError, InputError, Problem
 from testbench.native_blocks import StateSpace, contiguous
 
 from .registry import ControllerContext, theta1o_of
-
-C_MEAS = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
 
 
 @dataclass(frozen=True)
@@ -100,17 +99,6 @@ def _config(ctx: ControllerContext, params: dict) -> LqrConfig:
 _POSITIVE = ("r", "torque_limit", "velocity_cutoff_rad_s", "integral_error_limit_deg")
 
 
-def zoh(A: np.ndarray, B: np.ndarray, Ts: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation via the matrix exponential of [[A, B], [0, 0]]."""
-    from scipy.linalg import expm
-
-    n, m = A.shape[0], B.shape[1]
-    big = np.zeros((n + m, n + m))
-    big[:n, :n], big[:n, n:] = A, B
-    e = expm(big * Ts)
-    return e[:n, :n], e[:n, n:]
-
-
 @dataclass(frozen=True)
 class LqrDesign:
     theta_o: np.ndarray  # (θ1o, θ2o), rad
@@ -127,12 +115,10 @@ class LqrDesign:
 def design(theta1o: float, Ts: float, cfg: LqrConfig, params: dict | None = None) -> LqrDesign:
     import control  # here, not at import: `testbench validate` checks without designing
 
-    phys = {k: v for k, v in (params or {}).items() if k in derive.PARAMS}
-    phys = phys if cfg.model == "plant" else {}
-    th2o, teq = derive.equilibrium(theta1o, phys)
-    A, B, E = derive.linearize(theta1o, phys)
-    Ad, Bd = zoh(A, B, Ts)
-    _, Ed = zoh(A, E, Ts)
+    leg = linear_leg(theta1o, params if cfg.model == "plant" else None)
+    th2o, teq = leg.theta2o, leg.teq
+    Ad, Bd = leg.zoh(Ts)
+    _, Ed = leg.zoh_disturbance(Ts)
     K, _, cl = control.dlqr(Ad, Bd, np.diag(cfg.q), np.array([[cfg.r]]))
     rn = np.diag([cfg.theta1_resolution**2 / 12 + cfg.sensor_noise_std**2,
                   cfg.theta2_resolution**2 / 12 + cfg.sensor_noise_std**2])
@@ -237,10 +223,9 @@ def make_lqr(ctx: ControllerContext, params: dict) -> LqrController:
         if cfg.velocity == "difference":
             from . import lqr_integral as li
 
-            phys = {k: v for k, v in ctx.plant_params.items() if k in derive.PARAMS}
             di = li.design(theta1o, ctx.dt_s, cfg.q, cfg.q_integral if cfg.integral
                            else None, cfg.r, cfg.velocity_cutoff_rad_s,
-                           phys if cfg.model == "plant" else {})
+                           dict(ctx.plant_params) if cfg.model == "plant" else {})
             return li.IntegralLqrController(ctx.name, di, cfg.torque_limit,
                                             math.radians(cfg.integral_error_limit_deg))
         d = design(theta1o, ctx.dt_s, cfg, dict(ctx.plant_params))

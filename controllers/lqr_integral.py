@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from plant_models.leg import derive
+from plant_models.leg.linear import linear_leg
 from testbench.errors import ComponentError
 
 
@@ -75,11 +75,9 @@ def augmented(Ad: np.ndarray, Bd: np.ndarray, Ts: float) -> tuple[np.ndarray, np
 def design(theta1o: float, Ts: float, q: tuple[float, ...], q_integral: float | None,
            r: float, cutoff_rad_s: float, params: dict | None = None) -> IntegralDesign:
     """The gains; ``q_integral`` None: no integral (K[4] = 0, a 4-state LQR)."""
-    from .lqr import zoh
-
-    th2o, teq = derive.equilibrium(theta1o, params or {})
-    A, B, _ = derive.linearize(theta1o, params or {})
-    Ad, Bd = zoh(A, B, Ts)
+    leg = linear_leg(theta1o, params)
+    th2o, teq = leg.theta2o, leg.teq
+    Ad, Bd = leg.zoh(Ts)
     if q_integral is None:
         Aa, Ba, Q = Ad, Bd, np.diag(q)
     else:

@@ -5,7 +5,7 @@ Signal order (inputs -> outputs; ``BLOCKS`` is the partition of M = F_l(P, K)):
     inputs  w = [wΔ1 (1), wΔ2 (4), d1, d2, n1, n2],  u (knee torque deviation, N·m)
     outputs z = [zΔ1 (1), zΔ2 (4), e1, e2, u_pen, u̇_pen, θ̇2_pen],  y = [θ1, θ2] + W7 n
 
-``leg_plant`` linearises the leg (``plant_models/leg/derive``), ``generalized_plant`` builds P,
+``leg_plant`` is the linearised leg (``plant_models/leg/linear.py``), ``generalized_plant`` builds P,
 ``dc_performance_bound`` is the DC proof that a weight set admits no controller with μ < 1.
 """
 
@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
 
 import control
 import numpy as np
 
-from plant_models.leg import derive
+from plant_models.leg.linear import LinearLeg, linear_leg
 
 from .mu_weights import PRINTED, Tf, Weights
 
@@ -52,20 +51,13 @@ def parametric_factors(A: np.ndarray, level: float,
     return L, R
 
 
-@dataclass(frozen=True)
-class LegPlant:
-    theta1o: float
-    theta2o: float
-    teq: float
-    A: np.ndarray
-    B: np.ndarray
-    E: np.ndarray
+#: the leg linearised at its equilibrium: the leg's one linear model (plant_models/leg/linear.py)
+LegPlant = LinearLeg
 
 
 def leg_plant(theta1o: float = math.pi / 2, params: dict | None = None) -> LegPlant:
-    th2o, teq = derive.equilibrium(theta1o, params)
-    A, B, E = derive.linearize(theta1o, params)
-    return LegPlant(theta1o, th2o, teq, A, B, E)
+    """The leg of ``params`` (physical overrides) linearised at θ1o (``linear_leg``)."""
+    return linear_leg(theta1o, params)
 
 
 def generalized_plant(leg: LegPlant, w: Weights = PRINTED) -> control.StateSpace:

@@ -3,7 +3,7 @@
 Both runs close the same loop (the scenario's controller, LQR or μ, and the Leg FMU), so near
 equilibrium their difference e = x_hil - x_sim obeys the linearised closed loop
 (``controllers/linear_loop.py``: the controller's ``linear()`` with the leg linearised at its
-equilibrium) driven by what differs between them:
+equilibrium, ``plant_models/leg/linear.py``) driven by what differs between them:
 
 - measurement: the simulated controller sees Q_q(theta(t_k)); the HIL one sees
   Q_q'(theta(t_k - tau)), the pose when its previous command arrived (one step of latency,
@@ -35,7 +35,9 @@ import math
 
 import numpy as np
 
-from controllers.linear_loop import CP, leg_zoh, loop_matrix
+from controllers.linear_loop import loop_matrix
+from plant_models.leg.linear import C as CP
+from plant_models.leg.linear import linear_leg
 
 from .emulator import TICK_NS
 
@@ -47,7 +49,7 @@ def impulse_abs(controller, n: int = 30000, theta1o: float = math.pi / 2) -> np.
     w adds to the measured angles, du to the applied torque. ``controller``: any leg
     controller with ``linear()`` (controllers/linear_loop.py)."""
     A, B, C, D, Ts = controller.linear()
-    Ap, Bp = leg_zoh(theta1o, Ts)
+    Ap, Bp = linear_leg(theta1o).zoh(Ts)
     m = A.shape[0]
     Acl = loop_matrix(A, B, C, D, Ap, Bp)  # state z = (x, xk)
     Bcl = np.vstack([np.hstack([Bp @ D, Bp]), np.hstack([B, np.zeros((m, 1))])])

@@ -7,14 +7,11 @@ from __future__ import annotations
 
 import math
 
-from plant_models.leg import derive
+from plant_models.leg.linear import physical  # noqa: F401  (re-exported: hil/emulator.py)
 from testbench.fmu import FmuComponent
 from testbench.scenario import Scenario
 
 
-def physical(params: dict) -> dict:
-    """The leg's physical parameters among a scenario's [plant] values, as floats."""
-    return {k: float(v) for k, v in params.items() if k in derive.PARAMS}
 
 
 def build_plant(sc: Scenario, theta1o: float, th2o: float, hil: str | None = None):

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from plant_models.leg import derive
+from plant_models.leg.linear import from_mechanics
 from plant_models.leg.params import plant_sets
 from rigs.leg.analyze_fmu import FmuCheck, check_fmu
 from rigs.leg.analyze_loop import LoopFL, closed_loop_fl
@@ -210,7 +211,8 @@ def _model_functions():
 
 
 def linear_model(theta1o: float, params: dict[str, float]):
-    """(θ2o, Teq, h, g, A, B, E) at θ1o (rad); the structure is in the module docstring."""
+    """(θ2o, Teq, h, g, A, B, E) at θ1o (rad): H and ∂G/∂θ from derive() here, the structure
+    ``plant_models/leg/linear.from_mechanics`` (the module docstring)."""
     try:
         th2o, teq = derive.equilibrium(theta1o, params)
     except ValueError as e:
@@ -219,14 +221,7 @@ def linear_model(theta1o: float, params: dict[str, float]):
     pv = [params[k] for k in derive.PARAM_NAMES]
     h = np.array(H((theta1o, th2o), pv), dtype=float)
     g = -np.array(dG((theta1o, th2o), pv), dtype=float)
-    hinv = np.linalg.inv(h)
-    A = np.zeros((4, 4))
-    A[0, 2] = A[1, 3] = 1.0
-    A[2:, :2] = hinv @ g
-    B = np.zeros((4, 1))
-    B[2:, 0] = hinv[:, 1]
-    E = np.zeros((4, 2))
-    E[2:] = hinv
+    A, B, E = from_mechanics(h, g)
     return th2o, teq, h, g, A, B, E
 
 

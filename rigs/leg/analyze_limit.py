@@ -40,7 +40,8 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linprog
 
-from controllers.lqr import zoh as _zoh  # exact ZOH via expm of [[A, B], [0, 0]]
+from plant_models.leg.linear import linear_leg
+from plant_models.leg.linear import zoh as _zoh  # exact ZOH via expm of [[A, B], [0, 0]]
 
 #: ZOH grid of the LP's input (s) and the horizon after the pulse (s): 5 s is 19 time
 #: constants of the slower unstable mode (1.58 rad/s) — longer changes nothing at 1e-9
@@ -73,10 +74,9 @@ class LinearLeg:
 
 
 def leg(theta1o: float, params: dict | None, torque_limit: float = TORQUE_LIMIT_NM) -> LinearLeg:
-    from plant_models.leg import derive
-
-    _, teq = derive.equilibrium(theta1o, params)
-    return LinearLeg.at(*derive.linearize(theta1o, params), teq, torque_limit)
+    """The leg's linear model (``plant_models/leg/linear.py``) with its torque band."""
+    m = linear_leg(theta1o, params)
+    return LinearLeg.at(m.A, m.B, m.E, m.teq, torque_limit)
 
 
 def _modal_columns(plant: LinearLeg, N: int, h: float) -> tuple[np.ndarray, np.ndarray]:

@@ -21,15 +21,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from plant_models.leg import derive
+from plant_models.leg.linear import physical
 
 #: the bus signals that carry the leg's angles (rad) and its knee torque (N·m)
 ANGLE_SIGNALS = {"plant.theta1": 0, "plant.theta2": 1, "encoder.theta1": 0, "encoder.theta2": 1}
 TORQUE_SIGNALS = ("controller.tau", "plant.tau_knee")
 
 
-def physical(params: Mapping[str, object]) -> dict[str, float]:
-    """The leg's physical parameters (``derive.PARAMS`` names) among ``params``, as floats."""
-    return {k: float(v) for k, v in params.items() if k in derive.PARAMS}
 
 
 @dataclass(frozen=True)
