@@ -39,9 +39,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from testbench.montecarlo import FALL_DEG, Job, run_one  # noqa: E402
+from rigs.leg import RIG  # noqa: E402
+from testbench.montecarlo import Job, run_one  # noqa: E402
 from testbench.sweep import run_all  # noqa: E402
 from testbench.scenario import load_scenario  # noqa: E402
+
+FALL_DEG = RIG.montecarlo.fall_deg  # the Monte Carlo's fall: 90° off the equilibrium
 
 SCENARIOS = {"lqr": "scenarios/leg_disturbance.toml", "mu": "scenarios/leg_mu_disturbance.toml"}
 STOP_S, PULSE_AT_S, AMPLITUDE = 20.0, 2.0, -0.5

@@ -32,7 +32,7 @@ from controllers.linear_loop import CP, growth_rate, leg_zoh, loop_matrix  # noq
 from controllers.lqr import make_lqr, zoh  # noqa: E402
 from controllers.registry import ControllerContext  # noqa: E402
 from plant_models.leg import derive  # noqa: E402
-from testbench.montecarlo import PHYSICAL  # noqa: E402
+from plant_models.leg import PHYSICAL  # noqa: E402
 
 UP, TS = math.pi / 2, 1e-3
 ROWS = [
@@ -53,7 +53,7 @@ ROWS = [
 
 
 def legs(runs: int = 200, spread: float = 0.05, seed: int = 0) -> list[dict]:
-    """The Monte Carlo's draws (testbench/montecarlo.plan: uniform, PHYSICAL order)."""
+    """The Monte Carlo's draws (testbench/montecarlo.plan: uniform, the leg rig's PHYSICAL order)."""
     draws = np.random.default_rng(seed).uniform(-spread, spread, size=(runs, len(PHYSICAL)))
     return [{p: derive.PARAMS[p] * (1 + float(u)) for p, u in zip(PHYSICAL, row)}
             for row in draws]

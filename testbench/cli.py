@@ -1,4 +1,8 @@
-"""The ``testbench`` command line (contract: docs/CLI.md).
+"""The ``testbench`` command line (contract: docs/CLI.md): the parser, with each verb's own
+flags added by the module that implements it (the rigs' verbs and the master's lazy ones
+imported only when named), and :func:`main`, which dispatches and turns every error into its
+exit code. ``run`` and ``validate`` are in testbench/cli_run.py, what all verbs share (JSON
+on stdout, logging, signals, a closed stdout) in testbench/cli_base.py.
 
 Exit codes: 0 passed · 1 a criterion failed · 2 bad input · 3 component fault ·
 4 link lost / watchdog · 130 interrupted. With ``--json`` stdout carries exactly one JSON
@@ -9,18 +13,17 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import logging
-import math
 import sys
-from dataclasses import replace
-from pathlib import Path
-from typing import Any
 
 from . import rig as _rig
-from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, BenchError, InputError
-
-_log = logging.getLogger(__name__)
+# the verbs' shared parts and the run/validate verbs, re-exported: their names were cli's
+from .cli_base import (EXIT_BROKEN_PIPE, JSON_HELP, _Deferred, _finite,  # noqa: F401
+                       _Format, _interrupted, _json_default, _StderrHandler, _stdout_gone,
+                       _terminate_as_interrupt, emit_json, setup_logging)
+from .cli_run import (_assemble, _bad_input, _expanded, _load, _print_run,  # noqa: F401
+                      _Progress, _warn, cmd_run, cmd_validate, fault_text)
+from .errors import EXIT_BAD_INPUT, BenchError, InputError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,265 +32,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # noqa: D401
         self.print_usage(sys.stderr)
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
-
-
-def _json_default(o: Any):
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    return str(o)
-
-
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
-
-
-def emit_json(obj: dict) -> None:
-    sys.stdout.write(json.dumps(obj, default=_json_default, allow_nan=False) + "\n")
-
-
-# ------------------------------------------------------------------------- run
-def _load(path: str, sets: list[str]):
-    """A leg/biped Scenario, or a GeneralScenario (a general-form file, or an FMU alone)."""
-    from .scenario import load_scenario
-
-    if path.lower().endswith((".ssp", ".ssd")) or Path(path).is_dir():  # SSP, general form
-        from .ssp import load_ssp
-
-        return load_ssp(path, sets)
-    if path.endswith(".fmu"):
-        from .fmu_info import single_fmu_doc
-        from .general import load_general
-
-        doc, sets = single_fmu_doc(path, None, None, sets)
-        return load_general(doc, Path.cwd(), path, sets)
-    return load_scenario(path, sets, general=True)
-
-
-def _assemble(sc, hil: str | None = None, check_only: bool = False):
-    """The runnable assembly of a loaded scenario (a general one is built when loaded; a rig
-    scenario by its rig, testbench/rig.py); ``check_only``: validate's, whose controller is
-    checked but not designed (a rig that offers it)."""
-    if getattr(sc, "general", False):
-        if hil:
-            raise InputError("--hil: a general-form scenario has no serial plant")
-        return sc.assembly
-    from .rig import assemble
-
-    if check_only:
-        return assemble(sc, hil, check_only=True)
-    return assemble(sc, hil)
-
-
-def cmd_run(args) -> int:
-    from .log.mcap_log import McapLogger
-    from .runner import run
-
-    sets = list(args.set or [])
-    for flag, value in (("run.stop_time", args.stop_time), ("run.step", args.step)):
-        if value is not None:
-            sets.append(f"{flag}={value!r}")
-    if args.plant:
-        sets.insert(0, f"run.plant={json.dumps(args.plant)}")
-    base = {"scenario": args.scenario, "outcome": "bad_input", "exit_code": EXIT_BAD_INPUT,
-            "fault": None, "steps": 0, "sim_time_s": 0.0, "wall_s": 0.0,
-            "realtime_factor": None, "log": None, "criteria": [], "signals": {},
-            "realtime": None}
-    try:
-        sc = _load(args.scenario, sets)
-        if args.plant and getattr(sc, "general", False):
-            raise InputError("--plant: a general-form scenario names its FMUs in "
-                             "[components]; --plant applies to leg and biped scenarios")
-        asm = _assemble(sc, args.hil)
-    except InputError as e:
-        if args.plant and not any(s.partition("=")[0].strip() == "run.plant"
-                                  for s in args.set or []):  # --plant went in as a --set
-            e = InputError([replace(p, file="--plant") if (p.file, p.field) == ("--set",
-                            "run.plant") else p for p in e.problems])
-        return _bad_input(e, args, base)
-    _warn(sc.warnings)
-    out = Path(args.out) if args.out else Path("runs") / f"{sc.run.name}.mcap"
-    args.log_probe = None if out.exists() else out  # an empty file to remove if interrupted
-    observers = []
-    try:  # the logger opens its file only when the run starts: check that it can, here
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with open(out, "ab"):
-            pass
-        # real time: per-message encoding, so that each item of the writer thread stays small
-        # (a bulk block is ~50 steps' work at once, and the loop's quiet window waits for one)
-        logger = McapLogger(out, bulk=asm.clock is None)
-        if asm.clock is not None:  # real time: the log is written by a thread, off the loop
-            from .realtime import QueuedObserver
-
-            logger = QueuedObserver(logger)
-        observers.append(logger)
-    except OSError as e:
-        return _bad_input(InputError(f"--out: cannot write {out}: {e.strerror or e}"), args, base)
-    if args.live is not None:  # the same channels over Foxglove's WebSocket protocol
-        from .live import live_observer, parse_address
-
-        try:
-            live = live_observer(parse_address(args.live), args.live_rate)
-        except InputError as e:
-            return _bad_input(e, args, base)
-        observers.append(live)
-        print(f"live: {live.url} (Foxglove: Open connection, Foxglove WebSocket)",
-              file=sys.stderr, flush=True)
-    observers += asm.extra_observers(list(observers))  # e.g. the biped's impact events
-    if not args.quiet and sys.stderr.isatty():
-        observers.append(_Progress(sc.run.n_steps))
-    _log.info("%s", asm.system.connection_table())  # shown with -v
-    getattr(args, "release_signals", lambda: None)()  # from here the run loop takes them
-    res = run(asm.algorithm, sc.run.n_steps, asm.info, observers, asm.externals, asm.edges,
-              asm.evaluate, clock=asm.clock)
-    args.log_probe, args.log_done = None, str(out)  # the run has written its log
-    for o in observers:
-        if isinstance(o, _Progress):
-            o.close()
-    rec = res.recorder
-    signals = {}
-    if rec is not None and len(rec.t):
-        for name in asm.system.signal_names:
-            x = rec[name]
-            x = x[~(x != x)]  # drop NaN (encoder before its first sample)
-            if len(x):
-                signals[name] = {"min": _finite(float(x.min())), "max": _finite(float(x.max())),
-                                 "final": _finite(float(x[-1]))}
-    report = {**base, "outcome": res.outcome, "exit_code": res.exit_code, "fault": res.fault,
-              "steps": res.steps, "sim_time_s": res.sim_time_s, "wall_s": round(res.wall_s, 4),
-              "realtime_factor": _finite(round(res.realtime_factor, 2)), "log": str(out),
-              "criteria": [r.to_json() for r in res.criteria], "signals": signals,
-              "realtime": res.realtime, "warnings": list(sc.warnings),
-              "criteria_not_evaluated": [r.name for r in res.criteria if not r.evaluated]}
-    if args.json:
-        emit_json(report)
-    elif not args.quiet:
-        _print_run(report, res)
-    return res.exit_code
-
-
-def _print_run(report: dict, res) -> None:
-    w = sys.stderr.write
-    skipped = report["criteria_not_evaluated"]
-    note = f": {len(skipped)} of {len(res.criteria)} criteria not evaluated" if skipped else ""
-    w(f"{report['scenario']}: {report['outcome']} (exit {report['exit_code']}){note}\n")
-    w(f"  {report['steps']} steps, {report['sim_time_s']:.3f} s simulated in "
-      f"{report['wall_s']:.2f} s wall ({report['realtime_factor']}x real time)\n")
-    for r in res.criteria:
-        mark = "PASS" if r.passed else "FAIL" if r.evaluated else "NOT EVALUATED"
-        w(f"  [{mark}] {r.name}: {r.message}\n")
-    if report["fault"]:
-        w(f"  fault: {fault_text(report['fault'])}\n")
-    w(f"  log: {report['log']}\n")
-
-
-def fault_text(f: dict) -> str:
-    """A run's fault in words, naming only what is known: ``interrupted at step 11643
-    (t = 11.643 s)``, ``link_lost in plant at step 3 (t = 0.003 s): ...``, never "None"."""
-    out = str(f.get("kind") or "fault")
-    if f.get("component"):
-        out += f" in {f['component']}"
-    if f.get("step") is not None:
-        out += f" at step {f['step']}"
-    if f.get("t") is not None and math.isfinite(f["t"]):
-        out += f" (t = {f['t']:.3f} s)" if f.get("step") is not None else f" at t = {f['t']:.3f} s"
-    if f.get("message"):
-        out += f": {f['message']}"
-    return out
-
-
-def _warn(warnings) -> None:
-    for m in warnings:
-        _log.warning("%s", m)
-
-
-def _bad_input(e: InputError, args, base: dict) -> int:
-    for line in str(e).splitlines():
-        print(f"error: {line}", file=sys.stderr)
-    if getattr(args, "json", False):
-        emit_json({**base, "fault": None, "message": str(e)})
-    return EXIT_BAD_INPUT
-
-
-class _Progress:
-    """A progress bar on stderr (only when it is a terminal), updated every 500 steps."""
-
-    def __init__(self, n: int):
-        from rich.progress import Progress
-
-        self._p = Progress(transient=True)
-        self._task = self._p.add_task("simulating", total=n)
-        self._p.start()
-
-    def on_start(self, system, info, bus):
-        pass
-
-    def on_step(self, k, t_ns, bus):
-        if k % 500 == 0:
-            self._p.update(self._task, completed=k)
-
-    def on_event(self, event):
-        pass
-
-    def on_stop(self, summary):
-        self.close()
-
-    def close(self):
-        self._p.stop()
-
-
-# -------------------------------------------------------------------- validate
-def cmd_validate(args) -> int:
-    from .criteria import outside_run
-
-    worst = 0
-    results = []
-    for path in args.scenarios:
-        try:
-            sc = _load(path, list(args.set or []))
-            asm = _assemble(sc, check_only=True)
-            skipped = outside_run(sc.criteria, sc.disturbances, sc.run.stop_time)
-            warnings = list(getattr(sc, "warnings", ()))
-            results.append({"scenario": path, "valid": True, "problems": [],
-                            "warnings": warnings, "criteria_not_evaluated": list(skipped)})
-            if args.expand:
-                results[-1]["expanded"] = _expanded(sc, asm)
-            if not args.json:
-                _warn(warnings)
-                note = f", {len(skipped)} of them not evaluated in this run" if skipped else ""
-                print(f"{path}: ok ({sc.run.n_steps} steps, {len(sc.criteria)} criteria"
-                      f"{note})", file=sys.stderr)
-                _log.info("%s", asm.system.connection_table())  # shown with -v
-                if args.expand:
-                    from .general_expand import to_toml
-
-                    sys.stdout.write(to_toml(results[-1]["expanded"]))
-            if getattr(sc, "general", False):  # built, never started: free the components
-                for c in asm.system.components:
-                    c.close()
-        except InputError as e:
-            worst = EXIT_BAD_INPUT
-            results.append({"scenario": path, "valid": False,
-                             "problems": [str(p) for p in e.problems], "warnings": [],
-                             "criteria_not_evaluated": []})
-            for line in str(e).splitlines():
-                print(f"error: {line}", file=sys.stderr)
-    if args.json:
-        emit_json({"outcome": "passed" if worst == 0 else "bad_input", "exit_code": worst,
-                   "scenarios": results})
-    return worst
-
-
-def _expanded(sc, asm) -> dict:
-    """The system in the general form (validate --expand): a general scenario's own
-    description; for a rig's, the System its assemble built, with its controller."""
-    if getattr(sc, "general", False):
-        return sc.expanded()
-    from .general_expand import expand
-
-    described = {"controller": {"controller": sc.controller.type,
-                                "parameters": dict(sc.controller.params)}}
-    return expand(asm.system, asm.algorithm, described,
-                  {e: 0.0 for e in asm.system.externals}, sc.disturbances)
 
 
 # ------------------------------------------------------------------------ main
@@ -381,10 +125,6 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     return p
 
 
-JSON_HELP = ("print one JSON object on stdout whatever the outcome (with outcome and "
-             "exit_code; ../shared/CLI.md); human text goes to stderr")
-
-
 def _leaf_parsers(p: argparse.ArgumentParser):
     """Every parser that takes a verb's own flags (the ones without sub-verbs)."""
     subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
@@ -407,140 +147,6 @@ def _add_log_flags(p: argparse.ArgumentParser) -> None:
     elif "-q" not in taken and "--quiet" in taken:
         p._option_string_actions["-q"] = taken["--quiet"]
         taken["--quiet"].option_strings.append("-q")
-
-
-class _StderrHandler(logging.StreamHandler):
-    """Writes to whatever sys.stderr is at the time (tests swap it)."""
-
-    @property
-    def stream(self):
-        return sys.stderr
-
-    @stream.setter
-    def stream(self, _value):
-        pass
-
-
-class _Format(logging.Formatter):
-    """``warning: ...`` / ``error: ...``, as the CLI has always printed; info, and messages
-    that carry their own level (``extra={"plain": True}``: an FMU's ``[Warning]``), as they are."""
-
-    def format(self, record: logging.LogRecord) -> str:
-        msg = super().format(record)
-        if record.levelno <= logging.INFO or getattr(record, "plain", False):
-            return msg
-        return f"{record.levelname.lower()}: {msg}"
-
-
-def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
-    """Route warnings (ours, through ``logging``, and ``warnings.warn``) to stderr, at the
-    level -v / -q choose: INFO with -v, ERROR with -q, else WARNING."""
-    root = logging.getLogger()
-    if not any(isinstance(h, _StderrHandler) for h in root.handlers):
-        h = _StderrHandler()
-        h.setFormatter(_Format("%(message)s"))
-        root.addHandler(h)
-    root.setLevel(logging.ERROR if quiet else logging.INFO if verbose else logging.WARNING)
-    logging.captureWarnings(True)
-
-
-class _Deferred:
-    """SIGINT and SIGTERM only noted while a command sets up (imports, loading, assembling).
-
-    A KeyboardInterrupt raised inside an import can leave a module half-imported (numpy then
-    refuses to load again, and a later import fails with an ImportError traceback), so a
-    signal is acted on at :meth:`release`, a clean point: it raises KeyboardInterrupt there. A
-    second signal raises at once, for a set-up that hangs. An ignored signal (a background
-    job's SIGINT) stays ignored.
-    """
-
-    def __init__(self):
-        import signal
-
-        self.noted: list[int] = []
-        self.previous: dict = {}
-
-        def handler(signum, frame):
-            if self.noted:
-                raise KeyboardInterrupt
-            self.noted.append(signum)
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                if signal.getsignal(sig) is not signal.SIG_IGN:
-                    self.previous[sig] = signal.signal(sig, handler)
-            except ValueError:  # not the main thread
-                pass
-
-    def release(self, act: bool = True) -> None:
-        """Restore the handlers; raise KeyboardInterrupt if a signal came meanwhile."""
-        import signal
-
-        for sig, h in self.previous.items():
-            signal.signal(sig, h)
-        self.previous = {}
-        if act and self.noted:
-            self.noted = []
-            raise KeyboardInterrupt
-
-
-def _terminate_as_interrupt() -> None:
-    """SIGTERM takes Ctrl-C's path (KeyboardInterrupt, exit 130) from here on; a run
-    installs its own handlers for both (testbench/runner.py) while it runs."""
-    import signal
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-
-    try:
-        if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
-            signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread (main() called from a thread)
-        pass
-
-
-def _interrupted(args, argv: list[str] | None) -> int:
-    """Report an interrupt that came outside a run: what was (or was not) written."""
-    probe = getattr(args, "log_probe", None)
-    done = getattr(args, "log_done", None)
-    if probe is not None:  # the empty file that checked --out was writable: not a log
-        try:
-            if probe.stat().st_size == 0:
-                probe.unlink()
-        except OSError:
-            pass
-    if done:
-        message = f"interrupted after the run: its log {done} is complete"
-    elif args is None or getattr(args, "command", None) == "run":
-        message = "interrupted before the run started: no log written"
-    else:
-        message = f"interrupted ({args.command})"
-    print(message, file=sys.stderr)
-    wants_json = getattr(args, "json", False) if args is not None else \
-        "--json" in (sys.argv[1:] if argv is None else argv)
-    if wants_json:
-        emit_json({"outcome": "interrupted", "exit_code": EXIT_INTERRUPTED, "log": done,
-                   "message": message})
-    return EXIT_INTERRUPTED
-
-
-#: stdout's reader went away (``testbench info X.fmu | head -1``): 128 + SIGPIPE, the status
-#: the shell reports for a tool that SIGPIPE ended, without a traceback
-EXIT_BROKEN_PIPE = 141
-
-
-def _stdout_gone() -> int:
-    """The reader of stdout closed it. Point stdout at /dev/null, so that the interpreter's
-    flush at exit finds no pipe to fail on either, and end with EXIT_BROKEN_PIPE."""
-    import os
-
-    try:
-        null = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(null, sys.stdout.fileno())
-        os.close(null)
-    except (OSError, ValueError, AttributeError):  # stdout replaced (tests), or closed
-        pass
-    return EXIT_BROKEN_PIPE
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -161,7 +161,7 @@ def _print(d: dict[str, Any]) -> None:
 
 
 def cmd_info(args) -> int:
-    from .cli import emit_json
+    from .cli_base import emit_json
 
     try:
         d = describe(args.fmu)

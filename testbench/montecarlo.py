@@ -7,8 +7,10 @@
 Each run is the scenario loaded with ``--set plant.P=value`` overrides (``value`` uniform in
 ``nominal * [1 - spread, 1 + spread]``; nominal = the scenario's [plant] value, else the FMU's
 default) and run on the master, as ``testbench run`` would, without an MCAP log unless
-``--out-dir`` is given. Default parameters: the leg's masses, inertias and lengths (L1, Lc1x,
-Lc1y, Lc2, M1, M2, I1, I2, Im); not g or n unless named in ``--params``.
+``--out-dir`` is given. Default parameters: the ones the scenario's rig names
+(``Rig.montecarlo``, testbench/rig.py; the leg's are its masses, inertias and lengths, not g
+or n unless named in ``--params``), which also says which FMU parameters are never drawn
+(start values, solver step), which angles are measured and past what deviation it has fallen.
 
 Nominal design, perturbed plant: the controller is told the *nominal* parameters
 (``assemble(..., design_params=nominal)``), the FMU runs the perturbed ones. A controller that
@@ -48,7 +50,6 @@ import argparse
 import json
 import math
 import os
-import re
 import sys
 import time
 from collections.abc import Sequence
@@ -59,14 +60,10 @@ from typing import Any
 import numpy as np
 
 from .errors import EXIT_BAD_INPUT, EXIT_CRITERIA, EXIT_INTERRUPTED, EXIT_PASSED, InputError, Problem
+from .montecarlo_report import _print_summary, summarise
+from .rig import MonteCarlo
 from .sweep import pool, progress_bar, run_all
 
-#: the leg's masses, inertias and lengths (plant_models/leg/derive.py PARAMS less n and g)
-PHYSICAL = ("L1", "Lc1x", "Lc1y", "Lc2", "M1", "M2", "I1", "I2", "Im")
-ANGLES = ("plant.theta1", "plant.theta2")
-FALL_DEG = 90.0  # deviation past which the leg has fallen
-#: FMU Real parameters that are not the leg's physics: the initial state and the solver step
-NOT_PERTURBED = ("theta1_0", "theta2_0", "omega1_0", "omega2_0", "internal_step")
 
 
 @dataclass(frozen=True)
@@ -93,6 +90,13 @@ class Plan:
     nominal: dict[str, float]  # every FMU Real parameter the controller may be told
     design: str = "nominal"  # what the controller is told: "nominal" or "perturbed"
     jobs: tuple[Job, ...] = field(default=())
+    fall_deg: float = math.inf  # the rig's fall (Rig.montecarlo), for the report
+
+
+def spec(sc) -> MonteCarlo:
+    """The Monte Carlo facts of a loaded scenario's rig (none for the general form)."""
+    rig = getattr(sc, "rig", None)
+    return rig.montecarlo if rig is not None else MonteCarlo()
 
 
 # ------------------------------------------------------------------ one run
@@ -101,8 +105,8 @@ def run_one(job: Job) -> dict[str, Any]:
 
     ``max_dev_deg``: the largest |θ − θo| over the run per angle (None if infinite or NaN);
     ``final_dev_deg`` the largest over the last second; ``fell_at_s`` the first time either
-    angle is more than FALL_DEG from the equilibrium (None: never; the FMU has no ground, a
-    fallen leg swings on); ``first``: the plant's outputs and the
+    of the rig's angles (``Rig.montecarlo``) is more than its ``fall_deg`` from the equilibrium
+    (None: never; the FMU has no ground, a fallen robot swings on); ``first``: the plant's outputs and the
     torque at t = 0 (as the components start), e.g. ``plant.com_x``, which is 0 at the
     equilibrium only if the FMU runs the parameters it was given. ``linear_growth_rad_s``: the
     largest growth rate of the controller's linear loop with this sample's leg linearised
@@ -141,12 +145,13 @@ def run_one(job: Job) -> dict[str, Any]:
                  if s.startswith("plant.") or s == "controller.tau"}
         t = np.asarray(rec.t)
         last = t >= t[-1] - 1.0
-        for s in ANGLES:
+        mc = spec(sc)
+        for s in mc.angles:
             if s in asm.equilibrium and s in asm.system.signal_names:
                 d = np.degrees(np.abs(np.asarray(rec[s], float) - asm.equilibrium[s]))
                 d = np.where(np.isnan(d), np.inf, d)
                 max_dev[s], final_dev[s] = _num(d.max()), _num(d[last].max())
-                over = np.flatnonzero(d > FALL_DEG)
+                over = np.flatnonzero(d > mc.fall_deg)
                 if over.size and (fell is None or t[over[0]] < fell):
                     fell = float(t[over[0]])
     return {**base, "outcome": res.outcome, "exit_code": res.exit_code, "fault": res.fault,
@@ -223,18 +228,19 @@ def plan(scenario: str, runs: int, spread: float, params: Sequence[str] | None =
                                 f"{sc.rig.name}'s assembly cannot keep its controller on the "
                                 "nominal parameters yet; --design perturbed runs it)",
                                 repr(sc.controller.type)))
-    fmu = sc.run.plant_path
+    fmu, mc = sc.run.plant_path, spec(sc)
     reals = {k: v for k, v in _fmu_real_starts(str(fmu), fmu.stat().st_mtime_ns).items()
-             if k not in NOT_PERTURBED}
+             if k not in mc.fixed}
     known = _fmu_parameters(str(fmu), fmu.stat().st_mtime_ns)
-    names = tuple(params) if params else tuple(p for p in PHYSICAL if p in reals)
+    names = tuple(params) if params else tuple(p for p in mc.params if p in reals)
     if not names:
         problems.append(Problem("--params", "", f"parameter names of {fmu.name}: "
-                                + ", ".join(reals), "none given and no leg masses, "
-                                "inertias or lengths in this FMU"))
+                                + ", ".join(reals), "none given and none of its rig's "
+                                "defaults (" + (", ".join(mc.params) or "none") +
+                                ") in this FMU"))
     for p in names:
         if p not in reals:
-            kind = ("the initial state or the solver step" if p in NOT_PERTURBED else
+            kind = ("the initial state or the solver step" if p in mc.fixed else
                     f"a {known[p]} parameter" if p in known else "no parameter")
             problems.append(Problem("--params", p, f"a Real parameter of {fmu.name}: "
                                     + ", ".join(reals), f"{p!r} ({kind})"))
@@ -264,7 +270,7 @@ def plan(scenario: str, runs: int, spread: float, params: Sequence[str] | None =
         jobs.append(Job(i, base, pinned + tuple(f"plant.{p}={v!r}" for p, v in values.items()),
                         values, dict(nominal) if design == "nominal" else None, out))
     return Plan(scenario, runs, float(spread), names, seed, tuple(sets), nominal, design,
-                tuple(jobs))
+                tuple(jobs), mc.fall_deg)
 
 
 def _fmu_real_starts(path: str, mtime_ns: int) -> dict[str, float]:
@@ -273,129 +279,6 @@ def _fmu_real_starts(path: str, mtime_ns: int) -> dict[str, float]:
     md = read_model_description(path, validate=False)
     return {v.name: float(v.start) for v in md.modelVariables
             if v.causality == "parameter" and v.type == "Real" and v.start is not None}
-
-
-# ------------------------------------------------------------------ summary
-def _badness(s: dict) -> tuple:
-    """Sort key, worst last: failed before passed, faults worst, then a fall (the earliest
-    worst), then most criteria failed, then the largest deviation."""
-    dev = [v if v is not None else math.inf for v in s["max_dev_deg"].values()] or [math.inf]
-    failed = sum(not c["passed"] for c in s["criteria"])
-    fell = s.get("fell_at_s")
-    return (s["outcome"] != "passed", s["outcome"] in ("fault", "link_lost", "bad_input"),
-            fell is not None, -fell if fell is not None else 0.0, failed, max(dev))
-
-
-def summarise(p: Plan, samples: list[dict], wall_s: float) -> dict[str, Any]:
-    passed = sum(s["outcome"] == "passed" for s in samples)
-    faults = sum(s["outcome"] in ("fault", "link_lost") for s in samples)
-    by_criterion: dict[str, int] = {}
-    for s in samples:
-        for c in s["criteria"]:
-            if not c["passed"]:
-                by_criterion[c["name"]] = by_criterion.get(c["name"], 0) + 1
-    worst = max(samples, key=_badness) if samples else None
-    failed_runs = [{"index": s["index"], "outcome": s["outcome"], "missed": _missed(s),
-                    "fell_at_s": s.get("fell_at_s"),
-                    "linear_growth_rad_s": s.get("linear_growth_rad_s")}
-                   for s in samples if s["outcome"] != "passed"]
-    groups: dict[tuple[str, ...], list[int]] = {}
-    for f in failed_runs:
-        groups.setdefault(tuple(f["missed"]), []).append(f["index"])
-    fell = [s["fell_at_s"] for s in samples if s.get("fell_at_s") is not None]
-    rates = [s.get("linear_growth_rad_s") for s in samples]
-    unstable = [s for s, r in zip(samples, rates) if r is not None and r > 0]
-    return {"scenario": p.scenario, "runs": p.runs, "passed": passed,
-            "failed": len(samples) - passed, "faults": faults, "spread": p.spread,
-            "params": list(p.params), "seed": p.seed, "sets": list(p.sets), "design": p.design,
-            "nominal": {k: p.nominal[k] for k in p.params},
-            "fell": len(fell), "fell_before_s": _quantiles(fell),
-            "linear_unstable": (None if all(r is None for r in rates) else len(unstable)),
-            "linear_unstable_fell": (None if all(r is None for r in rates) else
-                                     sum(s.get("fell_at_s") is not None for s in unstable)),
-            "failures_by_criterion": by_criterion, "failed_runs": failed_runs,
-            "missed_groups": [{"missed": list(k), "runs": v} for k, v in
-                              sorted(groups.items(), key=lambda kv: -len(kv[1]))],
-            "wall_s": round(wall_s, 2),
-            "samples": samples, "worst": worst}
-
-
-def _missed(s: dict) -> list[str]:
-    """The criteria a failed run missed; a run that never got to its criteria (bad input, a
-    fault) misses its outcome."""
-    missed = s.get("missed")
-    if missed is None:
-        missed = [c["name"] for c in s["criteria"] if not c["passed"]]
-    return missed or [s["outcome"]]
-
-
-def _quantiles(x: list[float]) -> dict[str, float] | None:
-    """min / median / max of the fall times, s (None if nothing fell)."""
-    if not x:
-        return None
-    return {"min": min(x), "median": float(np.median(x)), "max": max(x)}
-
-
-def _print_summary(rep: dict) -> None:
-    w = sys.stderr.write
-    w(f"{rep['scenario']}: {rep['passed']}/{rep['runs']} passed ({rep['failed']} failed, "
-      f"{rep['faults']} faulted), ±{rep['spread'] * 100:g} % on {', '.join(rep['params'])}, "
-      f"seed {rep['seed']}, controller told the {rep['design']} parameters, "
-      f"{rep['wall_s']:.1f} s wall\n")
-    if rep["fell"]:
-        q = rep["fell_before_s"]
-        w(f"  fell (|θ − θo| > {FALL_DEG:g}°) in {rep['fell']} runs, at t = {q['min']:.2f} s "
-          f"(earliest), {q['median']:.2f} s (median), {q['max']:.2f} s (latest)\n")
-    if rep.get("linear_unstable"):
-        w(f"  linear loop unstable on {rep['linear_unstable']} of these legs (growth > 0 before "
-          f"any disturbance; {rep['linear_unstable_fell']} of them fell)\n")
-    for name, n in sorted(rep["failures_by_criterion"].items(), key=lambda kv: -kv[1]):
-        w(f"  {name}: failed in {n} runs\n")
-    if rep["missed_groups"]:
-        w("  failed runs by what they missed:\n")
-    for g in rep["missed_groups"]:
-        runs = g["runs"]
-        shown = ", ".join(map(str, runs[:12])) + (f", … ({len(runs) - 12} more)"
-                                                  if len(runs) > 12 else "")
-        w(f"    {len(runs)} missed {' + '.join(g['missed'])}: runs {shown}\n")
-    s = rep["worst"]
-    if s is not None:
-        rel = ", ".join(f"{k} {100 * (v / rep['nominal'][k] - 1):+.1f} %"
-                        for k, v in s["params"].items())
-        w(f"  worst: run {s['index']} ({s['outcome']}): {rel}; {_deviation(s)}\n")
-        if s.get("fault"):
-            from .cli import fault_text
-
-            w(f"    fault: {fault_text(s['fault'])}\n")
-        for c in s["criteria"]:
-            if not c["passed"]:
-                w(f"    [FAIL] {c['name']}: {_criterion_text(c, s.get('fell_at_s'))}\n")
-
-
-def _deviation(s: dict) -> str:
-    """The worst run's deviation in words: "fell at t = ... s" once a leg has fallen (its
-    angle past FALL_DEG: the deviation then only says how far the unconstrained FMU swung)."""
-    if s.get("fell_at_s") is not None:
-        return f"fell at t = {s['fell_at_s']:.2f} s (|θ − θo| > {FALL_DEG:g}°)"
-    if not s["max_dev_deg"]:
-        return "no deviation measured (the run logged no angle)"
-    return "max deviation " + ", ".join(
-        f"{k} {v:.3g}°" if v is not None else f"{k} not finite"
-        for k, v in s["max_dev_deg"].items())
-
-
-def _criterion_text(c: dict, fell_at_s: float | None = None) -> str:
-    """A failed criterion in words: its own message, else its value against its limit; on a
-    leg that fell, a message that measures an angle past FALL_DEG says that it fell instead
-    (past the fall the angle is the unconstrained FMU's swing, not a deviation)."""
-    msg = c.get("message")
-    if msg and fell_at_s is not None and any(
-            float(x) > FALL_DEG for x in re.findall(r"(\d+(?:\.\d*)?)°", msg)):
-        return f"the leg fell at t = {fell_at_s:.2f} s"
-    if msg:
-        return msg
-    value = "not measured" if c.get("value") is None else f"{c['value']:.4g}"
-    return value + ("" if c.get("limit") is None else f" (limit {c['limit']:.4g})")
 
 
 # ------------------------------------------------------------------ CLI
@@ -410,7 +293,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--spread", type=float, default=0.05,
                    help="relative half-width of the uniform draw (default 0.05 = ±5 %%)")
     p.add_argument("--params", help="comma-separated FMU parameters to perturb (default: "
-                   + ",".join(PHYSICAL) + ")")
+                   "its rig's, for the leg L1,Lc1x,Lc1y,Lc2,M1,M2,I1,I2,Im)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--design", choices=("nominal", "perturbed"), default="nominal",
                    help="parameters the controller is told: nominal (default, the robustness "
@@ -430,7 +313,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def cmd_montecarlo(args) -> int:
-    from .cli import emit_json
+    from .cli_base import emit_json
 
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 1:
@@ -468,4 +351,4 @@ def cmd_montecarlo(args) -> int:
     return code
 
 
-__all__ = ["Job", "Plan", "plan", "run_one", "summarise", "add_parser", "PHYSICAL"]
+__all__ = ["Job", "Plan", "plan", "run_one", "summarise", "add_parser", "spec"]

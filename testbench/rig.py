@@ -18,7 +18,9 @@ What a rig gives the loader (testbench/scenario.py): ``run_keys`` (its keys in `
 ``sections`` (its own sections, each parsed once, with ``--set`` applied once, by a function
 of the :class:`~testbench.fields.Table`), ``plant_inputs`` (the plant inputs a
 ``[[disturbance]]`` may drive), ``criteria_defaults`` (defaults of ``[[criteria]]`` keys,
-e.g. the leg's ``peak_torque`` signal). What it gives the CLI: ``assemble`` (the scenario's
+e.g. the leg's ``peak_torque`` signal). What it gives the sweeps: ``sweep`` (a linear
+diagnosis of each sample), ``nominal_design``, ``montecarlo`` (:class:`MonteCarlo`). What it
+gives the CLI: ``assemble`` (the scenario's
 components and connections, built: an :class:`~testbench.assembly.Assembly`, which
 ``validate --expand`` writes out in the general form), ``verbs`` and ``review``.
 Every callable is named by its import path, so reading the registry imports no study.
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -36,6 +39,20 @@ from typing import Any
 from .errors import InputError, Problem
 
 GROUP = "testbench.rigs"
+
+
+@dataclass(frozen=True)
+class MonteCarlo:
+    """What ``testbench montecarlo`` needs to know of a rig's plant (testbench/montecarlo.py):
+    the parameters it perturbs unless ``--params`` names others, the FMU Real parameters it
+    never perturbs (start values, solver settings), the signals it measures against the
+    rig's equilibrium (max and final deviation, °) and the deviation past which the robot has
+    fallen (°; a fall is reported apart from a missed criterion)."""
+
+    params: tuple[str, ...] = ()
+    fixed: tuple[str, ...] = ()
+    angles: tuple[str, ...] = ()
+    fall_deg: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -56,6 +73,7 @@ class Rig:
     review: str | None = None  # "module:object" of its review extension
     sweep: str | None = None  # "module:function" (assembly) -> linear growth rate, or None
     nominal_design: bool = False  # its controller can be designed on other parameters
+    montecarlo: MonteCarlo = MonteCarlo()  # its plant's draws and fall (testbench montecarlo)
     criteria_defaults: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     # kind -> key -> value for [[criteria]] keys its scenarios may leave out (the leg's
     # peak_torque signal); the general form has none, so there every such key is required

@@ -28,13 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import derive
+from . import PHYSICAL, derive
 
 #: the encoders measure the two angles: y = C x
 C = np.eye(2, 4)
 C.flags.writeable = False
-#: the parameters a perturbed leg may change (not g, not the transmission ratio n)
-PHYSICAL = ("L1", "Lc1x", "Lc1y", "Lc2", "M1", "M2", "I1", "I2", "Im")
 
 
 def physical(params: Mapping[str, object] | None) -> dict[str, float]:

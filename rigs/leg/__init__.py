@@ -7,7 +7,8 @@ from __future__ import annotations
 from pathlib import PurePath
 from typing import Any
 
-from testbench.rig import Rig
+from plant_models.leg import PHYSICAL
+from testbench.rig import MonteCarlo, Rig
 
 
 def _claims(raw: dict[str, Any]) -> bool:
@@ -42,5 +43,9 @@ RIG = Rig(
     },
     sweep="rigs.leg.assemble:linear_growth",
     nominal_design=True,
+    # not perturbed: the FMU's start values and solver step; fallen: 90° off its equilibrium
+    montecarlo=MonteCarlo(params=PHYSICAL, fixed=("theta1_0", "theta2_0", "omega1_0",
+                                                  "omega2_0", "internal_step"),
+                          angles=("plant.theta1", "plant.theta2"), fall_deg=90.0),
     criteria_defaults={"peak_torque": {"signal": "plant.tau_knee"}},
 )

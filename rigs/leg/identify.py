@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plant_models.leg import derive
+from plant_models.leg import PHYSICAL, derive
 from testbench.errors import InputError, Problem
 
 from .identify_log import LegRecord
@@ -61,7 +61,6 @@ FORMULAS = {
 UNITS = {"h11": "kg.m2", "h12": "kg.m2", "h22": "kg.m2", "m1lc1y_m2l1": "kg.m",
          "m1lc1x": "kg.m", "m2lc2": "kg.m"}
 HELD = ("L1", "M1", "M2")  # held at nominal when mapping back
-PHYSICAL = ("L1", "Lc1x", "Lc1y", "Lc2", "M1", "M2", "I1", "I2", "Im")
 MIN_SECONDS = 5.0       # shorter data cannot average the quantisation out
 MAX_REL_STD = 0.02      # a combination known worse than 2 % is no better than a ±5 % guess
 CUTOFF_HZ = 1.5        # low-pass before differentiating (why: rigs/leg/IDENTIFY.md)
