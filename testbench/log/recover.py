@@ -39,10 +39,11 @@ from mcap.writer import CompressionType, Writer
 from .. import __version__
 from ..errors import EXIT_PASSED, InputError
 from .mcap_losses import Losses, describe
-from .mcap_scan import Resync, Summary, footer_state, message_index, read_summary
+from .mcap_scan import Summary, footer_state, message_index, read_summary
 from .mcap_scan import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,
-                        OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Torn,
+                        OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA,
                         chunk_header, decompress_chunk, open_log)
+from .walk import COMPLETE, walk
 
 _U64 = struct.Struct("<Q")
 _MSG = struct.Struct("<HIQQ")
@@ -274,72 +275,52 @@ def _rewrite(src: Path, dst: Path, view: memoryview, out) -> Recovered:
     return rec
 
 
+class _Walk:
+    """recover's visitor of :func:`testbench.log.walk.walk`: every readable record copied."""
+
+    def __init__(self, view: memoryview, size: int, copier: _Copier, rec: Recovered):
+        self.view, self.size, self.copier, self.rec = view, size, copier, rec
+        self.losses = copier.losses
+
+    def start(self, op: int, pos: int, end: int) -> None:
+        pass
+
+    def record(self, op: int, body: memoryview, pos: int, end: int, lost_chunk: bool) -> str:
+        if op == OP_CHUNK:
+            self.copier.records(decompress_chunk(body, pos), verified=True)
+        elif op == OP_MESSAGE_INDEX:
+            if lost_chunk:  # what the chunk before held, for the report
+                found = message_index(body)
+                if found is not None:
+                    self.losses.indexed(*found, pos)
+        elif op == OP_FOOTER:
+            ok, why = footer_state(self.view, self.size)
+            if ok and end == self.size - len(MAGIC):
+                self.rec.complete = True
+                self.rec.stopped = "the footer: the source was complete"
+                self.rec.kept_bytes = self.size
+                return COMPLETE
+            return why or f"a footer at byte {pos} that does not end the file"
+        else:
+            self.copier.record(op, body)
+        self.rec.kept_bytes = end
+        return ""
+
+    def skipping(self, pos: int, nxt: int) -> None:
+        self.rec.skipped_bytes += nxt - pos
+
+
 def _walk(view: memoryview, size: int, copier: _Copier, rec: Recovered) -> None:
     summary = read_summary(view, size)
     copier.summary = summary
-    sync = Resync(view, size, summary)
-    losses = copier.losses
-    pos = len(MAGIC)
-    lost_chunk = False  # the record before was a chunk we could not read
-    while True:
-        if pos + 9 > size:
-            rec.stopped = (f"no footer: the file ends at byte {size}" if pos == size else
-                           f"the file ends inside a record header at byte {pos}")
-            break
-        op = view[pos]
-        length = _U64.unpack_from(view, pos + 1)[0]
-        end = pos + 9 + length
-        why = ""
-        if op == OP_CHUNK:
-            sync.messages = False
-        if not 1 <= op <= 15:
-            why = f"byte {pos} holds opcode {op}, which starts no MCAP record"
-        elif end > size:
-            why = (f"record at byte {pos} (opcode {op}) needs {length} bytes, "
-                   f"the file ends after {size - pos - 9}")
-        else:
-            body = view[pos + 9:end]
-            try:
-                if op == OP_CHUNK:
-                    copier.records(decompress_chunk(body, pos), verified=True)
-                elif op == OP_MESSAGE_INDEX:
-                    if lost_chunk:  # what the chunk before held, for the report
-                        found = message_index(body)
-                        if found is not None:
-                            losses.indexed(*found, pos)
-                elif op == OP_FOOTER:
-                    ok, why = footer_state(view, size)
-                    if ok and end == size - len(MAGIC):
-                        rec.complete = True
-                        rec.stopped = "the footer: the source was complete"
-                        rec.kept_bytes = size
-                        break
-                    why = why or f"a footer at byte {pos} that does not end the file"
-                else:
-                    copier.record(op, body)
-            except Torn as e:
-                why = str(e)
-            except Exception as e:  # noqa: BLE001 - a malformed record: skip it
-                why = f"record at byte {pos} (opcode {op}) is malformed: " \
-                      f"{type(e).__name__}: {e}"
-        if not why:
-            lost_chunk = lost_chunk and op == OP_MESSAGE_INDEX
-            pos = end
-            rec.kept_bytes = end
-            continue
-        nxt = sync.next(pos, end if end <= size else None)
-        if nxt is None:  # nothing readable follows: the tear of a cut file
-            rec.stopped = why
-            rec.skipped_bytes += size - pos
-            if op == OP_CHUNK and end > size:
-                _torn_chunk(view[pos + 9:size], copier)
-            break
-        losses.skip(pos, nxt, why, chunk=op == OP_CHUNK)
-        for found in sync.indexed_in(pos, nxt):
-            losses.indexed(*found)
-        rec.skipped_bytes += nxt - pos
-        lost_chunk = op == OP_CHUNK and nxt == end
-        pos = nxt
+    stop = walk(view, size, summary, _Walk(view, size, copier, rec))
+    if stop.why is None:
+        return
+    rec.stopped = stop.why
+    if stop.op is not None:  # a record with nothing readable after it: the tear
+        rec.skipped_bytes += size - stop.pos
+        if stop.op == OP_CHUNK and stop.end > size:
+            _torn_chunk(view[stop.pos + 9:size], copier)
 
 
 def _torn_chunk(body: memoryview, copier: _Copier) -> None:

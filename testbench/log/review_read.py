@@ -37,9 +37,10 @@ from mcap.records import Attachment, Channel, Header, Metadata, Schema
 from .logread import LogData
 from .mcap_losses import Losses
 from .mcap_scan import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, OP_HEADER,
-                        OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Resync, Summary,
-                        Torn, bad, decompress_chunk, footer_state, message_index, open_log,
+                        OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Summary, Torn,
+                        bad, decompress_chunk, footer_state, message_index, open_log,
                         read_summary)
+from .walk import COMPLETE, walk
 from ..observer import Event
 from .review_columns import MSG_FIXED as _MSG_FIXED
 from .review_columns import Columns as _Columns
@@ -158,87 +159,18 @@ class _Walker:
 
     # ------------------------------------------------------------------ top level
     def run(self) -> ReadLog:
-        mm, log = self.mm, self.log
-        view = self.view
-        pos, size = len(MAGIC), len(mm)
-        summary = read_summary(view, size)
+        """Walk the file (testbench/log/walk.py), this object the visitor."""
+        log, size = self.log, len(self.mm)
+        summary = read_summary(self.view, size)
         self.summary = summary
-        sync = Resync(view, size, summary)
-        pending: tuple[bytes, dict[int, tuple[np.ndarray, np.ndarray]]] | None = None
-        error = ""
-        torn_index = True  # the readable part may end inside the pending chunk's indexes
-        lost_chunk = False  # the record before was a chunk we could not read
-        while True:
-            if pos + 9 > size:
-                error = (f"no footer: the file ends at byte {size}" if pos == size else
-                         f"the file ends inside a record header at byte {pos}")
-                break
-            op = mm[pos]
-            length = _U64.unpack_from(mm, pos + 1)[0]
-            end = pos + 9 + length
-            why = ""
-            if op == OP_CHUNK:
-                sync.messages = False
-            if not 1 <= op <= 15:
-                why = f"byte {pos} holds opcode {op}, which starts no MCAP record"
-            elif end > size:
-                torn_index = op == OP_MESSAGE_INDEX
-                why = (f"record at byte {pos} (opcode {op}) needs {length} bytes, "
-                       f"the file ends after {size - pos - 9}")
-            if op != OP_MESSAGE_INDEX and pending is not None:
-                self._pending(pending)
-                pending = None
-            if not why:
-                body = view[pos + 9:end]
-                try:
-                    if op == OP_CHUNK:
-                        pending = (decompress_chunk(body, pos), {}, pos, end)
-                    elif op == OP_MESSAGE_INDEX:
-                        if pending is not None:
-                            cid, n = struct.unpack_from("<HI", body)
-                            # a copy: nothing may point into the map once it closes
-                            pairs = np.frombuffer(body, "<u8", n // 8, 6).reshape(-1, 2).copy()
-                            pending[1][cid] = (pairs[:, 0], pairs[:, 1])
-                        elif lost_chunk:
-                            found = message_index(body)
-                            if found is not None:
-                                self.losses.indexed(found[0], found[1].copy(), pos)
-                    elif op == OP_FOOTER:
-                        ok, why = footer_state(view, size)
-                        if ok and end == size - len(MAGIC):
-                            log.end_offset = end
-                            log.data.complete = True
-                            break
-                        why = why or f"a footer at byte {pos} that does not end the file"
-                    else:
-                        self._record(op, body)
-                except Torn as e:
-                    why = str(e)
-                except Exception as e:  # noqa: BLE001 - a malformed record: skip it
-                    why = (f"record at byte {pos} (opcode {op}) is malformed: "
-                           f"{type(e).__name__}: {e}")
-            if not why:
-                lost_chunk = lost_chunk and op == OP_MESSAGE_INDEX
-                pos = end
-                log.end_offset = end
-                continue
-            nxt = sync.next(pos, end if end <= size else None)
-            if nxt is None:  # nothing readable follows: the tear of a cut file
-                error = why
-                break
-            if pending is not None:  # its indexes are damaged: walk the chunk itself
-                self._pending((pending[0], {}, *pending[2:]))
-                pending = None
-            self._flush()
-            self.losses.skip(pos, nxt, why, chunk=op == OP_CHUNK)
-            for cid, t, at in sync.indexed_in(pos, nxt):
-                self.losses.indexed(cid, t.copy(), at)
-            lost_chunk = op == OP_CHUNK and nxt == end
-            pos = nxt
-        if pending is not None:
+        self.pending = None  # (chunk data, its message indexes, at, end): read, not parsed
+        self.torn_index = True  # the readable part may end inside the pending chunk's indexes
+        stop = walk(self.view, size, summary, self)
+        error = stop.why or ""
+        if self.pending is not None:
             # the file ended among this chunk's indexes, which the kill may have torn: walk it
             try:
-                self._chunk(pending[0], {} if torn_index else pending[1])
+                self._chunk(self.pending[0], {} if self.torn_index else self.pending[1])
             except Torn as e:
                 error = f"{error}; {e}"
         self._flush()
@@ -248,6 +180,44 @@ class _Walker:
                                           **log.channels}.items()}, self._totals())
         self._finish()
         return log
+
+    def start(self, op: int, pos: int, end: int) -> None:
+        if 1 <= op <= 15 and end > len(self.mm):
+            self.torn_index = op == OP_MESSAGE_INDEX
+        if op != OP_MESSAGE_INDEX and self.pending is not None:
+            self._pending(self.pending)
+            self.pending = None
+
+    def record(self, op: int, body: memoryview, pos: int, end: int, lost_chunk: bool) -> str:
+        if op == OP_CHUNK:
+            self.pending = (decompress_chunk(body, pos), {}, pos, end)
+        elif op == OP_MESSAGE_INDEX:
+            if self.pending is not None:
+                cid, n = struct.unpack_from("<HI", body)
+                # a copy: nothing may point into the map once it closes
+                pairs = np.frombuffer(body, "<u8", n // 8, 6).reshape(-1, 2).copy()
+                self.pending[1][cid] = (pairs[:, 0], pairs[:, 1])
+            elif lost_chunk:
+                found = message_index(body)
+                if found is not None:
+                    self.losses.indexed(found[0], found[1].copy(), pos)
+        elif op == OP_FOOTER:
+            ok, why = footer_state(self.view, len(self.mm))
+            if ok and end == len(self.mm) - len(MAGIC):
+                self.log.end_offset = end
+                self.log.data.complete = True
+                return COMPLETE
+            return why or f"a footer at byte {pos} that does not end the file"
+        else:
+            self._record(op, body)
+        self.log.end_offset = end
+        return ""
+
+    def skipping(self, pos: int, nxt: int) -> None:
+        if self.pending is not None:  # its indexes are damaged: walk the chunk itself
+            self._pending((self.pending[0], {}, *self.pending[2:]))
+            self.pending = None
+        self._flush()
 
     def _pending(self, pending) -> None:
         """The chunk read before its indexes; a chunk that fails is a skipped span."""
