@@ -29,6 +29,7 @@ OMEGA1_MINUS = ("omega1_minus", "omega1_pre", "omega1_pre_impact", "omega1m")
 #: what review parses of a biped plant channel (the rest of the state is not used)
 FIELDS = (*COUNTER, *T_IMPACT, *OMEGA1_MINUS, "theta1", "theta2", "theta3", "omega1", "omega3",
           "u1", "u2")
+SETTLES = False  # a walking robot has no equilibrium to settle to: review shows no settle row
 TOL = 1e-3  # rad/s: a sampled controller leaves ω1⁻ wandering by ~1e-4 (biped issue, §3)
 NOISE = 1e-4  # rad/s: steps smaller than this say nothing about the slope
 
@@ -114,3 +115,29 @@ def analyze(plant: ChannelData) -> dict[str, Any] | None:
         "omega1_minus": [num(w) for w in omegas],
         "convergence": convergence(omegas),
     }
+
+
+def figure(plt, report: dict[str, Any], plant: ChannelData):
+    """``review --plot`` of a biped log (rigs/biped/review_figure.py)."""
+    from .review_figure import figure as draw
+
+    return draw(plt, report, plant)
+
+
+def table(b: dict[str, Any]):
+    """The text review's table of the ``biped`` part (testbench/log/review_table.py)."""
+    from rich.table import Table
+
+    t = Table(title="biped steps (Poincaré sequence ω1⁻)", show_header=False, box=None)
+    t.add_column(style="bold")
+    t.add_column()
+    t.add_row("steps", str(b["steps"]))
+    if b["period_s"]["mean"] is not None:
+        t.add_row("step period", f"mean {b['period_s']['mean']:.4f} s, last "
+                                 f"{b['period_s']['last']:.4f} s")
+    seq = b["omega1_minus"]
+    if seq:
+        shown = ", ".join(f"{w:.4f}" for w in seq[:6]) + (" …" if len(seq) > 6 else "")
+        t.add_row("ω1⁻ (rad/s)", shown)
+    t.add_row("convergence", b["convergence"]["verdict"])
+    return t

@@ -7,7 +7,7 @@ values (mean of the last ``--settle-s`` seconds; the paper reports θ1 89.78°, 
 real-time statistics for HIL runs. ``--against OTHER.mcap`` compares two runs on scenario
 time (RMS and max difference per signal), ``--plot PNG`` draws them
 (:mod:`testbench.log.review_plot`). Biped logs get the step analysis of
-:mod:`rigs.biped.review`.
+:mod:`rigs.biped.review` (a rig's review extension: :func:`extensions`).
 
 Definitions (the same as :mod:`testbench.criteria`, whose recovery rule is reused):
 
@@ -70,7 +70,9 @@ def is_plant(channel, schema: dict[str, Any] | None) -> set[str] | bool:
 
 def extensions() -> list[tuple[str, Any]]:
     """The rigs' review extensions (``Rig.review``: a module with ``fields(outputs)``, the
-    plant fields it reads, and ``analyze(plant)``, its part of the report or None), by rig."""
+    plant fields it reads, and ``analyze(plant)``, its part of the report or None; optional:
+    ``table(part)``, a rich Table for the text review, ``figure(plt, report, plant)``, its
+    ``--plot`` instead of the angles' figure, ``SETTLES = False``, no settle row), by rig."""
     from ..rig import load, registered
 
     return [(name, load(rig.review)) for name, rig in sorted(registered().items())

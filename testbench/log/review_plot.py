@@ -1,7 +1,8 @@
 """``review --plot PNG``: θ1 and θ2 in degrees and the knee torque against time, with the
 disturbance windows shaded; with ``--against`` the second run overlaid (paper Fig. 5:
-simulated dashed, actual solid). Biped logs get θ, u, the limit cycle projected on
-(θ1, ω1, ω3) (paper Fig. 3) and the Poincaré sequence ω1⁻ instead.
+simulated dashed, actual solid). A log with a rig's part in its report (``review`` extension,
+``Rig.review``) gets that rig's ``figure(plt, report, plant)`` instead (the biped's:
+rigs/biped/review_figure.py), drawn with :func:`envelope` and :func:`legend_above`.
 
 Long logs are drawn through a min/max envelope per horizontal bin, so an hour at 1 kHz
 plots in about a second and keeps every peak.
@@ -116,9 +117,24 @@ def recovery_marks(report: dict[str, Any], plant: ChannelData, run: dict[str, st
 
 
 def torque_limits(run: dict[str, str]) -> list[tuple[str, float]]:
-    """(signal, limit N·m) of each peak_torque criterion in the run metadata."""
-    return [(str(c.get("signal", "plant.tau_knee")), float(c["limit_nm"]))
-            for c in _criteria(run) if c.get("kind") == "peak_torque" and "limit_nm" in c]
+    """(signal, limit N·m) of each peak_torque criterion in the run metadata; a log written
+    before the criteria recorded their signal gets the rigs' default (``Rig.criteria_defaults``,
+    the leg's ``plant.tau_knee``)."""
+    default = _default_torque_signal()
+    return [(str(c.get("signal", default)), float(c["limit_nm"]))
+            for c in _criteria(run) if c.get("kind") == "peak_torque" and "limit_nm" in c
+            and c.get("signal", default) is not None]
+
+
+def _default_torque_signal() -> str | None:
+    """The peak_torque signal a registered rig's scenarios leave out (its criteria default)."""
+    from ..rig import registered
+
+    for rig in registered().values():
+        signal = rig.criteria_defaults.get("peak_torque", {}).get("signal")
+        if signal:
+            return str(signal)
+    return None
 
 
 def plot(path: str, report: dict[str, Any], plant: ChannelData, log, other: ChannelData | None,
@@ -144,8 +160,11 @@ def plot(path: str, report: dict[str, Any], plant: ChannelData, log, other: Chan
 def figure(plt, report: dict[str, Any], plant: ChannelData, log, other: ChannelData | None,
            other_name: str | None):
     """The figure :func:`plot` saves (the caller closes it)."""
-    if report.get("biped"):
-        return _biped(plt, report, plant)
+    from .review import extensions
+
+    for name, ext in extensions():  # a rig's own figure for its part of the report
+        if report.get(name) is not None and hasattr(ext, "figure"):
+            return ext.figure(plt, report, plant)
     return _leg(plt, report, plant, other, other_name, log.data.metadata.get("run", {}))
 
 
@@ -273,51 +292,4 @@ def _recovery(ax_th, ax_dev, report, plant: ChannelData, run: dict[str, str]) ->
                     transform=ax_dev.transAxes, ha="center", va="center", fontsize=8)
 
 
-def _biped(plt, report, plant: ChannelData):
-    b = report["biped"]
-    t = plant.t_ns * 1e-9
-    fig = plt.figure(figsize=(12, 8))
-    ax_th = fig.add_subplot(2, 2, 1)
-    for n in ("theta1", "theta2", "theta3"):
-        if n in plant.outputs:
-            ax_th.plot(*_envelope(t, plant.outputs[n]), lw=0.8, label=n)
-    ax_th.set_ylabel("θ (rad)")
-    _legend_above(ax_th)
-    ax_u = fig.add_subplot(2, 2, 3, sharex=ax_th)
-    for n in ("u1", "u2"):
-        if n in plant.inputs:
-            ax_u.plot(*_envelope(t, plant.inputs[n]), lw=0.8, label=n)
-    ax_u.set_ylabel("u (N·m)")
-    ax_u.set_xlabel("time (s)")
-    _legend_above(ax_u)
-    for ax in (ax_th, ax_u):
-        for ti in b["impact_times_s"]:
-            ax.axvline(ti, color="0.7", lw=0.4)
-        ax.grid(True, lw=0.3)
-    ax_lc = fig.add_subplot(2, 2, 2, projection="3d")
-    o = plant.outputs
-    if all(n in o for n in ("theta1", "omega1", "omega3")):
-        # the last few steps: on a converged gait, the limit cycle (paper Fig. 3)
-        times = b["impact_times_s"]
-        i0 = int(np.searchsorted(plant.t_ns, times[-4] * 1e9)) if len(times) > 4 else 0
-        ax_lc.plot(o["theta1"][i0:], o["omega1"][i0:], o["omega3"][i0:], lw=0.8)
-    ax_lc.set_xlabel("θ1")
-    ax_lc.set_ylabel("ω1")
-    ax_lc.set_zlabel("ω3")
-    ax_lc.set_title("limit cycle, last steps", fontsize=9)
-    ax_p = fig.add_subplot(2, 2, 4)
-    w = np.array([np.nan if x is None else x for x in b["omega1_minus"]], float)
-    ax_p.plot(np.arange(1, len(w) + 1), w, "o-", ms=3)
-    fp = b["convergence"]["fixed_point"]
-    if fp is not None:
-        ax_p.axhline(fp, color="0.5", ls=":")
-        # above the line at the right end, where the converged sequence lies on the line
-        ax_p.annotate(f"ω* ≈ {fp:.4f}", (0.99, fp), xycoords=("axes fraction", "data"),
-                      xytext=(0, 4), textcoords="offset points", ha="right", va="bottom",
-                      fontsize=8, color="0.3")
-    ax_p.set_xlabel("impact k")
-    ax_p.set_ylabel("ω1⁻ (rad/s)")
-    ax_p.set_title(b["convergence"]["verdict"], fontsize=8)
-    ax_p.grid(True, lw=0.3)
-    fig.tight_layout()
-    return fig
+envelope, legend_above = _envelope, _legend_above  # for the rigs' figures

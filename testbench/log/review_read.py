@@ -40,6 +40,7 @@ from .mcap_scan import (MAGIC, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_FOOTER, O
                         OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, Summary, Torn,
                         bad, decompress_chunk, footer_state, message_index, open_log,
                         read_summary)
+from .review_schema import _rebuilt_schema, _schema_lost, component_schema  # noqa: F401
 from .walk import COMPLETE, walk
 from ..observer import Event
 from .review_columns import MSG_FIXED as _MSG_FIXED
@@ -74,44 +75,6 @@ class ReadLog:
     # topic -> why its schema is unusable (never defined: damaged or lost; or not JSON);
     # its JSON messages are decoded without it, the schema rebuilt from their field names
     schema_lost: dict[str, str] = field(default_factory=dict)
-
-
-def component_schema(schema: Schema | None) -> dict[str, Any] | None:
-    """The JSON schema of a testbench component channel, or None if it is not one."""
-    if schema is None or schema.encoding != "jsonschema":
-        return None
-    try:
-        obj = json.loads(schema.data)
-        props = obj["properties"]
-        if {"inputs", "outputs"} <= set(props):
-            return obj
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
-        pass
-    return None
-
-
-def _schema_lost(schema: Schema | None, sid: int) -> str:
-    """Why a JSON channel's schema is unusable, or "" if it is some other valid schema."""
-    if sid == 0:
-        return "it has no schema (id 0)"
-    if schema is None:
-        return f"its schema (id {sid}) is in no surviving record (damaged or lost)"
-    if schema.encoding == "jsonschema":
-        try:
-            json.loads(schema.data)
-        except (ValueError, UnicodeDecodeError):
-            return f"its schema {schema.name!r} (id {sid}) is damaged: not JSON"
-    return ""
-
-
-def _rebuilt_schema(ch: Channel, cd) -> Schema:
-    """A component schema from the field names the channel's messages hold (no units)."""
-    from .mcap_log import component_schema as written
-
-    doc = written(ch.topic.lstrip("/"), list(cd.inputs), list(cd.outputs), {})
-    doc["description"] = "rebuilt by testbench review from the messages: the schema was lost"
-    return Schema(id=ch.schema_id, data=json.dumps(doc).encode(), encoding="jsonschema",
-                  name=ch.topic.lstrip("/"))
 
 
 def read(path: str | Path, select: Select | None = None) -> ReadLog:

@@ -54,7 +54,11 @@ def render(report: dict[str, Any], console: Console | None = None) -> None:
                        else "")),
         ("faults", "; ".join(_fault(f) for f in report["faults"]) or "none"),
     ]
-    walking = report.get("biped")  # a walking robot has no equilibrium to settle to
+    from .review import extensions
+
+    parts = [(ext, report[name]) for name, ext in extensions() if report.get(name)]
+    # a rig's part that says its robot has no equilibrium to settle to (a walking robot)
+    walking = any(not getattr(ext, "SETTLES", True) for ext, _ in parts)
     if plant and not walking:
         rows.append(("equilibrium", f"θ1 {_f(report['equilibrium_deg']['theta1'], '.4f', '°')}, "
                                     f"θ2 {_f(report['equilibrium_deg']['theta2'], '.4f', '°')} "
@@ -144,21 +148,8 @@ def render(report: dict[str, Any], console: Console | None = None) -> None:
                       _f(v["t_max_s"], ".3f", " s"))
         con.print(t)
 
-    b = report.get("biped")
-    if b:
-        t = Table(title="biped steps (Poincaré sequence ω1⁻)", show_header=False, box=None)
-        t.add_column(style="bold")
-        t.add_column()
-        t.add_row("steps", str(b["steps"]))
-        if b["period_s"]["mean"] is not None:
-            t.add_row("step period", f"mean {b['period_s']['mean']:.4f} s, last "
-                                     f"{b['period_s']['last']:.4f} s")
-        seq = b["omega1_minus"]
-        if seq:
-            shown = ", ".join(f"{w:.4f}" for w in seq[:6]) + (" …" if len(seq) > 6 else "")
-            t.add_row("ω1⁻ (rad/s)", shown)
-        c = b["convergence"]
-        t.add_row("convergence", c["verdict"])
-        con.print(t)
+    for ext, part in parts:  # a rig's own table of its part (the biped's steps)
+        if hasattr(ext, "table"):
+            con.print(ext.table(part))
     if report.get("plot"):
         con.print(f"plot: {report['plot']}")
