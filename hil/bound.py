@@ -39,7 +39,7 @@ from controllers.linear_loop import loop_matrix
 from plant_models.leg.linear import C as CP
 from plant_models.leg.linear import linear_leg
 
-from .emulator import TICK_NS
+from .world import TICK_NS
 
 READING_AGE_S = TICK_NS * 1e-9  # the emulator's default tick: the oldest its reading can be
 
