@@ -42,6 +42,7 @@ from .algorithm import Algorithm
 from .assembly import Assembly
 from .errors import InputError, Problem
 from .fields import Checker, Table, array_of_tables, show
+from .sets import parse_value, set_items
 from .general_build import build_controllers, parse_components
 from .general_checks import Wire, check_connections, check_cycles, check_steps
 from .observer import RunInfo
@@ -100,22 +101,13 @@ def apply_general_sets(doc: dict[str, Any], sets: Sequence[str]
     """Write ``--set`` overrides into ``doc``. Returns problems, the fields set, and the
     ``COMPONENT.NAME`` shorthands (component -> name -> value), which the builder routes to
     ``parameters`` or ``start`` once it knows the FMU's variables."""
-    from .scenario import parse_value
-
     problems: list[Problem] = []
     fields: set[str] = set()
     short: dict[str, dict[str, Any]] = {}
     comps = doc.get("components") if isinstance(doc.get("components"), dict) else {}
-    for item in sets:
-        key, eq, text = item.partition("=")
-        key = key.strip()
-        m = _SET_KEY.match(key)
-        if not eq or not m:
-            problems.append(Problem("--set", key if eq else item, "KEY=VALUE with KEY like "
-                                    "run.stop_time or COMPONENT.PARAMETER", repr(item)))
-            continue
-        section, index, name = m["section"], m["index"], m["key"]
-        value = parse_value(text.strip())
+    for it in set_items(sets, _SET_KEY, "run.stop_time or COMPONENT.PARAMETER", problems):
+        key, section, index, name = it.key, it.section, it.index, it.name
+        value = parse_value(it.text)
         if section in ("disturbance", "criteria", "connections"):
             entries = doc.get(section)
             count = len(entries) if isinstance(entries, list) else 0

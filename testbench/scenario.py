@@ -31,6 +31,7 @@ from . import rig as _rig
 from . import schedule as _schedule
 from .errors import InputError, Problem
 from .fields import Checker, Table, array_of_tables, show
+from .sets import parse_value, set_items  # noqa: F401  (parse_value: re-exported)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 # the sections every rig scenario has; a rig adds its own (Rig.sections)
@@ -170,30 +171,14 @@ def load_scenario(path: str | Path, sets: Sequence[str] = (),
     return scenario
 
 
-def parse_value(text: str) -> Any:
-    """A ``--set`` value as TOML (``true``, ``1.5``, ``"s"``, ``[1, 2]``); else the bare text."""
-    try:
-        doc = tomllib.loads(f"v = {text}")
-    except tomllib.TOMLDecodeError:
-        return text
-    return doc["v"] if list(doc) == ["v"] else text
-
-
 def apply_sets(raw: dict[str, Any], sets: Sequence[str], sections: Sequence[str] = SECTIONS
                ) -> tuple[list[Problem], frozenset[str]]:
     """Write ``KEY=VALUE`` overrides into the raw dict; return problems and the fields set.
     ``sections``: the sections a key may name."""
     problems: list[Problem] = []
     fields: set[str] = set()
-    for item in sets:
-        key, eq, text = item.partition("=")
-        key = key.strip()
-        m = _SET_KEY.match(key)
-        if not eq or not m:
-            problems.append(Problem("--set", key if eq else item, "KEY=VALUE with KEY like "
-                                    "run.stop_time or disturbance[0].amplitude", repr(item)))
-            continue
-        section, index, name = m["section"], m["index"], m["key"]
+    for it in set_items(sets, _SET_KEY, "run.stop_time or disturbance[0].amplitude", problems):
+        key, section, index, name = it.key, it.section, it.index, it.name
         if section not in sections:
             problems.append(Problem("--set", key, "a key in one of the sections "
                                     + ", ".join(sections), repr(key)))
@@ -215,7 +200,7 @@ def apply_sets(raw: dict[str, Any], sets: Sequence[str], sections: Sequence[str]
         if not isinstance(target, dict):
             problems.append(Problem("--set", key, f"[{section}] to be a table", show(target)))
             continue
-        target[name] = parse_value(text.strip())
+        target[name] = parse_value(it.text)
         fields.add(key)
     return problems, frozenset(fields)
 

@@ -56,9 +56,9 @@ def render(report: dict[str, Any], console: Console | None = None) -> None:
     ]
     from .review import extensions
 
-    parts = [(ext, report[name]) for name, ext in extensions() if report.get(name)]
+    rig_parts = [(ext, report[name]) for name, ext in extensions() if report.get(name)]
     # a rig's part that says its robot has no equilibrium to settle to (a walking robot)
-    walking = any(not getattr(ext, "SETTLES", True) for ext, _ in parts)
+    walking = any(not getattr(ext, "SETTLES", True) for ext, _ in rig_parts)
     if plant and not walking:
         rows.append(("equilibrium", f"θ1 {_f(report['equilibrium_deg']['theta1'], '.4f', '°')}, "
                                     f"θ2 {_f(report['equilibrium_deg']['theta2'], '.4f', '°')} "
@@ -148,7 +148,7 @@ def render(report: dict[str, Any], console: Console | None = None) -> None:
                       _f(v["t_max_s"], ".3f", " s"))
         con.print(t)
 
-    for ext, part in parts:  # a rig's own table of its part (the biped's steps)
+    for ext, part in rig_parts:  # a rig's own table of its part (the biped's steps)
         if hasattr(ext, "table"):
             con.print(ext.table(part))
     if report.get("plot"):
