@@ -31,7 +31,7 @@ from testbench.log.logread import read_log
 from testbench.log.mcap_log import McapLogger
 from testbench.log.mcap_thread import IN_FLIGHT
 from testbench.log.mcap_writer import _encode
-from testbench.observer import Recorder
+from testbench.observer import Recorder, RunInfo
 from testbench.rig import assemble
 from testbench.runner import run
 from testbench.scenario import load_scenario
@@ -112,6 +112,28 @@ def test_uneven_blocks_through_the_thread_write_the_same_bytes(tmp_path, sizes, 
     assert data["thread"] == data["sync"] == data["steps"]
     test_mcap_block.check_valid(paths["thread"])
     assert writer_threads() == []
+
+
+def test_steps_after_blocks_keep_their_order_through_the_thread(tmp_path):
+    """Not a path the runner takes (a run is all blocks or all steps), but the logger's
+    promise: on_step after on_block goes through the thread too, so the file is the same."""
+    system = test_mcap_block.make_system()
+    rows = np.random.default_rng(0).standard_normal((700, system.size))
+    rows[5, 0], rows[400, 1] = np.nan, np.inf
+    t = (np.arange(700, dtype=np.int64) + 1) * DT_NS
+    data = {}
+    for thread in (True, False):
+        path = tmp_path / f"{thread}.mcap"
+        log = McapLogger(path, thread=thread)
+        log.on_start(system, RunInfo("<t>", DT_NS, 700 * DT_NS), rows[0])
+        log.on_block(0, t[:300], rows[:300])
+        for k in range(300, 700):
+            log.on_step(k, int(t[k]), rows[k])
+        log.on_block(700, t[:0], rows[:0])  # an empty block is nothing
+        log.on_stop({"outcome": "passed"})
+        data[thread] = path.read_bytes()
+    assert data[True] == data[False]
+    assert len(test_mcap_block.raw(tmp_path / "True.mcap")) == 2 * 701 + 1  # + run_end
 
 
 class StepsOnly:

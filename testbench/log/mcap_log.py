@@ -181,6 +181,12 @@ class McapLogger:
         return min(MAX_BLOCK_STEPS, max(1, math.ceil(room / max(self._per_row, 1.0))))
 
     def _step_block(self, k: int, t_ns: int, bus: np.ndarray) -> None:
+        if self._thread is not None:  # after blocks (not a path the runner takes): in order
+            self._thread.submit(self._step_block_now, k, t_ns, bus.copy())
+            return
+        self._step_block_now(k, t_ns, bus)
+
+    def _step_block_now(self, k: int, t_ns: int, bus: np.ndarray) -> None:
         # bytearray += tobytes(): ~0.15 us, a quarter of rows[n] = bus (bench/mcap_logger.py)
         self._raw += bus.tobytes()
         ts = self._ts
@@ -260,7 +266,10 @@ class McapLogger:
         if self._w is None:
             return len(self._pending)
         if self._thread is not None:
-            self._thread.sync()
+            try:
+                self._thread.sync()
+            except BaseException:  # noqa: BLE001 - a count: the error is the run's to raise
+                pass
         return self._w.open_messages() + len(self._ts) * len(getattr(self, "_channels", ()))
 
     def on_block(self, k0: int, t_ns: np.ndarray, rows: np.ndarray) -> None:
