@@ -31,7 +31,7 @@ from testbench.log.logread import read_log
 from testbench.log.mcap_log import McapLogger
 from testbench.log.mcap_thread import IN_FLIGHT
 from testbench.log.mcap_writer import _encode
-from testbench.observer import Recorder, RunInfo
+from testbench.observer import Recorder, RunInfo, on_block
 from testbench.rig import assemble
 from testbench.runner import run
 from testbench.scenario import load_scenario
@@ -134,6 +134,29 @@ def test_steps_after_blocks_keep_their_order_through_the_thread(tmp_path):
         data[thread] = path.read_bytes()
     assert data[True] == data[False]
     assert len(test_mcap_block.raw(tmp_path / "True.mcap")) == 2 * 701 + 1  # + run_end
+
+
+def test_a_signal_name_holding_percent_s_is_written_as_it_is(tmp_path):
+    """``a%sb`` (``%%s`` in the '%' template) is a name, not a number's place: every path
+    writes it as such, and the file reads back with CRCs and lengths intact."""
+    from testbench.component import FunctionComponent
+    from testbench.system import System
+
+    c = FunctionComponent("c", [], ["a%sb", "y"], lambda t, u: [t * 1e-9, 2.0])
+    system = System([c], [])
+    rows = np.arange(600.0).reshape(300, 2)
+    t = (np.arange(300, dtype=np.int64) + 1) * DT_NS
+    bodies = []
+    for kw in ({"thread": True}, {"thread": False}, {"bulk": False}):
+        path = tmp_path / f"{len(bodies)}.mcap"
+        log = McapLogger(path, **kw)
+        log.on_start(system, RunInfo("<t>", DT_NS, 300 * DT_NS), np.zeros(2))
+        on_block(log, 0, t, rows)
+        log.on_stop({"outcome": "passed"})
+        test_mcap_block.check_valid(path)
+        bodies.append([m[3] for m in test_mcap_block.raw(path) if m[0] == "/c"])
+    assert bodies[0] == bodies[1] == bodies[2] and len(bodies[0]) == 301
+    assert json.loads(bodies[0][7]) == {"inputs": {}, "outputs": {"a%sb": 12.0, "y": 13.0}}
 
 
 class StepsOnly:

@@ -30,6 +30,8 @@ from collections.abc import Sequence
 import numpy as np
 import orjson
 
+from .mcap_schema import as_bytes_template
+
 # Message record: opcode u8, record length u64, channel u16, sequence u32, log time u64,
 # publish time u64 (MCAP spec, "Message"); numpy packs the fields with no padding: 31 bytes.
 HEADER = np.dtype([("op", "<u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"),
@@ -56,7 +58,7 @@ class BlockEncoder:
                                dtype=np.int64)
         bounds = np.concatenate([[0], np.cumsum(counts)]).astype(np.intp)
         self._first, self._end = bounds[:-1], bounds[1:]
-        self._step = b"".join(b"%b" + t.replace("%s", "%b").encode() for t in templates)
+        self._step = b"".join(b"%b" + as_bytes_template(t) for t in templates)
         # where a step's headers and numbers go among its %-arguments: channel j's header,
         # then its numbers
         width = self._v + self._c

@@ -35,8 +35,9 @@ import numpy as np
 import orjson
 
 from .mcap_block import BlockEncoder
-from .mcap_schema import (EVENT_SCHEMA, _dumps, _jsonable, _media_type, _number,  # noqa: F401
-                          _template, component_schema, flatten)  # (re-exported: tests, bench)
+from .mcap_schema import (EVENT_SCHEMA, _dumps, _jsonable, _media_type,  # noqa: F401
+                          _number, _template, as_bytes_template, component_schema,
+                          flatten)  # (some re-exported: tests, bench, review_schema)
 from .mcap_thread import WriterThread
 from .mcap_writer import Compression, McapWriter
 from ..observer import Event, RunInfo
@@ -145,7 +146,7 @@ class McapLogger:
         # One bytes template for all channels, messages split at NUL (JSON text never holds
         # a raw NUL): one '%' call per step instead of one per channel; the numbers are
         # orjson's, as in the bulk path, so both paths (and the live view) write the same bytes
-        self._step_template = "\0".join(slow).replace("%s", "%b").encode()
+        self._step_template = as_bytes_template("\0".join(slow))
         self._gather = np.concatenate(gather).astype(np.intp) if gather else np.zeros(0, np.intp)
         if self._grow and hasattr(w, "set_chunk_size"):
             step_bytes = sum(len(t) + 31 for t in slow) + len(self._gather) * 20

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -99,6 +100,12 @@ def _template(inputs: Sequence[str], outputs: Sequence[str], number: str) -> str
     def part(names: Sequence[str]) -> str:
         return ",".join(json.dumps(n).replace("%", "%%") + ":" + number for n in names)
     return '{"inputs":{' + part(inputs) + '},"outputs":{' + part(outputs) + "}}"
+
+
+def as_bytes_template(template: str) -> bytes:
+    """A ``%s`` template as a bytes one with ``%b`` for each number; ``%%`` (a literal ``%``
+    of a signal name) stays, so a name holding ``%s`` is not taken for a number."""
+    return re.sub(r"%%|%s", lambda m: "%%" if m.group() == "%%" else "%b", template).encode()
 
 
 def _media_type(name: str) -> str:
