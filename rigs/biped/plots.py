@@ -15,6 +15,7 @@ import sys
 import numpy as np
 
 from testbench.errors import InputError
+from testbench.figures import save_figure
 from testbench.log.logread import read_log
 
 
@@ -80,12 +81,7 @@ def plot_walk(path: str, prefix: str, cycles: int = 3) -> list[str]:
 
 
 def _save(plt, fig, path: str) -> None:
-    try:
-        fig.savefig(path, dpi=110)
-    except OSError as e:
-        raise InputError(f"--out-prefix: cannot write {path}: {e.strerror or e}") from None
-    finally:
-        plt.close(fig)
+    save_figure(plt, fig, path, "--out-prefix", 110)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

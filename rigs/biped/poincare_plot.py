@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from testbench.errors import InputError
+from testbench.figures import save_figure
 
 
 def plot(result: dict, path: str) -> None:
@@ -18,12 +18,7 @@ def plot(result: dict, path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig = figure(plt, result)
-    try:
-        fig.savefig(path, dpi=120)
-    except OSError as e:
-        raise InputError(f"--plot: cannot write {path}: {e.strerror or e}") from None
-    finally:
-        plt.close(fig)
+    save_figure(plt, fig, path, "--plot", 120)
 
 
 def figure(plt, result: dict):

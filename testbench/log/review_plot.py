@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..figures import save_figure
 from .logread import ChannelData
 
 _BINS = 3000  # envelope bins: more than the pixels across a 12-inch figure at 150 dpi
@@ -148,12 +149,7 @@ def plot(path: str, report: dict[str, Any], plant: ChannelData, log, other: Chan
     if not out.parent.exists():
         raise InputError(f"--plot: the directory {out.parent} does not exist")
     fig = figure(plt, report, plant, log, other, other_name)
-    try:
-        fig.savefig(out, dpi=120)
-    except OSError as e:
-        raise InputError(f"--plot: cannot write {out}: {e.strerror or e}") from None
-    finally:
-        plt.close(fig)
+    save_figure(plt, fig, out, "--plot", 120)
     return str(out)
 
 

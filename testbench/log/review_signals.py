@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
+from ..figures import save_figure
 from .review_read import ReadLog, component_schema
 
 Signal = tuple[str, str]  # (component, variable)
@@ -173,12 +174,7 @@ def plot(path: str | Path, log: ReadLog, signals: list[Signal]) -> dict[str, Any
     axes[-1, 0].set_xlabel("time (s)")
     fig.suptitle(str(log.path), fontsize=9)
     fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=110)
-    except OSError as e:
-        raise InputError(f"--plot: cannot write {path}: {e.strerror or e}") from None
-    finally:
-        plt.close(fig)
+    save_figure(plt, fig, path, "--plot", 110)
     return {"path": str(path),
             "panels": [{"unit": u if isinstance(u, str) else None,
                         "signals": [".".join(s) for s in v]} for u, v in panels.items()]}
