@@ -111,9 +111,11 @@ def test_the_project_has_no_forbidden_import_and_no_package_cycle():
 def test_the_graph_is_read_inside_functions_too():
     # the master's CLI reaches the rigs only through the registry: no import of them at all,
     # yet it imports its own modules inside functions (that part of the graph is read)
-    inner = [(s, t) for s, t, _, _ in imports(ROOT) if s == "testbench.cli"]
-    assert ("testbench.cli", "testbench.scenario") in inner
-    assert ("testbench.cli", "testbench.log.mcap_log") in inner
+    # (``run`` and ``validate`` live in testbench/cli_run.py, which cli.py imports)
+    inner = [(s, t) for s, t, _, _ in imports(ROOT) if s in ("testbench.cli", "testbench.cli_run")]
+    assert ("testbench.cli", "testbench.cli_run") in inner
+    assert ("testbench.cli_run", "testbench.scenario") in inner
+    assert ("testbench.cli_run", "testbench.log.mcap_log") in inner
 
 
 def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
