@@ -266,9 +266,10 @@ def lqr_controller(d) -> tuple[np.ndarray, ...]:
 def lqr_loop(theta1o: float, params: dict[str, float], A, B, z1: float,
              rhs: float | None, Ts: float = LQR_PERIOD_S) -> LoopFL:
     from controllers import lqr
+    from plant_models.leg.linear import zoh
 
     d = lqr.design(theta1o, Ts, lqr.LqrConfig(), params)
-    Ad, Bd = lqr.zoh(np.asarray(A), np.asarray(B), Ts)
+    Ad, Bd = zoh(np.asarray(A), np.asarray(B), Ts)
     return discrete_fl("lqr", "controllers/lqr.py (default LqrConfig)",
                        Ad, Bd, lqr_controller(d), Ts, z1, rhs)
 
