@@ -106,8 +106,8 @@ def run_one(job: Job) -> dict[str, Any]:
     ``max_dev_deg``: the largest |θ − θo| over the run per angle (None if infinite or NaN);
     ``final_dev_deg`` the largest over the last second; ``fell_at_s`` the first time either
     of the rig's angles (``Rig.montecarlo``) is more than its ``fall_deg`` from the equilibrium
-    (None: never; the FMU has no ground, a fallen robot swings on); ``first``: the plant's outputs and the
-    torque at t = 0 (as the components start), e.g. ``plant.com_x``, which is 0 at the
+    (None: never; the FMU has no ground, a fallen robot swings on); ``first``: the plant's
+    outputs and the torque at t = 0 (as the components start), e.g. ``plant.com_x``, which is 0 at the
     equilibrium only if the FMU runs the parameters it was given. ``linear_growth_rad_s``: the
     largest growth rate of the controller's linear loop with this sample's leg linearised
     (``controllers/linear_loop.py``; > 0: unstable before any disturbance; None: a controller

@@ -116,7 +116,8 @@ def _print_summary(rep: dict) -> None:
             w(f"    fault: {fault_text(s['fault'])}\n")
         for c in s["criteria"]:
             if not c["passed"]:
-                w(f"    [FAIL] {c['name']}: {_criterion_text(c, s.get('fell_at_s'), rep.get('fall_deg'))}\n")
+                text = _criterion_text(c, s.get("fell_at_s"), rep.get("fall_deg"))
+                w(f"    [FAIL] {c['name']}: {text}\n")
 
 
 def _deviation(s: dict, rep: dict) -> str:

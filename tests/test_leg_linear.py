@@ -22,7 +22,8 @@ UP = math.pi / 2
 
 def test_the_model_is_the_jacobian_at_the_equilibrium():
     params = {"M2": 8.58, "I1": 0.6}
-    leg = linear_leg(UP, {**params, "theta1_0": 1.0, "internal_step": 1e-4})  # non-physical keys ignored
+    # the [plant] table's other keys (start values, solver step) are not the leg's physics
+    leg = linear_leg(UP, {**params, "theta1_0": 1.0, "internal_step": 1e-4})
     th2o, teq = derive.equilibrium(UP, params)
     A, B, E = derive.linearize(UP, params)
     assert (leg.theta1o, leg.theta2o, leg.teq) == (UP, th2o, teq)

@@ -78,7 +78,8 @@ class LinearLeg:
         return zoh(self.A, self.E, Ts)
 
 
-def linear_leg(theta1o: float = math.pi / 2, params: Mapping[str, object] | None = None) -> LinearLeg:
+def linear_leg(theta1o: float = math.pi / 2,
+               params: Mapping[str, object] | None = None) -> LinearLeg:
     """The leg of ``params`` (physical overrides of the paper's values; other keys ignored)
     linearised at θ1 = ``theta1o`` (rad). ValueError if no posture of link 2 balances it."""
     phys = physical(params)
