@@ -18,11 +18,12 @@ What a rig gives the loader (testbench/scenario.py): ``run_keys`` (its keys in `
 ``sections`` (its own sections, each parsed once, with ``--set`` applied once, by a function
 of the :class:`~testbench.fields.Table`), ``plant_inputs`` (the plant inputs a
 ``[[disturbance]]`` may drive), ``criteria_defaults`` (defaults of ``[[criteria]]`` keys,
-e.g. the leg's ``peak_torque`` signal). What it gives the sweeps: ``sweep`` (a linear
-diagnosis of each sample), ``nominal_design``, ``montecarlo`` (:class:`MonteCarlo`). What it
-gives the CLI: ``assemble`` (the scenario's
+e.g. the leg's ``peak_torque`` signal; also the default of an old log's ``review --plot``).
+What it gives the sweeps: ``sweep`` (a linear diagnosis of each sample), ``nominal_design``,
+``montecarlo`` (:class:`MonteCarlo`). What it gives the CLI: ``assemble`` (the scenario's
 components and connections, built: an :class:`~testbench.assembly.Assembly`, which
-``validate --expand`` writes out in the general form), ``verbs`` and ``review``.
+``validate --expand`` writes out in the general form), ``verbs`` and ``review`` (its review
+extension: testbench/log/review.py ``extensions``).
 Every callable is named by its import path, so reading the registry imports no study.
 """
 
