@@ -57,6 +57,12 @@ from .world import _SPEC, TICK_NS, FaultKind, FaultSpec, World  # noqa: F401
 _log = logging.getLogger(__name__)
 
 AFTER_STALL_MS = 20.0  # how long after a stall the commands' arrival times are reported
+#: ``emulate --live``'s /board channel: inputs ``target`` (the knee torque the amplifier
+#: chases, N.m, zero while disabled, faulted or after the watchdog) and ``enabled`` (0/1);
+#: outputs the plant's two angles and rates and the ``applied`` knee torque after the
+#: amplifier lag, SI (testbench/live.py BoardView)
+LIVE_INPUTS = ("target", "enabled")
+LIVE_OUTPUTS = ("theta1", "theta2", "omega1", "omega2", "applied")
 
 
 class Board:
@@ -320,7 +326,7 @@ def main(pty: bool, port: str | None, faults: list[str], scenario: str, sets: li
     if live is not None:  # bound before PORT is printed: a taken port is bad input (exit 2)
         from testbench.live import BoardView, parse_address
 
-        view = BoardView(parse_address(live), live_rate)
+        view = BoardView(parse_address(live), live_rate, LIVE_INPUTS, LIVE_OUTPUTS)
         print(f"live: {view.url} (the board's side)", file=sys.stderr, flush=True)
     keep = None
     ser = None

@@ -227,18 +227,16 @@ def live_observer(addr: LiveAddress, rate_hz: float = DEFAULT_RATE_HZ,
 
 # ------------------------------------------------------------------------------- board
 class BoardView:
-    """``testbench emulate --live``: the board's world as one component ``board`` (inputs
-    ``target``, the knee torque the amplifier chases, N.m, zero while disabled, faulted or
-    after the watchdog, and ``enabled`` 0/1; outputs the two angles and rates of the plant
-    and the ``applied`` knee torque after the amplifier lag, SI) on ``/board``, and each
-    witness line the emulator prints as an ``/events`` message (kind = its ``event``).
+    """``testbench emulate --live``: an emulated board's world as one component ``board``
+    with the ``inputs`` and ``outputs`` its emulator names (the leg board's: hil/emulator.py,
+    ``LIVE_INPUTS``, ``LIVE_OUTPUTS``) on ``/board``, and each witness line the emulator
+    prints as an ``/events`` message (kind = its ``event``).
     In the serve loop ``if view.due(): view.sample(t_ns, values)`` costs one clock read, and
     a bus write and a queue put when the rate limit lets it through."""
 
-    INPUTS = ("target", "enabled")
-    OUTPUTS = ("theta1", "theta2", "omega1", "omega2", "applied")
-
-    def __init__(self, addr: LiveAddress, rate_hz: float = DEFAULT_RATE_HZ):
+    def __init__(self, addr: LiveAddress, rate_hz: float = DEFAULT_RATE_HZ,
+                 inputs: tuple[str, ...] = (), outputs: tuple[str, ...] = ()):
+        self.INPUTS, self.OUTPUTS = tuple(inputs), tuple(outputs)
         # the board laid out on a System for the logger's channel; never stepped (the
         # emulator's own loop writes the bus in sample())
         board = FunctionComponent("board", self.INPUTS, self.OUTPUTS, fn=None)
@@ -259,7 +257,7 @@ class BoardView:
         return self._obs.due()
 
     def sample(self, t_ns: int, values: tuple[float, ...]) -> None:
-        """Values in the order INPUTS + OUTPUTS, at world time ``t_ns``."""
+        """Values in the order inputs + outputs, at world time ``t_ns``."""
         self._t_ns = t_ns
         self._k += 1
         bus = self._bus
