@@ -27,6 +27,12 @@ Saturation and windup: τ is clipped to ±torque_limit (13.3 N·m, W1). What gua
 
 Unsaturated, both are exactly the designed controller.
 
+Integral action (files with an ``integral`` table, ``synth leg-mu --robust``): K has a third
+input, x_I = ∫(θ1 − θ1o) dt, which the controller integrates itself, appended to its state
+with back-calculation anti-windup on it (``controllers/mu_integral.py``: the augmented
+discrete controller, why back-calculation, bumpless start). The release start below then
+chooses x_I(0) with xk(0).
+
 Release start (``release_gain``): the leg is released at rest, so at the first step the state
 is set to xk0 = M y0, M computed once from the linearised leg of the design's equilibrium
 (``linear_loop.leg_zoh`` of the file's ``plant`` table, the leg ``synth`` designed on; the
@@ -93,6 +99,9 @@ class MuFile:
     teq: float
     meta: dict
     plant: dict  # the leg it was designed on: physical parameters ({}: the paper's, derive.PARAMS)
+    #: integral action (files of ``synth leg-mu --integral``): B, D have a third column, the
+    #: input ∫(θ1 − θ1o) dt; {"tracking_time_s": Tt} of the back-calculation (docstring)
+    integral: dict | None = None
 
 
 def _matrix(doc: dict, key: str, shape: tuple[int | None, int | None], src: str,
@@ -144,9 +153,19 @@ def load(path: str | Path) -> MuFile:
     n = A.shape[0] if A is not None else None
     if A is not None and A.shape[0] != A.shape[1]:
         problems.append(Problem(src, "controller.A", "a square matrix", f"shape {A.shape}"))
-    B = _matrix(ss, "B", (n, 2), src, problems)
+    integral = doc.get("integral")
+    if integral is not None and not (
+            isinstance(integral, dict) and isinstance(integral.get("tracking_time_s"),
+                                                      (int, float))
+            and not isinstance(integral.get("tracking_time_s"), bool)
+            and integral["tracking_time_s"] > 0):
+        problems.append(Problem(src, "integral", "a table with tracking_time_s > 0 (s)",
+                                repr(integral)[:60]))
+        integral = None
+    n_in = 3 if integral is not None else 2
+    B = _matrix(ss, "B", (n, n_in), src, problems)
     C = _matrix(ss, "C", (1, n), src, problems)
-    D = _matrix(ss, "D", (1, 2), src, problems)
+    D = _matrix(ss, "D", (1, n_in), src, problems)
     vals = {}
     for k in ("theta1o", "theta2o", "teq"):
         v = eq.get(k)
@@ -169,7 +188,7 @@ def load(path: str | Path) -> MuFile:
         raise InputError(problems)
     return MuFile(A, B, C, D, vals["theta1o"], vals["theta2o"], vals["teq"],
                   {k: v for k, v in doc.items() if k not in ("controller",)},
-                  {k: float(v) for k, v in plant.items()})
+                  {k: float(v) for k, v in plant.items()}, integral)
 
 
 def tustin(A, B, C, D, Ts: float):
@@ -228,13 +247,19 @@ class MuController:
         n = f.A.shape[0]
         self.L = (self.Ad @ antiwindup_gain(self.Ad, self.Cd)[:, :1]
                   if antiwindup == "observer" and n else np.zeros((n, 1)))
+        if f.integral is not None:
+            from .mu_integral import augment
+
+            self.Ad, self.Bd, self.Cd, self.Dd, self.L = augment(
+                self.Ad, self.Bd, self.Cd, self.Dd, self.L, Ts, f.integral["tracking_time_s"])
+            n += 1
         self._c = self.Cd[0].copy()
         self._d = self.Dd[0].copy()
         self._l = self.L[:, 0].copy()
         self._theta_o = np.array([f.theta1o, f.theta2o])
         self.M = release_gain(self.Ad, self.Bd, self.Cd, self.Dd,
                               *leg_zoh(f.theta1o, Ts, f.plant), Ts)
-        self._x = np.zeros(f.A.shape[0])
+        self._x = np.zeros(n)
         self._started = False
         self._y = np.zeros(2)
         self._out = np.zeros(1)
@@ -346,7 +371,8 @@ _BUILT: dict[tuple, MuController] = {}
 
 
 def write(path: str | Path, K: control.StateSpace, equilibrium: dict, meta: dict) -> Path:
-    """Write a controller file (the inverse of :func:`load`)."""
+    """Write a controller file (the inverse of :func:`load`); ``meta`` may hold ``integral``
+    (then K's third input is ∫(θ1 − θ1o) dt)."""
     doc = {
         "format": FORMAT, "version": VERSION,
         "description": "Leg μ controller (testbench synth leg-mu). Continuous time: "

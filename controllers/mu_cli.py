@@ -27,8 +27,10 @@ def add_parser(subparsers):
     p.add_argument("--out", metavar="CONTROLLER_FILE", help="write the (reduced) controller here")
     p.add_argument("--plot", metavar="MU.png", help="plot μ against frequency")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--iterations", type=int, default=DEFAULT_ITER, help="D-K iterations")
-    p.add_argument("--points", type=int, default=DEFAULT_POINTS, help="frequency grid points")
+    p.add_argument("--iterations", type=int, default=None,
+                   help=f"D-K iterations (default {DEFAULT_ITER}; --robust: 3)")
+    p.add_argument("--points", type=int, default=None,
+                   help=f"frequency grid points (default {DEFAULT_POINTS}; --robust: 60)")
     p.add_argument("--weights", default="design", metavar="design|printed|FILE.toml",
                    help="'printed': the §5 weights as printed; 'design': with the changes "
                         "listed in controllers/README.md (default); or a weights file "
@@ -40,6 +42,24 @@ def add_parser(subparsers):
                         "), e.g. plant.M1=18.2 or plant.n=50 (a new belt); repeatable; the "
                         "controller file records the leg it was designed on")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    g = p.add_argument_group("robust design (issue 15 §2; controllers/mu_robust.py)")
+    g.add_argument("--robust", action="store_true",
+                   help="design against the real parametric uncertainty of the ±--box %% box "
+                        "(14 real scalar blocks, treated as complex in the K step), with "
+                        "integral action on θ1 (--integral is implied); the file has an "
+                        "'integral' table and a third input")
+    g.add_argument("--integral", action="store_true", help="integral action on θ1 (see --robust)")
+    g.add_argument("--box", type=float, default=5.0, metavar="PCT",
+                   help="half-width of the box on L1, Lc1x, Lc1y, Lc2, M1, M2, I1, I2, Im, in "
+                        "%% of each (default 5, the Monte Carlo's)")
+    g.add_argument("--perf-scale", type=float, default=1.0, metavar="S",
+                   help="multiply every performance output by S (1: the design weights; "
+                        "S < 1: every weighted performance gain allowed up to 1/S, the "
+                        "performance given up for robustness)")
+    g.add_argument("--integral-weight", type=float, default=None, metavar="W",
+                   help="w_I of e_I = w_I ∫θ1 dt (default controllers/mu_robust_cli.py)")
+    g.add_argument("--mixed-points", type=int, default=None, metavar="N",
+                   help="frequencies of the final mixed real/complex μ bound (0: skip)")
     p.set_defaults(func=run_synth)
     return p
 
@@ -51,6 +71,12 @@ def run_synth(args) -> int:
 
     from testbench.errors import InputError, Problem
 
+    if args.robust or args.integral:
+        from .mu_robust_cli import run_robust
+
+        return run_robust(args)
+    args.iterations = DEFAULT_ITER if args.iterations is None else args.iterations
+    args.points = DEFAULT_POINTS if args.points is None else args.points
     if args.points < 2:
         raise InputError(Problem("--points", "", "a frequency grid of at least 2 points",
                                  str(args.points)))
