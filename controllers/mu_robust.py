@@ -107,7 +107,7 @@ def design(spread: float, weights: Weights, integral: IntegralWeight = IntegralW
     K, gam = hinf_step3(P)
     tick("K0")
     an = analyze(P, K, omega, blk)
-    tick("mu0")
+    tick(f"μ {an.peak:.3f}")
     its = [Iteration(gam, an.peak, 0.0, K.nstates, float(omega[np.argmax(an.upper)]))]
     best = (an.peak, K, an)
     for _ in range(n_iter):
@@ -118,7 +118,7 @@ def design(spread: float, weights: Weights, integral: IntegralWeight = IntegralW
             break
         tick("K")
         an = analyze(P, K, omega, blk)
-        tick("mu")
+        tick(f"μ {an.peak:.3f}")
         its.append(Iteration(gam, an.peak, 0.0, K.nstates, float(omega[np.argmax(an.upper)]),
                              dord))
         if an.peak < best[0]:

@@ -18,7 +18,7 @@ import numpy as np
 
 #: defaults of the robust design (controllers/README.md: how they were chosen)
 W_I = 8.0  # e_I = W_I ∫θ1 dt: crosses W6(θ1) near 0.1 rad/s, W3's link-1 corner
-EPS_I = 1e-6  # rad·s: noise of the measured integral, for D21's rank only
+EPS_I = 1e-5  # rad·s: W7(θ1) / 3.6 rad/s, the integrated encoder error near the loop crossover
 TRACKING_TIME_S = 0.1  # back-calculation (controllers/mu_integral.py)
 ITERATIONS, POINTS, MIXED_POINTS = 3, 60, 24
 
@@ -115,8 +115,10 @@ def run_robust(args) -> int:
     if args.out:
         from .mu import write
 
+        from .mu_synthesis import _finite
+
         write(args.out, res.K, {"theta1o": leg.theta1o, "theta2o": leg.theta2o, "teq": leg.teq},
-              {"designed_by": "testbench synth leg-mu --robust",
+              _finite({"designed_by": "testbench synth leg-mu --robust",
                "integral": {"tracking_time_s": TRACKING_TIME_S,
                             "input": "third column of B and D: integral of (theta1 - "
                                      "theta1o) dt, rad.s"},
@@ -127,12 +129,14 @@ def run_robust(args) -> int:
                "mu_upper_peak": res.analysis.peak, "full_order": res.K_full.nstates,
                "omega_grid": [float(omega[0]), float(omega[-1]), len(omega)],
                "iterations": out["iterations"], "corners": corners,
-               "mixed": mixed})
+               "mixed": mixed, "reductions": res.reductions}))
     mu_final = mixed["rp_mixed_peak"] if mixed else res.analysis.peak
     code = 0 if mu_final < 1 and corners["stable"] == corners["vertices"] else 1
     if args.json:
-        print(json.dumps({"outcome": "passed" if code == 0 else "criteria_failed",
-                          "exit_code": code, **out}, allow_nan=False, default=float))
+        from .mu_synthesis import _finite
+
+        print(json.dumps(_finite({"outcome": "passed" if code == 0 else "criteria_failed",
+                                  "exit_code": code, **out}), allow_nan=False, default=float))
     elif not args.quiet:
         w = sys.stderr.write
         for i, it in enumerate(res.iterations):
