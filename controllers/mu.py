@@ -29,8 +29,9 @@ Unsaturated, both are exactly the designed controller.
 
 Integral action (files with an ``integral`` table, ``synth leg-mu --robust``): K has a third
 input, x_I = ∫(θ1 − θ1o) dt, which the controller integrates itself, appended to its state
-with back-calculation anti-windup on it (``controllers/mu_integral.py``: the augmented
-discrete controller, why back-calculation, bumpless start). The release start below then
+and held while the command is clipped (conditional integration; ``controllers/mu_integral.py``:
+the augmented discrete controller, why not back-calculation, bumpless start). Such a
+controller runs on the Python step (``native`` is None: the hold is a branch). The release start below then
 chooses x_I(0) with xk(0).
 
 Release start (``release_gain``): the leg is released at rest, so at the first step the state
@@ -99,8 +100,8 @@ class MuFile:
     teq: float
     meta: dict
     plant: dict  # the leg it was designed on: physical parameters ({}: the paper's, derive.PARAMS)
-    #: integral action (files of ``synth leg-mu --integral``): B, D have a third column, the
-    #: input ∫(θ1 − θ1o) dt; {"tracking_time_s": Tt} of the back-calculation (docstring)
+    #: integral action (files of ``synth leg-mu --robust``): B, D have a third column, the
+    #: input ∫(θ1 − θ1o) dt, held while clipped ({"antiwindup": "conditional"}; docstring)
     integral: dict | None = None
 
 
@@ -154,12 +155,9 @@ def load(path: str | Path) -> MuFile:
     if A is not None and A.shape[0] != A.shape[1]:
         problems.append(Problem(src, "controller.A", "a square matrix", f"shape {A.shape}"))
     integral = doc.get("integral")
-    if integral is not None and not (
-            isinstance(integral, dict) and isinstance(integral.get("tracking_time_s"),
-                                                      (int, float))
-            and not isinstance(integral.get("tracking_time_s"), bool)
-            and integral["tracking_time_s"] > 0):
-        problems.append(Problem(src, "integral", "a table with tracking_time_s > 0 (s)",
+    if integral is not None and not (isinstance(integral, dict)
+                                     and integral.get("antiwindup") == "conditional"):
+        problems.append(Problem(src, "integral", 'a table with antiwindup = "conditional"',
                                 repr(integral)[:60]))
         integral = None
     n_in = 3 if integral is not None else 2
@@ -251,8 +249,9 @@ class MuController:
             from .mu_integral import augment
 
             self.Ad, self.Bd, self.Cd, self.Dd, self.L = augment(
-                self.Ad, self.Bd, self.Cd, self.Dd, self.L, Ts, f.integral["tracking_time_s"])
+                self.Ad, self.Bd, self.Cd, self.Dd, self.L, Ts)
             n += 1
+        self._freeze = n - 1 if f.integral is not None else None  # x_I: held while clipped
         self._c = self.Cd[0].copy()
         self._d = self.Dd[0].copy()
         self._l = self.L[:, 0].copy()
@@ -295,6 +294,8 @@ class MuController:
         x = self.Ad @ self._x + self.Bd @ y
         if sat != tau:
             x += self._l * (sat - tau)
+            if self._freeze is not None:  # conditional integration (mu_integral.py)
+                x[self._freeze] = self._x[self._freeze]
         self._x = x
         self._out[0] = sat
         return self._out
@@ -304,6 +305,8 @@ class MuController:
     def native(self) -> StateSpace | None:
         """This step as a compiled block (testbench/native_blocks.py): τ = sat(Teq + c·xk +
         d·y), xk⁺ = Ad xk + Bd y (+ L (sat − τ) when clipped), xk = M y at the first step."""
+        if self._freeze is not None:  # the held integrator is a branch the block lacks
+            return None
         spec = StateSpace(self.Ad, self._c, self._l, self._theta_o, self.file.teq,
                           -self.limit, self.limit, split=True, B=self.Bd, D=self._d,
                           correction="clipped", init="gain" if self.M is not None else None,

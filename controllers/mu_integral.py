@@ -1,6 +1,6 @@
 """Integral action of a μ controller file: the explicit integrator and its anti-windup.
 
-A file written by ``testbench synth leg-mu --integral`` holds K(s) on three inputs
+A file written by ``testbench synth leg-mu --robust`` holds K(s) on three inputs
 [y1, y2, x_I], y = θ − θo (rad) and x_I = ∫ y1 dt (rad·s): the integrator is a state of the
 generalised plant (``controllers/mu_robust_plant.py``), so K itself is stable and the only
 integrator of the controller is x_I. ``augment`` turns the Tustin-discretised K into one
@@ -8,26 +8,22 @@ discrete controller on y = (θ1, θ2) with state [xk; x_I]:
 
     u  = Cd xk + Dd₁₂ y + Dd₃ x_I
     xk⁺ = Ad xk + Bd₁₂ y + Bd₃ x_I
-    x_I⁺ = x_I + Ts y1 + l (u_sat − u)          (forward Euler at the controller period)
+    x_I⁺ = x_I + Ts y1                 (forward Euler at the controller period)
 
-so ``controllers/mu.py`` runs it as any other file (the same step, release start and
-compiled block).
+so ``controllers/mu.py`` runs it with its step and release start.
 
-Anti-windup: **back-calculation** on x_I, l = Ts / (g Tt), g = Dd₃ the discrete K's
-instantaneous gain from x_I to u (``integral_gain``), Tt = the file's
-``integral.tracking_time_s``. While the command is clipped, the
-integrator is driven so that the unsaturated command returns to the limit with time constant Tt
-(per step x_I moves by Ts/Tt of the excess, in rad·s): x_I stays within (limit − the rest of
-the command)/g of where it was, and when the saturation ends the command leaves the limit with
-no stored excess to unwind. Why this and not freezing the integrator (conditional
-integration, the LQR's choice): freezing keeps the excess that accumulated before the limit was
-reached, and it needs a branch in the step; back-calculation is the linear correction
-L (u_sat − u) that the step already applies (the ``"observer"`` form, with L nonzero only on
-x_I), so the compiled block runs it too. Why not the observer form on K's states as well: K is
-stable, its slowest mode decays whatever the saturation (``controllers/mu.py``: "none"), and
-feeding the excess into it held the leg off after the pulse (controllers/README.md). Tt: shorter
-than the Fig. 6 saturations (≈ 0.2 s at the 0.5 N·m pulse) so x_I tracks within one, and
-≫ Ts so the correction loop is stable (per-step factor 1 − Ts/Tt on the direct path).
+Anti-windup: **conditional integration**: while the command is clipped at ±13.3 N·m, x_I is
+held (``mu.MuController.step``). Bounded by construction: x_I cannot move while the limit
+holds, and K's own states are stable (they run on, as for every μ file: ``mu.py`` "none"), so
+nothing in the controller grows during a saturation of any length. Why not back-calculation
+(x_I⁺ += l (u_sat − u)), tried first: the loop it closes runs through K, and K's gain from x_I
+to u differs in sign between the instantaneous path and DC (committed design: Dd₃ = +1165,
+DC −94.7 N·m/(rad·s); a trial design +1.6e5 against −97). With l from the DC gain the
+correction loop was unstable at once (1 − l Dd₃ = 17 per step: a non-finite torque at the
+0.5 N·m pulse); with l from Dd₃ it is stable per step but unstable through K at low frequency
+(x_I diverged, 1e36 after 3 s held at the limit; 14 of the 200 Monte Carlo legs ended in a
+non-finite torque). The cost of holding: the compiled block (``testbench/native_blocks.py``)
+has no branch for it, so these files run on the Python step.
 
 Bumpless start: the release start of ``controllers/mu.py`` (least predicted cost subject to
 u₀ = 0) chooses x_I(0) together with xk(0), so the first command is Teq and the integrator is
@@ -39,19 +35,19 @@ from __future__ import annotations
 import numpy as np
 
 
-def integral_gain(Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray, Dd: np.ndarray) -> float:
-    """The gain of the discrete K (n×3 B) from its third input, x_I, to u within one step
-    (Dd₃): what a change of x_I does to the command at once, so what the back-calculation's
-    correction loop sees (its DC gain can differ in size and sign: K's own states answer x_I
-    too, and a DC-gain l made that loop unstable, 1 − l Dd₃ = 17 per step on a trial design)."""
-    return float(Dd[0, 2])
-
-
-def augment(Ad, Bd, Cd, Dd, L, Ts: float, tracking_time_s: float):
-    """(A, B, C, D, L) of the controller on y = (θ1, θ2) with the integrator appended as the
-    last state (module docstring). L: the file's correction gain for K's states (n×1)."""
+def integral_gains(Ad: np.ndarray, Bd: np.ndarray, Cd: np.ndarray,
+                   Dd: np.ndarray) -> tuple[float, float]:
+    """(instantaneous, DC) gain of the discrete K (n×3 B) from x_I to u."""
     n = Ad.shape[0]
-    g = integral_gain(Ad, Bd, Cd, Dd)
+    dc = float(Dd[0, 2] + (Cd[0] @ np.linalg.solve(np.eye(n) - Ad, Bd[:, 2]) if n else 0.0))
+    return float(Dd[0, 2]), dc
+
+
+def augment(Ad, Bd, Cd, Dd, L, Ts: float):
+    """(A, B, C, D, L) of the controller on y = (θ1, θ2) with the integrator appended as the
+    last state (module docstring). L: the file's correction gain for K's states (n×1); the
+    integrator's entry is 0 (it is held instead)."""
+    n = Ad.shape[0]
     A = np.zeros((n + 1, n + 1))
     A[:n, :n] = Ad
     A[:n, n] = Bd[:, 2]
@@ -63,5 +59,4 @@ def augment(Ad, Bd, Cd, Dd, L, Ts: float, tracking_time_s: float):
     D = Dd[:, :2].copy()
     La = np.zeros((n + 1, 1))
     La[:n] = L
-    La[n, 0] = Ts / (g * tracking_time_s) if g != 0 else 0.0
     return A, B, C, D, La

@@ -214,6 +214,19 @@ def critical_scale(K, theta1o: float, delta, spread: float, first_order: bool = 
     return math.inf
 
 
+def crossing_omega(K, theta1o: float, delta, spread: float, alpha: float) -> float:
+    """|Im λ| of the loop's rightmost eigenvalue at δ = α·delta (first-order LFT): the
+    frequency where that vertex's loop crosses, the one a grid of the mixed bound must hold
+    (real-parameter μ peaks there and can be far smaller beside it)."""
+    from rigs.leg import mu_parametric as mp
+
+    A0, B0, _ = derive.linearize(theta1o)
+    AB = np.hstack([A0, B0]) + sum(alpha * d * N for d, N in
+                                   zip(delta, mp.derivatives(theta1o, spread)))
+    lam = np.linalg.eigvals(loop_matrices(K, theta1o, AB[:, :4], AB[:, 4:]))
+    return float(abs(lam[np.argmax(lam.real)].imag))
+
+
 def corners(K, theta1o: float, spread: float) -> dict:
     """The 2⁹ vertices of the box on the exact leg (linearised at p(δ)): how many loops are
     stable, the worst growth rate, and the robust-stability lower bound 1/α* of the worst
@@ -239,6 +252,8 @@ def corners(K, theta1o: float, spread: float) -> dict:
     return {"vertices": len(rates), "stable": int(np.sum(np.array(rates) < 0)),
             "worst_growth_rad_s": worst[0], "worst_growth_vertex": list(worst[1]),
             "mu_rs_lower_first_order": 1 / best[0] if math.isfinite(best[0]) else 0.0,
+            "crossing_omega": (crossing_omega(K, theta1o, np.array(best[1]), spread, best[0])
+                               if best[1] is not None else None),
             "mu_rs_lower_vertex": list(best[1]) if best[1] is not None else None,
             "mu_rs_lower_exact_leg": 1 / exact if math.isfinite(exact) else 0.0}
 

@@ -19,7 +19,6 @@ import numpy as np
 #: defaults of the robust design (controllers/README.md: how they were chosen)
 W_I = 8.0  # e_I = W_I ∫θ1 dt: crosses W6(θ1) near 0.1 rad/s, W3's link-1 corner
 EPS_I = 1e-5  # rad·s: W7(θ1) / 3.6 rad/s, the integrated encoder error near the loop crossover
-TRACKING_TIME_S = 0.1  # back-calculation (controllers/mu_integral.py)
 ITERATIONS, POINTS, MIXED_POINTS = 3, 60, 24
 
 
@@ -92,8 +91,10 @@ def run_robust(args) -> int:
     wall_design = time.monotonic() - t0
     corners = mr.corners(res.K, theta1o, spread)
     progress("corners")
-    mixed = (mr.mixed_bounds(res, np.logspace(-3, 4, mixed_points), progress)
-             if mixed_points else None)
+    grid = np.logspace(-3, 4, mixed_points)
+    if corners["crossing_omega"]:  # the worst vertex's crossing: where real μ peaks
+        grid = np.sort(np.append(grid, max(corners["crossing_omega"], 1e-6)))
+    mixed = mr.mixed_bounds(res, grid, progress) if mixed_points else None
     if show:
         sys.stderr.write("\n")
     leg = res.leg
@@ -119,7 +120,7 @@ def run_robust(args) -> int:
 
         write(args.out, res.K, {"theta1o": leg.theta1o, "theta2o": leg.theta2o, "teq": leg.teq},
               _finite({"designed_by": "testbench synth leg-mu --robust",
-               "integral": {"tracking_time_s": TRACKING_TIME_S,
+               "integral": {"antiwindup": "conditional",
                             "input": "third column of B and D: integral of (theta1 - "
                                      "theta1o) dt, rad.s"},
                "plant": {**derive.PARAMS, **params}, "weights": weights.to_json(),
