@@ -186,7 +186,7 @@ def critical_scale(K, theta1o: float, delta, spread: float, first_order: bool = 
                    alpha_max: float = 8.0, steps: int = 40) -> float:
     """Least α ≤ alpha_max with the loop unstable at δ = α·delta (inf if none): a grid of
     ``steps``, then bisection. first_order: [A B] of the LFT; else the leg linearised at p(αδ)."""
-    from rigs.leg import mu_parametric as mp
+    from . import mu_box as mp
 
     A0, B0, _ = derive.linearize(theta1o)
     Ns = mp.derivatives(theta1o, spread) if first_order else None
@@ -218,7 +218,7 @@ def crossing_omega(K, theta1o: float, delta, spread: float, alpha: float) -> flo
     """|Im λ| of the loop's rightmost eigenvalue at δ = α·delta (first-order LFT): the
     frequency where that vertex's loop crosses, the one a grid of the mixed bound must hold
     (real-parameter μ peaks there and can be far smaller beside it)."""
-    from rigs.leg import mu_parametric as mp
+    from . import mu_box as mp
 
     A0, B0, _ = derive.linearize(theta1o)
     AB = np.hstack([A0, B0]) + sum(alpha * d * N for d, N in
@@ -231,7 +231,7 @@ def corners(K, theta1o: float, spread: float) -> dict:
     """The 2⁹ vertices of the box on the exact leg (linearised at p(δ)): how many loops are
     stable, the worst growth rate, and the robust-stability lower bound 1/α* of the worst
     vertex (first-order LFT and exact leg)."""
-    from rigs.leg import mu_parametric as mp
+    from . import mu_box as mp
 
     worst, rates = None, []
     for v in itertools.product((-1.0, 1.0), repeat=len(mp.BOX)):

@@ -100,7 +100,7 @@ def robust_plant(leg: LegPlant, w: Weights, facs: list[tuple[np.ndarray, np.ndar
 
 def box_factors(theta1o: float, spread: float, params: dict | None = None):
     """The box's (Uᵢ, Vᵢ) at ±spread (``rigs/leg/mu_parametric``), and their repetitions."""
-    from rigs.leg import mu_parametric as mp
+    from . import mu_box as mp
 
     facs = mp.factors(mp.derivatives(theta1o, spread, params))
     return facs, [u.shape[1] for u, _ in facs]

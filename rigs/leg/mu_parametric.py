@@ -33,41 +33,9 @@ import math
 
 import numpy as np
 
+from controllers.mu_box import BOX, _ab, derivatives, factors  # noqa: F401  (re-exported)
 from controllers.mu_mixed import mixed_mu_upper, mixed_mu_upper_grid
 from plant_models.leg import derive
-
-#: the box's parameters, in the Monte Carlo's order (testbench/montecarlo.py PHYSICAL)
-BOX = ("L1", "Lc1x", "Lc1y", "Lc2", "M1", "M2", "I1", "I2", "Im")
-
-
-def _ab(theta1o: float, params: dict) -> np.ndarray:
-    A, B, _ = derive.linearize(theta1o, params)
-    return np.hstack([A, B])
-
-
-def derivatives(theta1o: float = math.pi / 2, spread: float = 0.05,
-                params: dict | None = None, h: float = 1e-3) -> list[np.ndarray]:
-    """Nᵢ = ∂[A B]/∂δᵢ at δ = 0 (per unit δ, p = p₀(1 + spread δ)), central differences."""
-    base = {**derive.PARAMS, **(params or {})}
-    out = []
-    for name in BOX:
-        up, dn = dict(base), dict(base)
-        up[name] = base[name] * (1 + spread * h)
-        dn[name] = base[name] * (1 - spread * h)
-        out.append((_ab(theta1o, up) - _ab(theta1o, dn)) / (2 * h))
-    return out
-
-
-def factors(Ns: list[np.ndarray], tol: float = 1e-9) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(Uᵢ, Vᵢ) with Nᵢ = Uᵢ Vᵢᵀ, rank rᵢ = singular values above tol × the largest of all."""
-    top = max(np.linalg.norm(N, 2) for N in Ns)
-    out = []
-    for N in Ns:
-        U, s, Vt = np.linalg.svd(N)
-        r = int(np.sum(s > tol * top))
-        out.append((U[:, :r] * s[:r], Vt[:r].T))
-    return out
-
 
 def loop_m(K: tuple, theta1o: float, facs, params: dict | None = None):
     """(Acl, Bw, Cz): the loop of leg + K, input w (Σ rᵢ) into the plant, output z = Vᵀ[x; u]."""
