@@ -173,7 +173,7 @@ def test_bad_integral_table_is_an_input_error(tmp_path):
                                           (["--perf-scale", "-1"], "--perf-scale"),
                                           (["--integral-weight", "0"], "--integral-weight")])
 def test_robust_synth_bad_flags_exit_2(flags, field):
-    r = subprocess.run([sys.executable, "-m", "testbench", "synth", "leg-mu", "--robust",
+    r = subprocess.run([sys.executable, "-m", "testbench.cli", "synth", "leg-mu", "--robust",
                         "--json", *flags], capture_output=True, text=True, cwd=ROOT,
                        timeout=120)
     assert r.returncode == 2, r.stderr
@@ -197,7 +197,7 @@ def test_robust_controller_on_fig6_recovers_the_small_pulses(tmp_path):
     0.1° before their deadlines (6.9 / 5.2 s here against 8 / 5.5 s) and the torque stays
     within 13.3 N·m. The 0.5 N·m pulse is not asserted: this design falls there (its
     unsaturated answer asks 17.7 N·m; controllers/README.md)."""
-    r = subprocess.run([sys.executable, "-m", "testbench", "run",
+    r = subprocess.run([sys.executable, "-m", "testbench.cli", "run",
                         "scenarios/leg_mu_robust_disturbance.toml", "--json",
                         "--out", str(tmp_path / "r.mcap")], capture_output=True, text=True,
                        cwd=ROOT, timeout=600)
@@ -214,7 +214,7 @@ def test_synth_robust_regenerates_a_design_stable_on_its_box(tmp_path):
     all 512 corners of that box."""
     f = mu.load(ROBUST)
     out = tmp_path / "k.json"
-    r = subprocess.run([sys.executable, "-m", "testbench", "synth", "leg-mu", "--robust",
+    r = subprocess.run([sys.executable, "-m", "testbench.cli", "synth", "leg-mu", "--robust",
                         "--box", str(f.meta["box_pct"]), "--iterations", "1", "--points", "40",
                         "--mixed-points", "0", "--json", "--out", str(out)]
                        + [a for k in f.meta.get("synth_args", []) for a in k],
