@@ -180,6 +180,9 @@ class Stopwatch:
     def on_step(self, k: int, t_ns: int, bus) -> None:
         pass
 
+    def on_block(self, k0: int, t_ns, rows) -> None:  # else runner calls on_step per row
+        pass
+
     def on_event(self, event) -> None:
         pass
 

@@ -36,12 +36,17 @@ BLOCK_STEPS = 256
 _CALLBACK = ctypes.CFUNCTYPE(_I32, _I32, _I64)
 
 
+class _Io(ctypes.Structure):  # tb_io: one fmiSet/fmiGet call
+    _fields_ = [("fn", _P), ("vr", _P), ("nvr", ctypes.c_size_t), ("buf", _P),
+                ("nval", ctypes.c_size_t), ("type", _I32), ("m", _I32), ("direct", _I32),
+                ("buf_idx", _P), ("io_idx", _P)]
+
+
 class _Node(ctypes.Structure):  # tb_node
     _fields_ = [("kind", _I32), ("divider", _I32), ("n_in", _I32), ("n_out", _I32),
                 ("in_idx", _P), ("out0", _I64), ("u", _P), ("y", _P), ("comp", _P),
-                ("set", _P), ("dostep", _P), ("get", _P), ("boolstatus", _P),
-                ("vr_in", _P), ("vr_out", _P), ("nvr_in", ctypes.c_size_t),
-                ("nvr_out", ctypes.c_size_t), ("held", _I32), ("newly_held", _I32),
+                ("dostep", _P), ("boolstatus", _P), ("gin", _P), ("gout", _P),
+                ("n_gin", _I32), ("n_gout", _I32), ("held", _I32), ("newly_held", _I32),
                 ("held_t", ctypes.c_double), ("ss", _P), ("p1", _P), ("p2", _P)]
 
 
@@ -49,7 +54,8 @@ class _Engine(ctypes.Structure):  # tb_engine
     _fields_ = [("n_nodes", _I32), ("jacobi", _I32), ("n_bus", _I32), ("n_ext", _I32),
                 ("nodes", _P), ("ext_idx", _P), ("dt_ns", _I64), ("bus", _P), ("snap", _P),
                 ("pycb", _CALLBACK), ("err_code", _I32), ("err_node", _I32),
-                ("err_status", _I32), ("err_fn", _I32), ("err_k", _I64)]
+                ("err_status", _I32), ("err_fn", _I32), ("err_k", _I64),
+                ("err_group", _I32)]
 
 
 class _SS(ctypes.Structure):  # tb_ss
@@ -85,36 +91,70 @@ def _addr(fn) -> int:
     return ctypes.cast(fn, _P).value
 
 
-def _fmu_node(c, node: _Node) -> bool:
-    """Fill an FMU node from a started FmuComponent; False when its step is not the plain
-    all-Real (FMI 2) / all-Float64 (FMI 3) co-simulation one."""
+#: tb_io element types (tbnative.c T_*), by (TypedIO group kind, ctypes element type)
+_TYPES = {("float", ctypes.c_double): 0, ("float", ctypes.c_float): 1,
+          ("int", ctypes.c_int8): 2, ("int", ctypes.c_uint8): 3, ("int", ctypes.c_int16): 4,
+          ("int", ctypes.c_uint16): 5, ("int", ctypes.c_int32): 6, ("int", ctypes.c_uint32): 7,
+          ("int", ctypes.c_int64): 8, ("int", ctypes.c_uint64): 9,
+          ("bool", ctypes.c_int32): 10, ("bool", ctypes.c_bool): 11}
+
+
+def _positions(idx, n: int) -> np.ndarray:
+    """A TypedIO index (slice or array) as int64 positions."""
+    return np.arange(n, dtype=np.int64)[idx] if isinstance(idx, slice) else \
+        np.ascontiguousarray(idx, dtype=np.int64)
+
+
+def _groups(io, values: np.ndarray, n_values: int, keep: list):
+    """The tb_io array of a TypedIO's groups (None when a group's type is not known), each
+    moving its elements between ``values`` (float64, in signal order) and its buffer."""
+    arr = (_Io * len(io.groups))()
+    for g, s in zip(io.groups, arr):
+        t = _TYPES.get((g.kind, g.buf._type_))
+        if t is None:
+            return None
+        b, x = _positions(g.buf_idx, g.n), _positions(g.io_idx, n_values)
+        keep += [b, x]
+        s.fn, s.vr, s.nvr = _addr(g.fn), ctypes.addressof(g.vr), g.nvr
+        s.buf, s.nval, s.type, s.m = ctypes.addressof(g.buf), g.n, t, len(b)
+        s.buf_idx = b.ctypes.data if len(b) else 0
+        s.io_idx = x.ctypes.data if len(x) else 0
+        s.direct = int(t == 0 and len(b) == g.n == n_values and
+                       ctypes.addressof(g.buf) == values.ctypes.data and
+                       np.array_equal(b, x) and np.array_equal(b, np.arange(g.n)))
+    keep.append(arr)
+    return arr
+
+
+def _fmu_node(c, node: _Node, keep: list) -> bool:
+    """Fill an FMU node from a started co-simulation FmuComponent: its doStep, and one set
+    and one get call per FMI type, as its own step makes them (fmu_vars.TypedIO); False for
+    model exchange or an FMU that has ended."""
     from .fmu import FmuComponent
 
-    if not isinstance(c, FmuComponent) or c._slave is None or c._held:
+    if not isinstance(c, FmuComponent) or c._slave is None or c._held or \
+            c.interface != "cs" or c.step not in (c._step_cs2_real, c._step_cs3_f64,
+                                                  c._step_cs):
         return False
+    gi = c._in.single
+    u = gi.view if gi is not None and gi.kind == "float" and gi.buf._type_ is \
+        ctypes.c_double and gi.n == len(c.inputs) else np.zeros(len(c.inputs))
+    y = c._out_np  # the component's own outputs (the single Float64 group's buffer, direct)
+    gin, gout = _groups(c._in, u, len(c.inputs), keep), _groups(c._outio, y,
+                                                                len(c.outputs), keep)
+    if gin is None or gout is None or not (u.flags.c_contiguous and y.flags.c_contiguous):
+        return False
+    keep.append(u)
     node.comp = c._comp.value if isinstance(c._comp, _P) else c._comp
-    if c.step == c._step_cs2_real and c._outio.direct:
-        dll = c._slave.dll
-        node.kind = K_FMU2
-        node.set, node.dostep, node.get = (_addr(f) for f in (c._set, c._do, c._get))
-        node.boolstatus = _addr(dll.fmi2GetBooleanStatus)
-        node.vr_in, node.vr_out = ctypes.addressof(c._in_vr), ctypes.addressof(c._out_vr)
-        node.u = ctypes.addressof(c._in_buf) if len(c.inputs) else 0
-        node.y = ctypes.addressof(c._out_buf)
-        return True
-    gi, go = c._in.single, c._outio.single
-    if c.step == c._step_cs3_f64 and go is not None and c._outio.direct and \
-            (gi is not None or not c.inputs) and go.n == len(c.outputs) and \
-            (gi is None or gi.n == len(c.inputs)):
-        node.kind = K_FMU3
-        node.dostep = _addr(c._do)
-        node.get, node.vr_out, node.nvr_out = _addr(go.fn), ctypes.addressof(go.vr), go.nvr
-        node.y = ctypes.addressof(go.buf)
-        if gi is not None:
-            node.set, node.vr_in, node.nvr_in = _addr(gi.fn), ctypes.addressof(gi.vr), gi.nvr
-            node.u = ctypes.addressof(gi.buf)
-        return True
-    return False
+    node.kind = K_FMU2 if c.version == 2 else K_FMU3
+    node.dostep = _addr(c._do)
+    if c.version == 2:
+        node.boolstatus = _addr(c._slave.dll.fmi2GetBooleanStatus)
+    node.gin, node.n_gin = ctypes.addressof(gin), len(gin)
+    node.gout, node.n_gout = ctypes.addressof(gout), len(gout)
+    node.u = u.ctypes.data if len(u) else 0
+    node.y = y.ctypes.data if len(y) else 0
+    return True
 
 
 class Engine:
@@ -160,7 +200,7 @@ class Engine:
         self._ext_block = np.zeros((BLOCK_STEPS, max(self.n_ext, 1)))
 
     def _declare(self, c, node: _Node) -> bool:
-        if _fmu_node(c, node):
+        if _fmu_node(c, node, self._keep):
             return True
         spec = getattr(c, "native", None)
         spec = spec() if callable(spec) else None
@@ -248,13 +288,13 @@ class Engine:
             return exc
         if e.err_code == E_FMI:
             fmi = "fmi2" if self.nodes[e.err_node].kind == K_FMU2 else "fmi3"
-            fn = (("SetReal", "DoStep", "GetReal") if fmi == "fmi2" else
-                  ("SetFloat64", "DoStep", "GetFloat64"))[e.err_fn]
+            fn = fmi + "DoStep" if e.err_fn == 1 else \
+                (c._in if e.err_fn == 0 else c._outio).groups[e.err_group].name
             try:
-                c._check(fmi + fn, e.err_status, t_ns)
+                c._check(fn, e.err_status, t_ns)
             except ComponentError as err:
                 return err
-            return ComponentError(c.name, f"{fmi}{fn} returned {e.err_status}")
+            return ComponentError(c.name, f"{fn} returned {e.err_status}")
         if e.err_code == E_SS:
             return ComponentError(c.name, getattr(c, "non_finite_message", "non-finite "
                                   "output {output} at t = {t:.6f} s").format(

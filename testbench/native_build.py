@@ -31,7 +31,7 @@ SOURCE = Path(__file__).resolve().parent / "native" / "tbnative.c"
 LIBRARY = ROOT / "build" / "native" / "libtbnative.so"
 CFLAGS = ("-shared", "-fPIC", "-O2", "-ffp-contract=off", "-fno-fast-math", "-std=c11",
           "-Wall", "-Wextra", "-fvisibility=hidden")
-ABI_VERSION = 2
+ABI_VERSION = 3
 
 _lib: ctypes.PyDLL | None = None
 _tried = False

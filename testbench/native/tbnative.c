@@ -104,27 +104,90 @@ EXPORT int32_t tb_ss_step(tb_ss *s, const double *u, double *out)
 }
 
 /* ------------------------------------------------------------------ FMI function types */
-typedef int (*fmi2SetRealT)(void *, const uint32_t *, size_t, const double *);
-typedef int (*fmi2GetRealT)(void *, const uint32_t *, size_t, double *);
+/* Every fmi2Set/Get<Type> has one shape, (instance, vrs, nvr, values), and every fmi3 one
+ * (instance, vrs, nvr, values, nValues), whatever the element type of ``values``. */
+typedef int (*fmi2IoT)(void *, const uint32_t *, size_t, void *);
+typedef int (*fmi3IoT)(void *, const uint32_t *, size_t, void *, size_t);
 typedef int (*fmi2DoStepT)(void *, double, double, int);
 typedef int (*fmi2GetBooleanStatusT)(void *, int, int *);
-typedef int (*fmi3SetFloat64T)(void *, const uint32_t *, size_t, const double *, size_t);
-typedef int (*fmi3GetFloat64T)(void *, const uint32_t *, size_t, double *, size_t);
 typedef int (*fmi3DoStepT)(void *, double, double, bool, bool *, bool *, bool *, double *);
 
 enum { K_PY = 0, K_FMU2 = 1, K_FMU3 = 2, K_SS = 3, K_QUANT = 4, K_SAT = 5 };
 enum { E_NONE = 0, E_FMI = 1, E_NONFINITE = 2, E_SS = 3, E_PY = 4 };
 enum { F_SET = 0, F_DOSTEP = 1, F_GET = 2 };
+/* element types of an FMU value buffer: T_BOOL_INT is fmi2Boolean (int), T_BOOL fmi3Boolean */
+enum { T_F64 = 0, T_F32, T_I8, T_U8, T_I16, T_U16, T_I32, T_U32, T_I64, T_U64, T_BOOL_INT,
+       T_BOOL };
+
+/* One fmiSet/fmiGet call per step: one FMI type's variables (testbench/fmu_vars.py TypedIO
+ * group). The selected elements move between the node's float64 values (u or y, io_idx)
+ * and the group's buffer (buf_idx) as the Python path moves them: floats as they are (Float32
+ * rounded by the cast), Booleans as v != 0, integers as rint(v) cast to the type; back as
+ * the type's value in float64. ``direct``: buf is u / y itself, nothing to convert. */
+typedef struct {
+    void *fn;
+    const uint32_t *vr;
+    size_t nvr;             /* value references */
+    void *buf;
+    size_t nval;            /* values in buf (FMI 3: array elements count) */
+    int32_t type, m, direct;
+    const int64_t *buf_idx, *io_idx;  /* m positions in buf, in u / y */
+} tb_io;
+
+static void io_put(const tb_io *g, const double *u)
+{
+    const int64_t *b = g->buf_idx, *x = g->io_idx;
+    for (int32_t j = 0; j < g->m; j++) {
+        const double v = u[x[j]];
+        switch (g->type) {
+        case T_F64: ((double *)g->buf)[b[j]] = v; break;
+        case T_F32: ((float *)g->buf)[b[j]] = (float)v; break;
+        case T_I8: ((int8_t *)g->buf)[b[j]] = (int8_t)rint(v); break;
+        case T_U8: ((uint8_t *)g->buf)[b[j]] = (uint8_t)rint(v); break;
+        case T_I16: ((int16_t *)g->buf)[b[j]] = (int16_t)rint(v); break;
+        case T_U16: ((uint16_t *)g->buf)[b[j]] = (uint16_t)rint(v); break;
+        case T_I32: ((int32_t *)g->buf)[b[j]] = (int32_t)rint(v); break;
+        case T_U32: ((uint32_t *)g->buf)[b[j]] = (uint32_t)rint(v); break;
+        case T_I64: ((int64_t *)g->buf)[b[j]] = (int64_t)rint(v); break;
+        case T_U64: ((uint64_t *)g->buf)[b[j]] = (uint64_t)rint(v); break;
+        case T_BOOL_INT: ((int *)g->buf)[b[j]] = v != 0.0; break;
+        case T_BOOL: ((bool *)g->buf)[b[j]] = v != 0.0; break;
+        }
+    }
+}
+
+static void io_take(const tb_io *g, double *y)
+{
+    const int64_t *b = g->buf_idx, *x = g->io_idx;
+    for (int32_t j = 0; j < g->m; j++) {
+        double v = 0.0;
+        switch (g->type) {
+        case T_F64: v = ((const double *)g->buf)[b[j]]; break;
+        case T_F32: v = (double)((const float *)g->buf)[b[j]]; break;
+        case T_I8: v = (double)((const int8_t *)g->buf)[b[j]]; break;
+        case T_U8: v = (double)((const uint8_t *)g->buf)[b[j]]; break;
+        case T_I16: v = (double)((const int16_t *)g->buf)[b[j]]; break;
+        case T_U16: v = (double)((const uint16_t *)g->buf)[b[j]]; break;
+        case T_I32: v = (double)((const int32_t *)g->buf)[b[j]]; break;
+        case T_U32: v = (double)((const uint32_t *)g->buf)[b[j]]; break;
+        case T_I64: v = (double)((const int64_t *)g->buf)[b[j]]; break;
+        case T_U64: v = (double)((const uint64_t *)g->buf)[b[j]]; break;
+        case T_BOOL_INT: v = (double)((const int *)g->buf)[b[j]]; break;
+        case T_BOOL: v = ((const bool *)g->buf)[b[j]] ? 1.0 : 0.0; break;
+        }
+        y[x[j]] = v;
+    }
+}
 
 typedef struct {
     int32_t kind, divider, n_in, n_out;
     const int64_t *in_idx;  /* n_in bus slots */
     int64_t out0;           /* the outputs are one run of bus slots from here */
-    double *u, *y;          /* n_in, n_out work buffers (an FMU's value buffers) */
+    double *u, *y;          /* n_in, n_out float64 values (an FMU's: its own arrays) */
     /* FMU */
-    void *comp, *set, *dostep, *get, *boolstatus;
-    const uint32_t *vr_in, *vr_out;
-    size_t nval_in, nval_out;  /* FMI 3: number of values (arrays count elements) */
+    void *comp, *dostep, *boolstatus;
+    tb_io *gin, *gout;      /* the set calls, the get calls, in the Python path's order */
+    int32_t n_gin, n_gout;
     int32_t held, newly_held;
     double held_t;
     /* the others */
@@ -143,6 +206,7 @@ typedef struct {
     tb_pycb pycb;
     int32_t err_code, err_node, err_status, err_fn;
     int64_t err_k;
+    int32_t err_group;      /* F_SET / F_GET: which group's call had the worst status */
 } tb_engine;
 
 static int fail(tb_engine *e, int32_t code, int32_t node, int64_t k, int32_t status, int32_t fn)
@@ -155,11 +219,34 @@ static int fail(tb_engine *e, int32_t code, int32_t node, int64_t k, int32_t sta
     return -1;
 }
 
+/* Every group's call, as TypedIO.write / read make them (all of them, whatever a status);
+ * the worst status and the first group that returned it. */
+static int io_calls(tb_node *n, int32_t v3, int32_t set, int32_t *where)
+{
+    tb_io *gs = set ? n->gin : n->gout;
+    const int32_t ng = set ? n->n_gin : n->n_gout;
+    int worst = 0;
+    for (int32_t i = 0; i < ng; i++) {
+        tb_io *g = &gs[i];
+        if (set && !g->direct)
+            io_put(g, n->u);
+        const int st = v3 ? ((fmi3IoT)g->fn)(n->comp, g->vr, g->nvr, g->buf, g->nval)
+                          : ((fmi2IoT)g->fn)(n->comp, g->vr, g->nvr, g->buf);
+        if (st > worst) {
+            worst = st;
+            *where = i;
+        }
+        if (!set && !g->direct)
+            io_take(g, n->y);
+    }
+    return worst;
+}
+
 static int step_fmu2(tb_engine *e, tb_node *n, int32_t i, int64_t k, int64_t t_ns, int64_t h_ns)
 {
     int st;
     if (n->n_in) {
-        st = ((fmi2SetRealT)n->set)(n->comp, n->vr_in, (size_t)n->n_in, n->u);
+        st = io_calls(n, 0, 1, &e->err_group);
         if (st > 1)
             return fail(e, E_FMI, i, k, st, F_SET);
     }
@@ -180,7 +267,7 @@ static int step_fmu2(tb_engine *e, tb_node *n, int32_t i, int64_t k, int64_t t_n
         if (!ended && st > 1)
             return fail(e, E_FMI, i, k, st, F_DOSTEP);
     }
-    st = ((fmi2GetRealT)n->get)(n->comp, n->vr_out, (size_t)n->n_out, n->y);
+    st = io_calls(n, 0, 0, &e->err_group);
     if (st > 1)
         return fail(e, E_FMI, i, k, st, F_GET);
     return 0;
@@ -190,7 +277,7 @@ static int step_fmu3(tb_engine *e, tb_node *n, int32_t i, int64_t k, int64_t t_n
 {
     int st;
     if (n->n_in) {
-        st = ((fmi3SetFloat64T)n->set)(n->comp, n->vr_in, n->nval_in, n->u, (size_t)n->n_in);
+        st = io_calls(n, 1, 1, &e->err_group);
         if (st > 1)
             return fail(e, E_FMI, i, k, st, F_SET);
     }
@@ -218,7 +305,7 @@ static int step_fmu3(tb_engine *e, tb_node *n, int32_t i, int64_t k, int64_t t_n
         if (!ended && st > 1)
             return fail(e, E_FMI, i, k, st, F_DOSTEP);
     }
-    st = ((fmi3GetFloat64T)n->get)(n->comp, n->vr_out, n->nval_out, n->y, (size_t)n->n_out);
+    st = io_calls(n, 1, 0, &e->err_group);
     if (st > 1)
         return fail(e, E_FMI, i, k, st, F_GET);
     return 0;
@@ -299,4 +386,4 @@ EXPORT int64_t tb_run(tb_engine *e, int64_t k0, int64_t k1, const double *ext, d
     return k1 - k0;
 }
 
-EXPORT int32_t tb_abi_version(void) { return 2; }
+EXPORT int32_t tb_abi_version(void) { return 3; }
