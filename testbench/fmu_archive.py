@@ -261,10 +261,22 @@ def reuse_extractions(on: bool = True) -> None:
 
 
 def acquire_extraction(fmu: FmuFile) -> str:
-    """An extracted folder of ``fmu`` for one component: a kept one (reuse_extractions())
-    or a new one; give it back with :func:`release_extraction`."""
+    """An extracted folder of ``fmu`` for one component: a kept one (reuse_extractions()),
+    the folder of another component of the same file alive now (FMI instances of one
+    library are independent unless the FMU says ``canBeInstantiatedOnlyOncePerProcess``:
+    one unzip and one loaded library for a chain of 50), or a new one; give it back with
+    :func:`release_extraction`."""
     if _FREE is None:
-        return extract_fmu(fmu)
+        if _once_per_process(fmu):
+            return extract_fmu(fmu)
+        st = fmu.path.stat()  # (a forked process does not share its parent's folders)
+        key = (str(fmu.path.resolve()), st.st_mtime_ns, st.st_size, os.getpid())
+        shared = _SHARED.get(key)
+        if shared is None:
+            shared = _SHARED[key] = [extract_fmu(fmu), 0]
+            _SHARED_BY[shared[0]] = key
+        shared[1] += 1
+        return shared[0]
     _own()
     st = fmu.path.stat()
     key = (str(fmu.path.resolve()), st.st_mtime_ns, st.st_size)
@@ -281,7 +293,15 @@ def acquire_extraction(fmu: FmuFile) -> str:
 
 
 def release_extraction(folder: str) -> None:
-    """Done with a folder from :func:`acquire_extraction`: kept for reuse, else removed."""
+    """Done with a folder from :func:`acquire_extraction`: kept for reuse, still in use by
+    another component, else removed."""
+    key = _SHARED_BY.get(folder)
+    if key is not None:
+        shared = _SHARED[key]
+        shared[1] -= 1
+        if shared[1] > 0:
+            return
+        del _SHARED[key], _SHARED_BY[folder]
     if _FREE is not None:
         _own()
         made = _MADE.get(folder)
@@ -289,6 +309,17 @@ def release_extraction(folder: str) -> None:
             _FREE.setdefault(made[0], []).append(folder)
             return
     _remove(folder)
+
+
+def _once_per_process(fmu: FmuFile) -> bool:
+    kind = fmu.md.coSimulation if fmu.interface == "cs" else fmu.md.modelExchange
+    return bool(getattr(kind, "canBeInstantiatedOnlyOncePerProcess", False))
+
+
+#: folders that components alive at the same time share: (file, mtime, size, pid) ->
+#: [folder, components using it]
+_SHARED: dict[tuple, list] = {}
+_SHARED_BY: dict[str, tuple] = {}
 
 
 def _remove(folder: str) -> None:
