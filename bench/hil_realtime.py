@@ -237,6 +237,9 @@ def main() -> int:
                     "/clock channel has each step's lateness and compute time)")
     ap.add_argument("--no-pin", action="store_true",
                     help="pin neither the emulator nor the run loop to a CPU")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="passed on to the run (e.g. run.engine=python: the controller's "
+                    "Python step, not its compiled block)")
     args = ap.parse_args()
     if args.floor_seconds > 0:
         for kind in ("pty", "socketpair"):
@@ -248,7 +251,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         toml = bench_hil_toml(Path(tmp) / "leg.toml", pin=not args.no_pin)
         log = Path(args.keep).resolve() if args.keep else Path(tmp) / "bench.mcap"
-        sets = [f"run.stop_time={args.seconds:g}"]
+        sets = [f"run.stop_time={args.seconds:g}", *args.set]
         with emulator(args.scenario, pin=not args.no_pin) as emu:
             r = subprocess.run([*CLI, "run", args.scenario, "--plant", f"serial:{emu.port}",
                                 "--hil", str(toml), *(a for x in sets for a in ("--set", x)),

@@ -8,12 +8,15 @@ fmus` or --fmus), at h = 1 ms, µs per step, best of R:
 - ``C doStep loop``: the FMU's own doStep called n times from a C loop (a five-line function
   compiled here with gcc, handed the instance and the doStep pointer that fmpy made): the
   lower bound, what every master's overhead is measured beyond;
-- ``testbench``: ``runner.run`` over the FMU as ``FmuComponent`` (the bus, the Gauss-Seidel
-  algorithm, the finite-output check, the in-memory Recorder), nothing logged / with every
+- ``testbench``: ``runner.run`` over the FMU as ``FmuComponent`` on the default compiled path
+  (testbench/native.py: blocks of steps in C, the FMU called through its function pointers,
+  the finite-output check, the in-memory Recorder fed per block), nothing logged / with every
   output logged to MCAP (``McapLogger``, the default for ``testbench run``; and its
-  per-message path, ``bulk=False``, for before/after); then its layers, each a Python loop:
-  the doStep alone through ctypes, ``FmuComponent.step``, ``Algorithm.step``, and the MCAP
-  logger alone fed through ``on_block`` (as the compiled path will feed it; indented rows);
+  per-message path, ``bulk=False``); "no signals": the FMU with no inputs or outputs on the
+  bus, so a step is its doStep alone (what the peers' loops do with nothing connected); the
+  same on the Python path (``engine="python"``) for before/after; then the Python path's
+  layers, each a Python loop: the doStep alone through ctypes, ``FmuComponent.step``,
+  ``Algorithm.step``, and the MCAP logger alone fed through ``on_block`` (indented rows);
 - ``fmpy``: its bare Python loop (``FMU2Slave.doStep``/``FMU3Slave.doStep``), nothing
   recorded / ``simulate_fmu`` recording every output at every step;
 - ``libcosimpy``: ``CosimExecution.step(n)`` (its engine loop), nothing observed / with a
@@ -22,8 +25,10 @@ fmus` or --fmus), at h = 1 ms, µs per step, best of R:
 - ``ecospy``: ``EcosSimulation.step(n)``, nothing recorded / with its CSV writer on every
   output.
 
-Prints per FMU each master's µs/step, overhead beyond the C loop and its ratio to it, and the
-ratios of each peer to testbench (> 1: testbench is faster). A peer that cannot be imported or
+Prints per FMU each master's µs/step, overhead beyond the C loop ("beyond C": the master's
+overhead beyond ``doStep``, the C loop run on a fresh instance in the same run) and its ratio
+to it, and the ratios of each row to testbench's compiled path, nothing logged or with the
+MCAP log (> 1: testbench is faster). Rows are interleaved, best of R. A peer that cannot be imported or
 run is skipped with a line saying why. Nothing is asserted.
 """
 
@@ -190,9 +195,13 @@ class Stopwatch:
         self.t1 = clock()
 
 
-def ours(path: Path, n: int, log: bool, bulk: bool = True) -> float:
-    """runner.run over the FMU; inputs (Feedthrough's) are external, at their start values."""
-    comp = FmuComponent("m", path)
+def ours(path: Path, n: int, log: bool, bulk: bool = True, engine: str = "native",
+         signals: bool = True) -> float:
+    """runner.run over the FMU; inputs (Feedthrough's) are external, at their start values.
+    ``signals=False``: a component with no inputs and no outputs (only doStep each step, as
+    the peers' engine loops with nothing connected or recorded)."""
+    comp = FmuComponent("m", path) if signals else FmuComponent("m", path, inputs=[],
+                                                                 outputs=[])
     ext = [f"m.{x}" for x in comp.inputs]
     system = System([comp], externals=ext)
     table = np.tile(start_values(path, comp.inputs), (n, 1)) if ext else None
@@ -202,8 +211,8 @@ def ours(path: Path, n: int, log: bool, bulk: bool = True) -> float:
     if log:
         tmp = tempfile.NamedTemporaryFile(suffix=".mcap", delete=False)
         obs.append(McapLogger(tmp.name, bulk=bulk))
-    res = run(Algorithm(system, H_NS), n, RunInfo(str(path), H_NS, n * H_NS), [*obs, watch],
-              table)
+    res = run(Algorithm(system, H_NS, engine=engine), n, RunInfo(str(path), H_NS, n * H_NS),
+              [*obs, watch], table)
     if tmp is not None:
         os.unlink(tmp.name)
     if res.outcome != "passed":
@@ -335,12 +344,21 @@ def ecos(path: Path, n: int, csv: bool) -> float:
     return el / n
 
 
-def measure(fn, repeat: int) -> float | str:
-    """Best of ``repeat`` in µs/step, or why it could not run."""
-    try:
-        return min(fn() for _ in range(repeat)) * 1e6
-    except Exception as exc:  # noqa: BLE001 - a peer that cannot run is reported, not fatal
-        return f"skipped: {type(exc).__name__}: {str(exc).splitlines()[0][:90]}"
+def measure(rows: list, repeat: int) -> dict[str, float | str]:
+    """Best of ``repeat`` in µs/step per row, the rows interleaved (row 1, row 2, …, row 1,
+    …: the machine's load drifts), or why a row could not run."""
+    best: dict[str, float | str] = {}
+    for _ in range(repeat):
+        for label, fn in rows:
+            if isinstance(best.get(label), str):
+                continue
+            try:
+                us = fn() * 1e6
+            except Exception as exc:  # noqa: BLE001 - a peer that cannot run is reported
+                best[label] = f"skipped: {type(exc).__name__}: {str(exc).splitlines()[0][:90]}"
+                continue
+            best[label] = min(us, best.get(label, us))
+    return best
 
 
 def reference_fmus() -> Path:
@@ -373,9 +391,15 @@ def main() -> None:
             rows = [
                 ("C doStep loop", lambda: c_loop(lib, path, n)),
                 ("testbench, nothing logged", lambda: ours(path, n, False)),
+                ("testbench, no signals (doStep only)",
+                 lambda: ours(path, n, False, signals=False)),
                 ("testbench, MCAP log of every output", lambda: ours(path, n, True)),
                 ("testbench, MCAP per-message (bulk=False)",
                  lambda: ours(path, n, True, bulk=False)),
+                ("testbench Python path, nothing logged",
+                 lambda: ours(path, n, False, engine="python")),
+                ("testbench Python path, MCAP log",
+                 lambda: ours(path, n, True, engine="python")),
                 ("  MCAP logger alone, via on_block", lambda: block_logging(path, n)),
                 ("fmpy bare loop", lambda: fmpy_bare(path, n)),
                 ("fmpy simulate_fmu (records outputs)", lambda: fmpy_recorded(path, n)),
@@ -384,7 +408,7 @@ def main() -> None:
                 ("ecospy step(n)", lambda: ecos(path, n, False)),
                 ("ecospy + CSV writer", lambda: ecos(path, n, True)),
             ]
-            got = {label: measure(fn, r) for label, fn in rows}
+            got = measure(rows, r)
             try:
                 lay = [layers(path, n) for _ in range(r)]
                 for key in lay[0]:

@@ -157,6 +157,27 @@ def _fmu_node(c, node: _Node, keep: list) -> bool:
     return True
 
 
+def ss_block(spec: StateSpace, n_in: int, n_out: int):
+    """A ``tb_ss`` for ``spec`` with its input and output arrays: (struct, u, y, what must
+    be kept alive), or None when it cannot stand for the component (numpy's BLAS not found,
+    a non-contiguous matrix, not one output, inputs not the block's)."""
+    blas = numpy_blas()
+    if blas is None or not contiguous(*spec.arrays()) or n_out != 1 or n_in != spec.n_y:
+        return None
+    nx, ny = spec.n_x, spec.n_y
+    cz = np.concatenate([spec.Cz, spec.D]) if spec.split else spec.Cz
+    z, t1, t2, u, y = (np.zeros(n) for n in (nx + ny, nx, nx, ny, 1))
+    ss = _SS(nx, ny, int(spec.split), int(spec.correction == "clipped"),
+             {None: 0, "copy": 1, "gain": 2}[spec.init], 0, float(spec.yoff),
+             float(spec.lo), float(spec.hi))
+    arrays = {"u0": spec.u0, "Cz": cz, "A": spec.Az, "B": spec.B, "G": spec.G,
+              "M": spec.M, "z": z, "t1": t1, "t2": t2}
+    for f, a in arrays.items():
+        setattr(ss, f, a.ctypes.data if a is not None and a.size else 0)
+    ss.ddot, ss.dgemv = blas
+    return ss, u, y, [ss, *arrays.values(), u, y]
+
+
 class Engine:
     """The compiled loop over one algorithm's plan and one bus (module docstring)."""
 
@@ -220,22 +241,11 @@ class Engine:
         return False
 
     def _state_space(self, spec: StateSpace, node: _Node) -> bool:
-        blas = numpy_blas()
-        if blas is None or not contiguous(*spec.arrays()) or node.n_out != 1 or \
-                node.n_in != spec.n_y:
+        block = ss_block(spec, node.n_in, node.n_out)
+        if block is None:
             return False
-        nx, ny = spec.n_x, spec.n_y
-        cz = np.concatenate([spec.Cz, spec.D]) if spec.split else spec.Cz
-        z, t1, t2, u, y = (np.zeros(n) for n in (nx + ny, nx, nx, ny, 1))
-        ss = _SS(nx, ny, int(spec.split), int(spec.correction == "clipped"),
-                 {None: 0, "copy": 1, "gain": 2}[spec.init], 0, float(spec.yoff),
-                 float(spec.lo), float(spec.hi))
-        arrays = {"u0": spec.u0, "Cz": cz, "A": spec.Az, "B": spec.B, "G": spec.G,
-                  "M": spec.M, "z": z, "t1": t1, "t2": t2}
-        for f, a in arrays.items():
-            setattr(ss, f, a.ctypes.data if a is not None and a.size else 0)
-        ss.ddot, ss.dgemv = blas
-        self._keep += [ss, *arrays.values(), u, y]
+        ss, u, y, keep = block
+        self._keep += keep
         node.kind, node.ss = K_SS, ctypes.addressof(ss)
         node.u, node.y = u.ctypes.data, y.ctypes.data
         return True
@@ -325,4 +335,4 @@ def block_end(externals, k: int, k_end: int) -> int:
     return end
 
 
-__all__ = ["BLOCK_STEPS", "Engine", "block_end"]
+__all__ = ["BLOCK_STEPS", "Engine", "block_end", "ss_block"]

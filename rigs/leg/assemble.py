@@ -137,6 +137,10 @@ def assemble(sc: Scenario, hil: str | None = None,
                               skip_limit=cfg.strict.skip_limit, host=cfg.host_policy())
         components.append(ClockStats(clock))
         clock.on_limits.append(plant.take_limits)  # the profile's link watchdog, if it has one
+        if run.engine == "native":  # its step by its compiled block, one call a period
+            from testbench.native_step import compiled_step
+
+            controller = compiled_step(controller) or controller
         controller = GapStepper(controller)  # stepped over the periods a skip jumps
     if run.plant_kind == "fmu":
         s = sc.sensors
