@@ -11,8 +11,11 @@ the μ controller); the plant is the serial device and stays Python. Here, per c
 the shipped leg scenarios, on the encoder angles of a simulated run of the same scenario,
 the time of one controller step (``time.perf_counter_ns`` around each call, p50/p99/max):
 
-- ``python``: the controller as a HIL run steps it (``GapStepper`` around it, its ``step``);
-- ``compiled, one step a call``: an ``Engine`` over the controller alone, ``run(k, k + 1)``
+- ``python``: the controller as a HIL run stepped it before (``GapStepper`` around it, its ``step``);
+- ``compiled_step``: the same with the controller wrapped by
+  testbench/native_step.py (one ``tb_ss_step`` call through ctypes per step): what a HIL run
+  steps now (``[run] engine = "python"``: the row above);
+- ``Engine, one step a call``: an ``Engine`` over the controller alone, ``run(k, k + 1)``
   (the ctypes call, the external inputs written, the block, the bus row kept): what a
   real-time loop calling the compiled path every period would pay;
 - ``compiled, in blocks``: the same in blocks of 256 (the simulation path), per step.
@@ -35,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 
 from testbench.algorithm import Algorithm  # noqa: E402
 from testbench.native import Engine  # noqa: E402
+from testbench.native_step import compiled_step  # noqa: E402
 from testbench.realtime_gap import GapStepper  # noqa: E402
 from testbench.rig import assemble  # noqa: E402
 from testbench.runner import run  # noqa: E402
@@ -61,8 +65,9 @@ def pct(ns: np.ndarray) -> str:
     return f"{p50 / 1e3:7.2f} / {p99 / 1e3:7.2f} / {mx / 1e3:8.1f}"
 
 
-def python_steps(make, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    ctl = GapStepper(make())
+def python_steps(make, u: np.ndarray, compiled: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    ctl = GapStepper(compiled_step(make()) if compiled else make())
     ctl.start(0)
     ns = np.zeros(len(u), dtype=np.int64)
     tau = np.zeros(len(u))
@@ -110,7 +115,8 @@ def main() -> None:
     for name in ("leg_disturbance", "leg_mu_disturbance"):
         u, make = angles(name, args.steps)
         rows = {"python (GapStepper, as HIL)": lambda: python_steps(make, u),
-                "compiled, one step a call": lambda: compiled_steps(make, u, 1),
+                "compiled_step (HIL now)": lambda: python_steps(make, u, True),
+                "Engine, one step a call": lambda: compiled_steps(make, u, 1),
                 "compiled, in blocks of 256": lambda: compiled_steps(make, u, 256)}
         best: dict[str, np.ndarray] = {}
         taus = {}

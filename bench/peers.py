@@ -12,8 +12,9 @@ fmus` or --fmus), at h = 1 ms, µs per step, best of R:
   (testbench/native.py: blocks of steps in C, the FMU called through its function pointers,
   the finite-output check, the in-memory Recorder fed per block), nothing logged / with every
   output logged to MCAP (``McapLogger``, the default for ``testbench run``; and its
-  per-message path, ``bulk=False``); "no signals": the FMU with no inputs or outputs on the
-  bus, so a step is its doStep alone (what the peers' loops do with nothing connected); the
+  per-message path, ``bulk=False``; "outputs only": no input on the bus, none set, as the
+  peers' loops with nothing connected, every output logged); "no signals": the FMU with no
+  inputs or outputs on the bus, so a step is its doStep alone; the
   same on the Python path (``engine="python"``) for before/after; then the Python path's
   layers, each a Python loop: the doStep alone through ctypes, ``FmuComponent.step``,
   ``Algorithm.step``, and the MCAP logger alone fed through ``on_block`` (indented rows);
@@ -196,12 +197,12 @@ class Stopwatch:
 
 
 def ours(path: Path, n: int, log: bool, bulk: bool = True, engine: str = "native",
-         signals: bool = True) -> float:
+         signals: str = "all") -> float:
     """runner.run over the FMU; inputs (Feedthrough's) are external, at their start values.
-    ``signals=False``: a component with no inputs and no outputs (only doStep each step, as
-    the peers' engine loops with nothing connected or recorded)."""
-    comp = FmuComponent("m", path) if signals else FmuComponent("m", path, inputs=[],
-                                                                 outputs=[])
+    ``signals``: "all" every input and output on the bus; "outputs" no input (none set, as
+    the peers' loops with nothing connected); "none" neither (a step is doStep alone)."""
+    comp = FmuComponent("m", path, inputs=None if signals == "all" else [],
+                        outputs=[] if signals == "none" else None)
     ext = [f"m.{x}" for x in comp.inputs]
     system = System([comp], externals=ext)
     table = np.tile(start_values(path, comp.inputs), (n, 1)) if ext else None
@@ -218,6 +219,30 @@ def ours(path: Path, n: int, log: bool, bulk: bool = True, engine: str = "native
     if res.outcome != "passed":
         raise RuntimeError(f"{path}: {res.outcome} {res.fault}")
     return (watch.t1 - watch.t0) / res.steps
+
+
+def engine_alone(path: Path, n: int) -> float:
+    """testbench's compiled loop alone: every step of the run in one ``tb_run`` call, no
+    observer, no bus rows kept (what the FMU's set/get calls and the loop's bookkeeping cost
+    beyond doStep; the run above adds the Python between blocks and the Recorder)."""
+    from testbench.native import Engine
+
+    comp = FmuComponent("m", path)
+    system = System([comp], externals=[f"m.{x}" for x in comp.inputs])
+    bus = system.new_bus()
+    starts = start_values(path, comp.inputs)
+    bus[system.external_idx] = starts
+    alg = Algorithm(system, H_NS)
+    alg.start(bus, 0)
+    eng = Engine(alg, bus)
+    table = np.ascontiguousarray(np.tile(starts, (n, 1))) if comp.inputs else None
+    t0 = clock()
+    done = eng.lib.tb_run(eng._ptr, 0, n, table.ctypes.data if table is not None else 0, 0)
+    el = clock() - t0
+    comp.close()
+    if done != n:
+        raise RuntimeError(f"{path}: the compiled loop stopped at step {done}")
+    return el / n
 
 
 def block_logging(path: Path, n: int) -> float:
@@ -392,14 +417,17 @@ def main() -> None:
                 ("C doStep loop", lambda: c_loop(lib, path, n)),
                 ("testbench, nothing logged", lambda: ours(path, n, False)),
                 ("testbench, no signals (doStep only)",
-                 lambda: ours(path, n, False, signals=False)),
+                 lambda: ours(path, n, False, signals="none")),
                 ("testbench, MCAP log of every output", lambda: ours(path, n, True)),
+                ("testbench, MCAP log, outputs only",
+                 lambda: ours(path, n, True, signals="outputs")),
                 ("testbench, MCAP per-message (bulk=False)",
                  lambda: ours(path, n, True, bulk=False)),
                 ("testbench Python path, nothing logged",
                  lambda: ours(path, n, False, engine="python")),
                 ("testbench Python path, MCAP log",
                  lambda: ours(path, n, True, engine="python")),
+                ("  compiled loop alone (one tb_run call)", lambda: engine_alone(path, n)),
                 ("  MCAP logger alone, via on_block", lambda: block_logging(path, n)),
                 ("fmpy bare loop", lambda: fmpy_bare(path, n)),
                 ("fmpy simulate_fmu (records outputs)", lambda: fmpy_recorded(path, n)),

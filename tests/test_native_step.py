@@ -79,3 +79,14 @@ def test_a_component_without_a_block_is_left_alone():
 
     c = FunctionComponent("ctl", ["y"], ["u"], lambda t, u: [0.0])
     assert compiled_step(c) is None
+
+
+@pytest.mark.parametrize("engine", ["native", "python"])
+def test_a_hil_run_steps_its_controller_compiled_unless_engine_is_python(fmu_path, engine):
+    """Assembled only (the port opens at start): [clock statistics, controller, plant]."""
+    fmu_path("Leg")
+    sc = load_scenario(ROOT / "scenarios" / "leg_disturbance.toml",
+                       ['run.plant="serial:/dev/null-never-opened"', f"run.engine={engine}"])
+    ctl = assemble(sc, str(ROOT / "hil" / "leg.toml")).system.components[1]
+    assert isinstance(ctl, GapStepper)
+    assert isinstance(ctl.inner, CompiledStep) == (engine == "native")
