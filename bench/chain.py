@@ -1,13 +1,16 @@
 """Growth with work: a chain of n FMUs, Dahlquist -> Feedthrough -> Feedthrough -> ...
 
     .venv/bin/python bench/chain.py [--steps N] [--repeat R] [--sizes 1,2,5,10,50] [--fmus DIR]
+                                    [--fmi fmi2|fmi3]
 
-The chain (FMI 2 Reference FMUs, h = 1 ms): ``c0`` is Dahlquist, ``c1`` ... ``c{n-1}`` are
+The chain (FMI 2 Reference FMUs, or FMI 3 with ``--fmi fmi3``: libcosim then skipped, it
+runs no FMI 3 FMU and its process dies given one; h = 1 ms): ``c0`` is Dahlquist, ``c1`` ... ``c{n-1}`` are
 Feedthrough, ``c0.x -> c1.Float64_continuous_input`` and ``c{i}.Float64_continuous_output ->
 c{i+1}.Float64_continuous_input``. Per n, µs per step (best of R) for:
 
-- ``testbench``: ``runner.run`` over the chain (Gauss-Seidel, in chain order), nothing
-  logged, and with the MCAP log of every signal;
+- ``testbench``: ``runner.run`` over the chain (Gauss-Seidel, in chain order) on the default
+  compiled path (testbench/native.py; one extracted folder and one loaded library per FMU
+  file, testbench/fmu_archive.py), nothing logged, and with the MCAP log of every signal;
 - ``libcosimpy``: ``CosimExecution.step(n)`` with the same connections;
 - ``ecospy``: ``EcosSimulation.step(n)`` with the same connections.
 
@@ -82,6 +85,8 @@ def _vr(path: Path) -> dict[str, int]:
 
 
 def libcosim(fmus: Path, n: int, steps: int) -> float:
+    if fmus.name == "fmi3":
+        raise RuntimeError("libcosim does not run FMI 3 FMUs")
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimSlave import CosimLocalSlave
@@ -136,9 +141,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sizes", default="1,2,5,10,50")
     ap.add_argument("--fmus", default=str(reference_fmus()))
+    ap.add_argument("--fmi", default="fmi2", choices=("fmi2", "fmi3"))
     args = ap.parse_args()
     logging.disable(logging.WARNING)  # Feedthrough's String variables: one warning each
-    fmus = Path(args.fmus) / "fmi2"
+    fmus = Path(args.fmus) / args.fmi
     sizes = [int(x) for x in args.sizes.split(",")]
     masters = {
         "testbench": lambda n: ours(fmus, n, args.steps, False),
@@ -146,10 +152,18 @@ def main() -> None:
         "libcosimpy": lambda n: libcosim(fmus, n, args.steps),
         "ecospy": lambda n: ecos(fmus, n, args.steps),
     }
-    print(f"chain of n FMI 2 FMUs (Dahlquist -> Feedthrough -> ...), {args.steps} steps at "
+    print(f"chain of n {args.fmi.upper()} FMUs (Dahlquist -> Feedthrough -> ...), {args.steps} steps at "
           f"h = 1 ms, best of {args.repeat}; load average {os.getloadavg()[0]:.1f} "
           f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})")
-    got = {m: {n: best(lambda: fn(n), args.repeat) for n in sizes} for m, fn in masters.items()}
+    got: dict[str, dict[int, float | str]] = {m: {} for m in masters}
+    for _ in range(args.repeat):  # interleaved: every master and size once, then again
+        for m, fn in masters.items():
+            for n in sizes:
+                if isinstance(got[m].get(n), str):
+                    continue
+                v = best(lambda: fn(n), 1)
+                old = got[m].get(n)
+                got[m][n] = v if old is None or isinstance(v, str) else min(v, old)
     print(f"\n{'n':>4} " + " ".join(f"{m:>18}" for m in masters) + "   (µs/step; µs/FMU)")
     for n in sizes:
         cells = []
