@@ -178,11 +178,30 @@ def ss_block(spec: StateSpace, n_in: int, n_out: int):
     return ss, u, y, [ss, *arrays.values(), u, y]
 
 
+def layout(lib) -> tuple[list[int], list[int]]:
+    """sizeof tb_node, tb_engine, tb_io, tb_ss: as compiled, and of their ctypes mirrors."""
+    sizes = (_I64 * 4)()
+    lib.tb_struct_sizes(sizes)
+    return list(sizes), [ctypes.sizeof(t) for t in (_Node, _Engine, _Io, _SS)]
+
+
+def check_layout(lib) -> None:
+    """Raise RuntimeError when a ctypes mirror here differs in size from its C structure
+    (an edit to one side only would have the loop read the wrong fields)."""
+    sizes, mine = layout(lib)
+    if sizes != mine:
+        raise RuntimeError(f"tbnative.c structure sizes {list(sizes)} (tb_node, tb_engine, "
+                           f"tb_io, tb_ss) differ from testbench/native.py's {mine}")
+
+
 class Engine:
     """The compiled loop over one algorithm's plan and one bus (module docstring)."""
 
     def __init__(self, algorithm, bus: np.ndarray, lib=None):
         self.lib = lib or library()
+        if not getattr(self.lib, "_layout_checked", False):
+            check_layout(self.lib)
+            self.lib._layout_checked = True
         self.algorithm = alg = algorithm
         system = alg.system
         self.bus = bus

@@ -134,3 +134,12 @@ def test_a_refused_integer_input_is_the_same_fault_on_both_paths(version, tmp_pa
     fn = "fmi2SetInteger" if version == 2 else "fmi3SetInt64"
     assert faults[0]["component"] == "ft" and faults[0]["step"] == bad
     assert faults[0]["message"].startswith(f"ft: {fn} returned Error at t = 0.300000 s")
+
+
+def test_the_ctypes_mirrors_have_the_c_structures_sizes():
+    """tb_node, tb_engine, tb_io, tb_ss as compiled (sizeof, from the library itself)."""
+    from testbench.native import layout
+
+    compiled, mirrored = layout(native_build.library())
+    assert compiled == mirrored
+    assert all(n > 0 for n in compiled)

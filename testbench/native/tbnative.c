@@ -387,3 +387,12 @@ EXPORT int64_t tb_run(tb_engine *e, int64_t k0, int64_t k1, const double *ext, d
 }
 
 EXPORT int32_t tb_abi_version(void) { return 3; }
+
+/* sizeof each structure testbench/native.py mirrors with ctypes (checked there once) */
+EXPORT void tb_struct_sizes(int64_t out[4])
+{
+    out[0] = (int64_t)sizeof(tb_node);
+    out[1] = (int64_t)sizeof(tb_engine);
+    out[2] = (int64_t)sizeof(tb_io);
+    out[3] = (int64_t)sizeof(tb_ss);
+}
