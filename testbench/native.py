@@ -3,8 +3,9 @@
 :class:`Engine` lays out a :class:`~testbench.algorithm.Algorithm`'s plan for ``tb_run``
 (testbench/native/tbnative.c, loaded by testbench/native_build.py): each component becomes a
 node of a generic kind (an FMI 2 or FMI 3 co-simulation FMU through its own function
-pointers, a declared :mod:`testbench.native_blocks` block, or a Python component called back
-through a function pointer). ``runner.run`` hands it blocks of steps, between which it runs
+pointers, its signals of every FMI type moved by one set and one get call per type as
+``fmu_vars.TypedIO`` moves them; a declared :mod:`testbench.native_blocks` block; or a
+Python component called back through a function pointer). ``runner.run`` hands it blocks of steps, between which it runs
 the observers (with the block's bus rows), the disturbance edges and the stop check.
 
 Same results as ``Algorithm.step``: the same calls with the same arguments in the same order,
