@@ -143,3 +143,36 @@ def test_the_ctypes_mirrors_have_the_c_structures_sizes():
     compiled, mirrored = layout(native_build.library())
     assert compiled == mirrored
     assert all(n > 0 for n in compiled)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_chain_sharing_one_library_runs_to_the_same_bits_and_log(version, tmp_path):
+    """bench/chain.py's chain, n = 4: Dahlquist -> Feedthrough -> Feedthrough -> Feedthrough,
+    every signal on the bus, the three Feedthrough instances on one loaded library."""
+    logging.getLogger("testbench.fmu").setLevel(logging.ERROR)
+    ft_in, ft_out = "Float64_continuous_input", "Float64_continuous_output"
+    runs, logs = {}, {}
+    for engine in ("native", "python"):
+        comps = [FmuComponent("c0", ref_fmu(version, "Dahlquist"))] + [
+            FmuComponent(f"c{i}", ref_fmu(version, "Feedthrough")) for i in (1, 2, 3)]
+        conns = ["c0.x -> c1." + ft_in] + [f"c{i}.{ft_out} -> c{i + 1}.{ft_in}"
+                                           for i in (1, 2)]
+        driven = {c.split(" -> ")[1] for c in conns}
+        ext = [f"{c.name}.{x}" for c in comps for x in c.inputs
+               if f"{c.name}.{x}" not in driven]
+        names = [e.split(".", 1)[1] for e in ext]
+        system = System(comps, conns, ext)
+        out = tmp_path / f"{engine}.mcap"
+        runs[engine] = run(Algorithm(system, DT_NS, engine=engine), N,
+                           RunInfo("<t>", DT_NS, N * DT_NS), [McapLogger(out)], table(names))
+        with open(out, "rb") as f:
+            logs[engine] = [(ch.topic, m.log_time, m.data)
+                            for _, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+    a, b = runs["native"], runs["python"]
+    assert a.outcome == b.outcome == "passed" and a.steps == N
+    assert np.array_equal(a.recorder.data[:a.recorder._n], b.recorder.data[:b.recorder._n],
+                          equal_nan=True)
+    assert logs["native"] == logs["python"]
+    # Dahlquist's x reached the end of the chain: c3's output is c0's x of the same step
+    x, end = a.recorder["c0.x"], a.recorder[f"c3.{ft_out}"]
+    assert np.array_equal(x[1:], end[1:]) and x[1] != x[-1]
