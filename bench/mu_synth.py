@@ -57,7 +57,8 @@ def main() -> int:
 
 #: phase -> (file suffix, function name) whose cumulative time is the phase's
 PHASES = {
-    "H-inf steps (slycot SB10AD)": ("robust.py", "hinfsyn"),
+    "H-inf steps (slycot SB10AD)": ("mu_dk.py", "hinf_step"),
+    "frequency responses (batched solve)": ("mu_bounds.py", "freqresp"),
     "mu upper bound (BFGS on log d)": ("mu_bounds.py", "mu_upper"),
     "mu lower bound (power iteration)": ("mu_bounds.py", "mu_lower"),
     "D-scale fits": ("mu_dk.py", "_fit_all"),
@@ -90,8 +91,8 @@ def profile(a) -> int:
     st = pstats.Stats(pr).stats
     total = max(v[3] for v in st.values())
     print(f"synth leg-mu under cProfile: wall {wall:.1f} s (profiled total {total:.1f} s), "
-          f"load {load0:.2f} -> {os.getloadavg()[0]:.2f}; mu {res.analysis.peak:.4f}, reduced "
-          f"{res.analysis_reduced.peak:.4f} ({res.K_reduced.nstates} states)")
+          f"load {load0:.2f} -> {os.getloadavg()[0]:.2f}; mu {res.analysis.peak:.9f}, reduced "
+          f"{res.analysis_reduced.peak:.5f} ({res.K_reduced.nstates} states)")
     for label, (suffix, fn) in PHASES.items():
         cum = sum(v[3] for (f, _, name), v in st.items() if f.endswith(suffix) and name == fn)
         calls = sum(v[1] for (f, _, name), v in st.items() if f.endswith(suffix) and name == fn)

@@ -83,14 +83,15 @@ def montecarlo_dask(runs: int, workers: int) -> float:
     (cluster start-up excluded: a real cluster is already up; worker imports included)."""
     from dask.distributed import LocalCluster
 
-    from testbench.montecarlo import plan, run_one
+    from testbench.montecarlo import plan, run_one, warm
     from testbench.sweep import run_all
 
     p = plan(MC_SCENARIO, runs, 0.05)
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster:
         t0 = time.perf_counter()
-        run_all(run_one, p.jobs, scheduler=cluster.scheduler_address)
+        run_all(run_one, p.jobs, scheduler=cluster.scheduler_address,
+                prepare=lambda: warm(p.jobs[0]))  # as testbench montecarlo --scheduler does
         return time.perf_counter() - t0
 
 

@@ -150,31 +150,56 @@ def _fit_all(omega, an: MuAnalysis, max_order: int, tol: float) -> tuple[list, t
     return fits, tuple(orders)
 
 
-#: first γ tried by each H∞ step, then each next one if SB10AD finds it not admissible
-GAMMA_LADDER = (1e3, 1e6, 1e12, 1e100)
+#: ``control.hinfsyn``'s start of SLICOT SB10AD's γ bisection
+HINFSYN_GAMMA = 1e100
+#: exponents j of the probes 1e100·2⁻ʲ that ``hinf_step`` tries, in order (2⁻³³⁰: 4.57,
+#: 2⁻³²²: 1170, 2⁻³¹²: 1.2e6, 2⁻²⁸²: 1.3e15, 2⁻²⁰⁰: 6.2e39); if none passes, hinfsyn's 1e100
+PROBE_EXPONENTS = (330, 322, 312, 282, 200)
+#: the start is the passing probe × 2^MARGIN_BITS, unless γmin < TINY (see ``hinf_step``)
+MARGIN_BITS = 55
+TINY = 2.0 ** -1000
 
 
 def hinf_step(P: control.StateSpace) -> tuple[control.StateSpace, float]:
-    """The γ-optimal H∞ controller of P (SLICOT SB10AD, as ``control.hinfsyn`` calls it) and γ.
+    """The γ-optimal H∞ controller of P and its γ: exactly ``control.hinfsyn``'s, faster.
 
-    ``control.hinfsyn`` starts SB10AD's bisection at γ = 1e100: ~330 halvings before it reaches
-    γ of order 1, each a pair of Riccati equations (bench/mu_synth.py --profile: the H∞ steps
-    were most of the synthesis). Here it starts at 1e3 and climbs ``GAMMA_LADDER`` while SB10AD
-    reports the start not admissible (γ below optimal). The bisection ends within its own
-    tolerance (gtol = √eps relative) of the same γopt whatever the admissible start, so the
-    result is the same up to that tolerance (measured: 5e-9 relative on the first step)."""
+    ``control.hinfsyn`` calls SLICOT SB10AD (JOB = 3) with γ = 1e100. SB10AD first computes a
+    lower bound γmin (from D11 after its normalisation; "not admissible", INFO = 6, if
+    γ ≤ γmin), then bisects with a step that starts at γ − γmin and halves on every test.
+    While the tests pass, γ runs 1e100·2⁻ⁱ, each exact in floating point (x − x/2 is exact,
+    and 1e100 − γmin rounds to 1e100). So from a start g = 1e100·2⁻ᵏ for which g − γmin also
+    rounds to g, SB10AD tests the same γ values with the same step and state (GAMABS, INF) as
+    from 1e100, from its k-th test on, and returns the same γ and controller to the bit,
+    provided hinfsyn's run passed its k tests above g.
+
+    The conditions come from probes. SB10AD with JOB = 4 (the same test at one γ) at
+    p = 1e100·2⁻ʲ for j in ``PROBE_EXPONENTS``, the first that passes: a pass means p > γmin
+    and p admissible, so every γ above p is (an H∞-suboptimal controller exists for every γ
+    above an admissible one). Then g = p·2⁵⁵ puts γmin < p below a quarter of g's last bit;
+    or g = p when JOB = 4 at ``TINY`` = 2⁻¹⁰⁰⁰ fails otherwise than with INFO = 6, i.e.
+    γmin < 2⁻¹⁰⁰⁰ (the leg's plants, D11 = 0: γmin = 0), far below p's last bit.
+    From 1e100 SB10AD makes ~330 more tests than from p; the probes cost ~2
+    (tests/test_mu_hinf.py compares with hinfsyn on small plants and the leg's D-K plants)."""
     from slycot import sb10ad
+    from slycot.exceptions import SlycotArithmeticError
 
     A, B, C, D = (np.asarray(m, float) for m in (P.A, P.B, P.C, P.D))
-    err = None
-    for g0 in GAMMA_LADDER:
+    dims = (A.shape[0], B.shape[1], C.shape[0], N_CON, N_MEAS)
+    start = HINFSYN_GAMMA
+    for j in PROBE_EXPONENTS:
         try:
-            out = sb10ad(A.shape[0], B.shape[1], C.shape[0], N_CON, N_MEAS, g0, A, B, C, D)
-        except Exception as e:  # noqa: BLE001  (slycot: γ not admissible, or a failure)
-            err = e
+            sb10ad(*dims, HINFSYN_GAMMA * 2.0 ** -j, A, B, C, D, job=4)
+        except Exception:  # noqa: BLE001  (slycot: not admissible) -> the next probe up
             continue
-        return control.ss(out[1], out[2], out[3], out[4]), float(out[0])
-    raise err
+        try:
+            sb10ad(*dims, TINY, A, B, C, D, job=4)
+            margin = 0  # admissible at 2⁻¹⁰⁰⁰: γmin is below it
+        except SlycotArithmeticError as e:
+            margin = MARGIN_BITS if e.info == 6 else 0  # 6: TINY ≤ γmin
+        start = HINFSYN_GAMMA * 2.0 ** -(j - margin)  # exact: a power-of-two scaling
+        break
+    out = sb10ad(*dims, start, A, B, C, D, job=3)
+    return control.ss(out[1], out[2], out[3], out[4]), float(out[0])
 
 
 def dk_iteration(leg: LegPlant, weights: Weights = PRINTED, omega: np.ndarray | None = None,

@@ -70,8 +70,10 @@ def run_all(fn: Callable[[Any], dict], jobs: Sequence[Any], workers: int = 1,
 
     ``workers == 1`` runs in this process; more, this process's kept pool (:func:`pool`,
     ``prepare`` run before it forks); ``scheduler``, a dask.distributed Client at that
-    address (its workers need this checkout importable). The only code that knows the
-    executor: another backend drops in here.
+    address (its workers need this checkout importable; ``prepare`` runs on each of them
+    first, in parallel: imports and per-process caches before the first job, not inside
+    whichever jobs land first). The only code that knows the executor: another backend drops
+    in here.
     """
     results: list[dict | None] = [None] * len(jobs)
 
@@ -94,6 +96,8 @@ def run_all(fn: Callable[[Any], dict], jobs: Sequence[Any], workers: int = 1,
                                      "such as tcp://host:8786", f"{scheduler!r}: {e}")) from None
         try:
             check_workers(client, scheduler, fn.__module__)
+            if prepare is not None:  # on every worker at once, as the pool's fork shares it
+                client.run(prepare)
             futures = client.map(fn, list(jobs), pure=False)
             index = {f.key: i for i, f in enumerate(futures)}
             for f in as_completed(futures):
