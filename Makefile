@@ -23,6 +23,7 @@ setup: $(STAMP)
 fmus: $(STAMP)
 	$(BIN)/python -m plant_models.build
 	$(BIN)/python -m testbench.native_build  # build/native/libtbnative.so, the compiled loop
+	$(BIN)/python -m controllers.hzd_native  # build/native/libhzd.so, the biped HZD step
 
 run: fmus
 	$(BIN)/testbench run scenarios/leg_disturbance.toml --out runs/leg_disturbance.mcap

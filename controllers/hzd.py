@@ -40,6 +40,7 @@ from plant_models.biped import biped_numeric as gen
 from plant_models.biped import derive
 from testbench.errors import ComponentError, InputError
 
+from . import hzd_native as hn
 from .registry import ControllerContext
 
 _NUMBERS = ("epsilon", "alpha", "theta3d", "theta1d", "torque_limit", "observer_pole", "warmup")
@@ -128,7 +129,8 @@ class HzdController:
 
     outputs = ("u1", "u2", "y1", "y2", "w1", "w2", "w3")
 
-    def __init__(self, name: str, cfg: HzdConfig, theta1d: float, params: dict | None = None):
+    def __init__(self, name: str, cfg: HzdConfig, theta1d: float, params: dict | None = None,
+                 native: bool = True):
         self.name = name
         self.cfg = cfg
         self.inputs = ("theta1", "theta2", "theta3") + (
@@ -137,7 +139,16 @@ class HzdController:
         self._a = [*a, float(theta1d)]
         self._phys = {k: float(v) for k, v in (params or {}).items() if k in derive.PARAMS}
         self._p = derive.pvec(self._phys)
-        self._out = np.zeros(7)
+        # the compiled step's state vector (controllers/hzd_native.py); the outputs are a view
+        s = self._s = np.zeros(hn.SIZE)
+        s[hn.A:hn.A + 9], s[hn.P:hn.P + 6] = self._a, self._p
+        s[hn.EPS], s[hn.ALPHA], s[hn.LIM] = cfg.epsilon, cfg.alpha, cfg.torque_limit
+        s[hn.POLE], s[hn.WARMUP] = cfg.observer_pole, cfg.warmup
+        s[hn.PLANT] = 0.0 if cfg.velocities == "observer" else 1.0
+        self._out = s[hn.OUT:hn.OUT + 7]
+        self._n_in = len(self.inputs)
+        self._fn = hn.library() if native else None
+        self._sp = s.ctypes.data
         self._xh: list[float] | None = None  # observer state θ̂, ω̂
         self._u = [0.0, 0.0]  # torque held since the last sample
         self._k = 0
@@ -171,9 +182,42 @@ class HzdController:
     def start(self, t0_ns: int) -> np.ndarray:
         self._out[:] = 0.0
         self._xh, self._u, self._k, self.impacts_seen = None, [0.0, 0.0], 0, 0
+        self._push()
         return self._out.copy()
 
+    def _push(self) -> None:
+        """The Python step's state into the compiled step's vector."""
+        s = self._s
+        s[hn.HAS] = 0.0 if self._xh is None else 1.0
+        if self._xh is not None:
+            s[hn.XH:hn.XH + 6] = self._xh
+        s[hn.UH:hn.UH + 2] = self._u
+        s[hn.K] = self._k
+
+    def _pull(self) -> None:
+        """The compiled step's state into the Python step's attributes."""
+        s = self._s
+        self._xh = s[hn.XH:hn.XH + 6].tolist() if s[hn.HAS] else None
+        self._u = s[hn.UH:hn.UH + 2].tolist()
+        self._k = int(s[hn.K])
+
     def step(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
+        """One sample: compiled (hzd_native: the same operations, the same bits) unless it
+        returns 1 (first sample, an impact seen, a non-finite torque), then in Python."""
+        fn = self._fn
+        if fn is not None:
+            s = self._s
+            s[hn.IN:hn.IN + self._n_in] = u
+            s[hn.T] = dt_ns * 1e-9
+            if fn(self._sp) == 0:
+                return self._out
+            self._pull()
+            out = self._step_py(t_ns, dt_ns, u)
+            self._push()
+            return out
+        return self._step_py(t_ns, dt_ns, u)
+
+    def _step_py(self, t_ns: int, dt_ns: int, u: np.ndarray) -> np.ndarray:
         x = u.tolist()
         if self.cfg.velocities == "observer":
             x = self._estimate(x, dt_ns * 1e-9)
