@@ -95,13 +95,16 @@ def montecarlo_dask(runs: int, workers: int) -> float:
         return time.perf_counter() - t0
 
 
-def poincare(workers: int) -> tuple[float, list]:
+def poincare(workers: int) -> tuple[float, list, float]:
+    """Wall seconds, the fixed points, and this process's CPU seconds (all of the sweep's
+    CPU when ``workers == 1``: on a loaded machine the wall time counts the others' work)."""
     from rigs.biped.poincare import load_setup, sweep
 
     s = load_setup(PC_SCENARIO, [], {"points": 100})
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     r = sweep(s, workers=workers)
-    return time.perf_counter() - t0, [(f["omega"], f["slope"]) for f in r["fixed_points"]]
+    return (time.perf_counter() - t0, [(f["omega"], f["slope"]) for f in r["fixed_points"]],
+            time.process_time() - c0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -137,15 +140,16 @@ def main(argv: list[str] | None = None) -> int:
             f"-> {bare_s:.1f} s for the same {steps:.3g} plant steps")
         say(f"  ratio montecarlo / bare loop: {wall / bare_s:.3f} (target < 0.7)")
     if "poincare" not in skip:
-        w2, fp2 = poincare(2)
+        w2, fp2, _ = poincare(2)
         out["poincare"] = {"points": 100, "workers_2_s": round(w2, 2), "fixed_points": fp2}
         say(f"poincare {PC_SCENARIO}, 100 points + refinement, 2 workers: {w2:.1f} s "
             f"(target < 10 s); fixed points {fp2}")
         if a.serial:
-            w1, fp1 = poincare(1)
-            out["poincare"].update(workers_1_s=round(w1, 2), same=fp1 == fp2)
-            say(f"  1 worker: {w1:.1f} s (speed-up {w1 / w2:.2f}); same fixed points: "
-                f"{fp1 == fp2}")
+            w1, fp1, c1 = poincare(1)
+            out["poincare"].update(workers_1_s=round(w1, 2), workers_1_cpu_s=round(c1, 2),
+                                   same=fp1 == fp2)
+            say(f"  1 worker: {w1:.1f} s wall, {c1:.1f} s CPU (speed-up {w1 / w2:.2f}); same "
+                f"fixed points: {fp1 == fp2}")
     if "dask" not in skip:
         d1 = montecarlo_dask(a.dask_runs, 1)
         d2 = montecarlo_dask(a.dask_runs, 2)
