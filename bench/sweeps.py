@@ -10,7 +10,8 @@
    refinement), on 2 workers and, with ``--serial``, on 1. Target: < 10 s.
 3. The same Monte Carlo (``--dask-runs`` runs) on a dask.distributed LocalCluster of 1 and of 2
    worker processes (one thread each), through ``--scheduler``'s code path
-   (testbench.sweep.run_all): wall times, the speed-up and the speed-up per worker.
+   (testbench.sweep.run_all): the workers' preparation (imports, FMU, controller) and then
+   the runs, timed apart; the speed-up and the speed-up per worker of the runs.
 
     .venv/bin/python bench/sweeps.py [--runs 200] [--bare-steps 1000000] [--dask-runs 20]
         [--serial] [--skip montecarlo,poincare,dask] [--before CHECKOUT [--before-runs 10]] [--json]
@@ -78,10 +79,12 @@ def montecarlo_at(root: Path, runs: int) -> tuple[float, list]:
     return wall, [{k: v for k, v in x.items() if k != "wall_s"} for x in samples]
 
 
-def montecarlo_dask(runs: int, workers: int) -> float:
-    """Wall seconds of the Monte Carlo on a fresh LocalCluster of ``workers`` processes
-    (cluster start-up excluded: a real cluster is already up; worker imports included)."""
-    from dask.distributed import LocalCluster
+def montecarlo_dask(runs: int, workers: int) -> tuple[float, float]:
+    """Seconds to prepare the workers of a fresh LocalCluster of ``workers`` processes (their
+    imports, the checked FMU, the built controller: ``testbench montecarlo --scheduler``'s
+    ``prepare``, on every worker at once) and then to run the Monte Carlo on them (cluster
+    start-up excluded: a real cluster is already up)."""
+    from dask.distributed import Client, LocalCluster
 
     from testbench.montecarlo import plan, run_one, warm
     from testbench.sweep import run_all
@@ -89,10 +92,13 @@ def montecarlo_dask(runs: int, workers: int) -> float:
     p = plan(MC_SCENARIO, runs, 0.05)
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster:
+        with Client(cluster.scheduler_address) as client:
+            t0 = time.perf_counter()
+            client.run(lambda: warm(p.jobs[0]))
+            t_prep = time.perf_counter() - t0
         t0 = time.perf_counter()
-        run_all(run_one, p.jobs, scheduler=cluster.scheduler_address,
-                prepare=lambda: warm(p.jobs[0]))  # as testbench montecarlo --scheduler does
-        return time.perf_counter() - t0
+        run_all(run_one, p.jobs, scheduler=cluster.scheduler_address)
+        return t_prep, time.perf_counter() - t0
 
 
 def poincare(workers: int) -> tuple[float, list, float]:
@@ -151,13 +157,15 @@ def main(argv: list[str] | None = None) -> int:
             say(f"  1 worker: {w1:.1f} s wall, {c1:.1f} s CPU (speed-up {w1 / w2:.2f}); same "
                 f"fixed points: {fp1 == fp2}")
     if "dask" not in skip:
-        d1 = montecarlo_dask(a.dask_runs, 1)
-        d2 = montecarlo_dask(a.dask_runs, 2)
+        p1, d1 = montecarlo_dask(a.dask_runs, 1)
+        p2, d2 = montecarlo_dask(a.dask_runs, 2)
         out["dask"] = {"runs": a.dask_runs, "workers_1_s": round(d1, 2),
-                       "workers_2_s": round(d2, 2), "speedup": round(d1 / d2, 3),
+                       "workers_2_s": round(d2, 2), "prepare_1_s": round(p1, 2),
+                       "prepare_2_s": round(p2, 2), "speedup": round(d1 / d2, 3),
                        "per_worker": round(d1 / d2 / 2, 3)}
-        say(f"dask LocalCluster, montecarlo --runs {a.dask_runs}: 1 worker {d1:.1f} s, "
-            f"2 workers {d2:.1f} s: speed-up {d1 / d2:.2f} ({d1 / d2 / 2:.2f} per worker)")
+        say(f"dask LocalCluster, montecarlo --runs {a.dask_runs}: workers prepared in "
+            f"{p1:.1f} s (1) / {p2:.1f} s (2); then the runs: 1 worker {d1:.1f} s, 2 workers "
+            f"{d2:.1f} s: speed-up {d1 / d2:.2f} ({d1 / d2 / 2:.2f} per worker)")
     if a.before is not None:
         walls: dict = {"before": [], "after": []}
         seen = []
