@@ -29,7 +29,7 @@ import numpy as np
 from plant_models.leg import derive
 
 from .mu_bounds import freqresp, mu_lower, mu_upper
-from .mu_dk import GAMMA_LADDER, Iteration, MuAnalysis, _diag_ss, _fit_all
+from .mu_dk import Iteration, MuAnalysis, _diag_ss, _fit_all
 from .mu_mixed import mixed_mu_upper, pad_square
 from .mu_plant import LegPlant, leg_plant
 from .mu_reduce import residualize_fast
@@ -38,9 +38,15 @@ from .mu_robust_plant import (N_CON, N_MEAS, N_PERF_IN, N_PERF_OUT, IntegralWeig
 from .mu_weights import Weights
 
 
+# SB10AD's γ starts, climbed while a start is rejected: far fewer bisection halvings than
+# control.hinfsyn's 1e100 (the robust design file was made with this ladder; the nominal
+# design's mu_dk.hinf_step reproduces hinfsyn's digits exactly instead)
+GAMMA_LADDER = (1e3, 1e6, 1e12, 1e100)
+
+
 def hinf_step3(P: control.StateSpace) -> tuple[control.StateSpace, float]:
-    """γ-optimal H∞ controller (SB10AD) of P with N_MEAS = 3 measurements, N_CON = 1 control;
-    the same γ ladder as ``mu_dk.hinf_step``."""
+    """γ-optimal H∞ controller (SB10AD) of P with N_MEAS = 3 measurements, N_CON = 1 control,
+    from the starts of ``GAMMA_LADDER``."""
     from slycot import sb10ad
 
     A, B, C, D = (np.asarray(m, float) for m in (P.A, P.B, P.C, P.D))
