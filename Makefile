@@ -23,6 +23,9 @@ setup: $(STAMP)
 fmus: $(STAMP)
 	$(BIN)/python -m plant_models.build
 	$(BIN)/python -m testbench.native_build  # build/native/libtbnative.so, the compiled loop
+	@# bytecode for every start-up (each CLI subprocess of the tests), even where the
+	@# environment sets PYTHONDONTWRITEBYTECODE (Python then still reads .pyc files)
+	$(BIN)/python -m compileall -q testbench rigs controllers hil plant_models >/dev/null
 
 run: fmus
 	$(BIN)/testbench run scenarios/leg_disturbance.toml --out runs/leg_disturbance.mcap

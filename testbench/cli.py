@@ -167,6 +167,9 @@ def cmd_run(args) -> int:
 
 def _print_run(report: dict, res) -> None:
     w = sys.stderr.write
+    if report["outcome"] == "bad_input" and report["fault"]:  # refused before the first step
+        for line in str(report["fault"].get("message") or "").splitlines():
+            w(f"error: {line}\n")
     skipped = report["criteria_not_evaluated"]
     note = f": {len(skipped)} of {len(res.criteria)} criteria not evaluated" if skipped else ""
     w(f"{report['scenario']}: {report['outcome']} (exit {report['exit_code']}){note}\n")
@@ -175,7 +178,7 @@ def _print_run(report: dict, res) -> None:
     for r in res.criteria:
         mark = "PASS" if r.passed else "FAIL" if r.evaluated else "NOT EVALUATED"
         w(f"  [{mark}] {r.name}: {r.message}\n")
-    if report["fault"]:
+    if report["fault"] and report["outcome"] != "bad_input":  # that one said above
         w(f"  fault: {fault_text(report['fault'])}\n")
     w(f"  log: {report['log']}\n")
 
@@ -321,12 +324,22 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, looked up only when asked (importlib.metadata
+    costs every other command tens of ms at start-up)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        sys.stdout.write(f"testbench {_version()}\n")
+        parser.exit()
+
+
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The whole parser; given ``argv``, only the verb it names is built in full (the other
     lazy verbs are listed by name and summary, without importing their modules)."""
     p = _Parser(prog="testbench", description="FMI co-simulation and HIL testbench for "
                 "underactuated legged robots")
-    p.add_argument("--version", action="version", version=f"testbench {_version()}")
+    p.add_argument("--version", action=_VersionAction, nargs=0,
+                   help="show program's version number and exit")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="run a scenario and log it to MCAP")

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -177,12 +178,9 @@ class FmuComponent:
                 s.enterInitializationMode(startTime=t0)
             self._apply_values(s, before_init=False)
             s.exitInitializationMode()
-        except ComponentError:
-            raise
         except Exception as e:  # fmpy raises FMICallException with the function and status
-            self._failed = True
-            raise ComponentError(self.name, f"initialisation failed: {e}"
-                                 + (f": {self._last_error}" if self._last_error else "")) from e
+            self._failed = True  # before the first step: the values (or the FMU) are bad input
+            raise self._refused(e) from e
         dll, self._comp = s.dll, s.component
         self._in = TypedIO(dll, fmu.version, self._in_sigs, get=False)
         self._outio = TypedIO(dll, fmu.version, self._out_sigs, get=True)
@@ -198,6 +196,21 @@ class FmuComponent:
             self._setup_cs3(dll)
         self._read(t0_ns)
         return self._out_np.copy()
+
+    def _refused(self, e: Exception) -> InputError:
+        """The FMU refused to instantiate or initialise: bad input naming the file and the
+        values set that its message names (else every value set; none: the FMU itself)."""
+        said = e.message if isinstance(e, ComponentError) else f"initialisation failed: {e}"
+        said += f": {self._last_error}" if self._last_error and self._last_error not in said \
+            else ""
+        given = [*self.parameters, *(f"start.{k}" for k in self.start_values)]
+        named = [g for g in given if re.search(rf"\b{re.escape(g.rpartition('.')[2])}\b",
+                                                self._last_error or said)]
+        field = ", ".join(f"{self.name}.{g}" for g in named or given)
+        what = "values the FMU accepts" if given else "an FMU that initialises with its " \
+            "own start values"
+        return InputError(Problem(str(self.path), field, f"{what} (it refused them before "
+                                  "the first step)", said))
 
     def _instantiate(self, s: Any) -> None:
         fmu = self.fmu

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import atexit
 import ctypes
+import functools
 import os
 import shutil
 import struct
@@ -168,9 +169,22 @@ def _declared_version(where: str, xml: bytes) -> str | None:
     return root.get("fmiVersion")
 
 
+@functools.lru_cache(maxsize=32)
+def _cached_md(path: str, mtime_ns: int, size: int) -> Any:
+    return read_model_description(path, validate=False)
+
+
+def model_description(path: str | Path) -> Any:
+    """fmpy's ModelDescription of the FMU at ``path``, parsed once per file version (path,
+    mtime, size) in a process: the loader, the FMU component and a sweep's runs share it.
+    Raises what fmpy raises (OSError for a missing file)."""
+    st = os.stat(path)
+    return _cached_md(str(path), st.st_mtime_ns, st.st_size)
+
+
 def _read_md(path: Path) -> Any:
     try:
-        return read_model_description(str(path), validate=False)
+        return model_description(path)
     except Exception as e:  # fmpy raises plain Exception (or lxml's) for a broken file
         raise InputError(Problem(str(path), "modelDescription.xml", "a readable FMI model "
                                  "description", f"{type(e).__name__}: {e}")) from None

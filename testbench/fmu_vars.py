@@ -141,6 +141,13 @@ def start_values(v: Any) -> list[float]:
 
 
 # ------------------------------------------------------------------- value checking
+#: per float type, the largest magnitude whose square is finite (sqrt of the type's largest
+#: value): a parameter or start value beyond it, where the model description declares no
+#: bound, overflows in the first product the model forms (1e300 * 1e300 = inf)
+_SQRT_MAX = {"Real": 1.3407807929942596e154, "Float64": 1.3407807929942596e154,
+             "Float32": 1.844674352395373e19}
+
+
 def _as_number(value: Any, v: Any) -> tuple[float | str | None, str]:
     """(converted value, '') or (None, what was wrong)."""
     t = v.type
@@ -223,6 +230,14 @@ def check_values(where: str, md: Any, version: int, values: Mapping[str, Any],
                                         "inf" if hi is None else f"{hi:g}")
                 problems.append(Problem(where, label, f"a value in {rng} (min/max in the "
                                         "model description)", f"{raw!r}"))
+            elif isinstance(x, float) and v.type in FLOAT_TYPES and not (
+                    -_SQRT_MAX[v.type] <= x <= _SQRT_MAX[v.type]) and (
+                    (x > 0 and hi is None) or (x < 0 and lo is None)):
+                problems.append(Problem(where, label, f"a value within "
+                                        f"±{_SQRT_MAX[v.type]:.3g}, whose square is a finite "
+                                        f"{v.type} (beyond it the model's products overflow; "
+                                        "the model description declares no min/max)",
+                                        f"{raw!r}"))
             else:
                 slot[i] = x
     return problems, out

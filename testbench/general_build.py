@@ -210,7 +210,12 @@ def _build_fmu(b: Built, base_dir: Path, c: Checker, short: dict[str, Any]) -> N
         comp = FmuComponent(b.name, path, parameters=b.parameters, start=b.start,
                             interface=interface, max_step=max_step)
     except InputError as e:
-        for p in e.problems:
+        for p in e.problems:  # a value's problem on its own field; the file's on "fmu"
+            sub, _, key = p.field.partition(".")
+            if sub == b.name and key:
+                key = key if key.startswith("start.") else f"parameters.{key}"
+                c.bad(b.field(key), p.expected, p.found)
+                continue
             what = f" ({p.field})" if p.field else ""
             c.bad(b.field("fmu"), p.expected + what, f"{target!r}: {p.found}")
         return

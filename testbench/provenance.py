@@ -5,7 +5,6 @@ from __future__ import annotations
 import functools
 import platform
 import subprocess
-from importlib import metadata as importlib_metadata
 from pathlib import Path
 
 from . import __version__
@@ -34,6 +33,8 @@ def provenance(packages: tuple[str, ...] = PACKAGES) -> dict[str, str]:
 
 @functools.lru_cache(maxsize=8)
 def _provenance(packages: tuple[str, ...]) -> dict[str, str]:
+    from importlib import metadata as importlib_metadata  # here: it costs every start-up
+
     md = {"git_revision": git_revision(), "version.testbench": __version__,
           "python": platform.python_version()}
     for pkg in packages:

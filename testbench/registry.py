@@ -12,9 +12,9 @@ import functools
 import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from importlib import metadata
 from typing import Any
 
+from .entry_points import entry_points
 from .errors import InputError, Problem
 
 GROUP = "testbench.controllers"
@@ -46,7 +46,7 @@ _REGISTERED: dict[str, str] = {}  # by register(), over the entry points
 
 @functools.cache
 def _entry_points() -> dict[str, str]:
-    return {ep.name: ep.value for ep in metadata.entry_points(group=GROUP)}
+    return entry_points(GROUP)
 
 
 def register(name: str, target: str) -> None:

@@ -30,9 +30,9 @@ import functools
 import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from importlib import metadata
 from typing import Any
 
+from .entry_points import entry_points
 from .errors import InputError, Problem
 
 GROUP = "testbench.rigs"
@@ -75,10 +75,10 @@ def load(target: str) -> Any:
 def registered() -> dict[str, Rig]:
     """The rigs of the entry-point group, by name (each entry point loaded once)."""
     out: dict[str, Rig] = {}
-    for ep in metadata.entry_points(group=GROUP):
-        rig = ep.load()
+    for name, target in entry_points(GROUP).items():
+        rig = load(target)
         if isinstance(rig, Rig):
-            out[ep.name] = rig
+            out[name] = rig
     return dict(sorted(out.items()))
 
 

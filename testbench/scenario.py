@@ -291,9 +291,9 @@ def _resolve_fmu(target: str) -> Path:
 @functools.lru_cache(maxsize=8)
 def _fmu_parameters(path: str, mtime_ns: int) -> dict[str, str]:
     """Parameter name -> FMI type ("Real", "Integer", "Boolean", ...) of an FMU."""
-    from fmpy import read_model_description
+    from .fmu_archive import model_description
 
-    md = read_model_description(path, validate=False)
+    md = model_description(path)
     return {v.name: v.type for v in md.modelVariables if v.causality == "parameter"}
 
 

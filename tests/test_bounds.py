@@ -2,7 +2,9 @@
 section 2, "accepted without a word"): exit 2 naming the field and the bound, never a fault
 at run time. The class, across the leg and biped loaders: start rates, absolute start angles,
 angle offsets, disturbance torques (rigs/leg/bounds.py), the biped's walk start rate and torso
-offset and the Poincaré sweep's rates (rigs/biped/assemble.py, poincare.py).
+offset and the Poincaré sweep's rates (rigs/biped/assemble.py, poincare.py), the leg's
+theta1o_deg and [sensors] resolutions and noise (rigs/leg/sections.py: one count per turn,
+a noise std of half a turn).
 
 Oracles: the bounds' derivation in rigs/leg/bounds.py (1 rad per RK4 sub-step of the FMU's
 internal_step, read here from the built FMU's model description; the least inertia of the
@@ -56,6 +58,10 @@ def test_the_rate_bound_is_the_fmus_internal_step(fmu_path):
     (LEG, "plant.theta1_0", "1e300", "±pi rad"),
     (LEG, "disturbance[0].amplitude", "1e300", "N.m acting for 1 s"),
     (LEG, "disturbance[2].amplitude", "-1e6", "N.m acting for"),
+    (LEG, "run.theta1o_deg", "1e300", "±180°"),
+    (LEG, "sensors.theta1_noise_std", "1e300", "[0, 3.14159] rad"),
+    (LEG, "sensors.theta2_noise_std", "4", "[0, 3.14159] rad"),
+    (LEG, "sensors.theta1_resolution", "1e300", "[0, 6.28319] rad"),
     (WALK, "walk.omega_start", "1e300", "10000 rad/s"),
     (WALK, "walk.omega_start", "1e5", "10000 rad/s"),
     (WALK, "walk.theta3_offset", "1e300", "±pi rad"),
@@ -83,6 +89,7 @@ def test_the_torque_bound_follows_the_least_inertia():
     ("initial.omega1=9000",),
     ("initial.omega2=-9000",),
     ("disturbance[0].amplitude=2e4",),
+    ("sensors.theta1_noise_std=3.14", "sensors.theta2_resolution=6.28"),
 ])
 def test_a_value_inside_the_bound_runs_without_a_fault(sets, tmp_path, fmu_path):
     code, doc = validate(LEG, *sets)

@@ -164,7 +164,8 @@ def assemble(sc: Scenario, hil: str | None = None,
     schedule = sc.schedule()
     table = schedule.stream(run.dt_ns, run.n_steps)  # a chunk at a time: any run length
     edges = schedule.events(run.dt_ns, run.n_steps)
-    md = leg_metadata(sc, plant, th2o, teq)
+    # validate's system is never run: no log, so no provenance (a git subprocess) to gather
+    md = {} if check_only else leg_metadata(sc, plant, th2o, teq)
     if design_params is not None:
         md["controller.design_params"] = json.dumps(told, sort_keys=True)
     info = RunInfo(sc.path, run.dt_ns, run.stop_ns, md,
