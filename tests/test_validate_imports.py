@@ -1,6 +1,6 @@
 """``testbench validate`` checks a leg scenario without building its controller's design
 (issue 18, section 5): python-control, scipy's signal and linalg packages, sympy and
-matplotlib are never imported, and every check validate made before still fails the same
+matplotlib are never imported (nor importlib.metadata, read at every start-up otherwise), and every check validate made before still fails the same
 inputs (exit 2, the field named). How long it takes is bench/cli_startup.py's, not a test's.
 
 Oracle for "the same system": validate --expand with the controller only checked must equal
@@ -20,7 +20,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "testbench.cli"]
 NOT_IMPORTED = ("control", "sympy", "scipy.signal", "scipy.linalg", "scipy.optimize",
-                "matplotlib")
+                "matplotlib", "importlib.metadata")  # the last: testbench/entry_points.py
 PROBE = ("import sys\n"
          "from testbench.cli import main\n"
          "code = main(sys.argv[1:])\n"
@@ -92,3 +92,15 @@ def test_the_checked_system_is_the_built_one(scenario, fmu_path):
     for asm in (built, checked):
         for c in asm.system.components:
             c.close()
+
+
+@pytest.mark.parametrize("group", ["testbench.rigs", "testbench.controllers",
+                                   "console_scripts", "pytest11"])
+def test_entry_points_read_as_importlib_metadata_reads_them(group):
+    """Oracle: importlib.metadata itself, on this environment's installed distributions."""
+    from importlib import metadata
+
+    from testbench.entry_points import entry_points
+
+    assert entry_points(group) == {ep.name: ep.value for ep in
+                                   metadata.entry_points(group=group)}
