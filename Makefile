@@ -1,6 +1,8 @@
 # make run   — set up .venv, build the FMUs if missing or stale, run the default leg scenario
 # make test  — the same set-up, then the test suite (two pytest-xdist workers, one BLAS thread
-#              each: the machines have 2 cores; tests/kernels.sh runs it per OpenBLAS kernel)
+#              each: the machines have 2 cores; an idle worker steals queued tests from the
+#              other, and the `slow` ones start first: tests/conftest.py; tests/kernels.sh
+#              runs it per OpenBLAS kernel)
 # make bench — the benchmarks under bench/ (print ratios measured in one run)
 
 PYTHON ?= python3
@@ -31,7 +33,7 @@ run: fmus
 	$(BIN)/testbench run scenarios/leg_disturbance.toml --out runs/leg_disturbance.mcap
 
 test: fmus
-	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -n 2 --durations=15
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python -m pytest -n 2 --dist worksteal --durations=15
 
 bench: fmus
 	$(BIN)/python bench/leg_master.py

@@ -116,26 +116,31 @@ def cli(args: list[str], timeout: float, env: dict | None = None, signal_after: 
     with tempfile.TemporaryFile("w+") as fo, tempfile.TemporaryFile("w+") as fe:
         p = subprocess.Popen([*CLI, *args], cwd=ROOT, stdout=fo, stderr=fe,
                              env={**os.environ, **(env or {})})
-        hang = False
+        done: list = []  # (status, rusage) once reaped: only wait4 reaps it (rusage)
+
+        def alive() -> bool:
+            if not done:
+                pid, status, ru = os.wait4(p.pid, os.WNOHANG)
+                if pid:
+                    done.append((status, ru))
+            return not done
+
         if signal_after is not None:
             if wait_for is not None:
-                while not wait_for.exists() and p.poll() is None \
-                        and time.monotonic() - t0 < timeout:
+                while not wait_for.exists() and alive() and time.monotonic() - t0 < timeout:
                     time.sleep(0.01)
             time.sleep(signal_after)
-            if p.poll() is None:
+            if alive():
                 p.send_signal(sig)
-        deadline = t0 + timeout
-        status = ru = None
-        while time.monotonic() < deadline:
-            pid, status, ru = os.wait4(p.pid, os.WNOHANG)
-            if pid:
-                break
+        hang = False
+        while alive() and time.monotonic() < t0 + timeout:
             time.sleep(0.02)
-        else:
+        if not done:
             hang = True
             p.kill()
             _, status, ru = os.wait4(p.pid, 0)
+            done.append((status, ru))
+        status, ru = done[0]
         p.returncode = os.waitstatus_to_exitcode(status)
         fo.seek(0), fe.seek(0)
         return Ran(None if hang else p.returncode, fo.read(), fe.read(), hang,

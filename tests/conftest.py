@@ -30,6 +30,25 @@ def pytest_configure(config: pytest.Config) -> None:
                             "(the emulator's pty without it)")
 
 
+# tests of a minute or more at load 10-30 that use no module-scoped fixture (the 80 slowest of
+# `pytest -n 2 --durations=80`, 2026-12-21): started right after the `slow` ones
+LONG_FIRST = ("tests/test_mu_synthesis.py::test_synth_designs_for_a_changed_leg",
+              "tests/test_leg_derivation.py::test_generated_python_is_fresh_and_matches_sympy",
+              "tests/test_sweeps.py::test_montecarlo_samples_equal_testbench_run_of_each_sample")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The ``slow`` tests first, then LONG_FIRST (a stable sort: every other test keeps its
+    place). With ``make test``'s two workers and work stealing, the other worker runs the
+    rest meanwhile, instead of a synthesis starting late and running alone at the end. A
+    test moved here must use no module-scoped fixture: away from its module, it would set
+    that fixture up a second time."""
+    def rank(item: pytest.Item) -> int:
+        return 0 if item.get_closest_marker("slow") else 1 if item.nodeid in LONG_FIRST else 2
+
+    items.sort(key=rank)
+
+
 @pytest.fixture(scope="session")
 def fmu_path() -> Callable[[str], Path]:
     """fmu_path("Leg") -> build/fmus/Leg.fmu, rebuilt first if any of its sources changed."""

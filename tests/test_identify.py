@@ -96,9 +96,11 @@ def _negated_torque(src: Path, dst: Path) -> Path:
     return _rewrite(src, dst, flip)
 
 
-def _rewrite(src: Path, dst: Path, edit) -> Path:
+def _rewrite(src: Path, dst: Path, edit, decode: bool = True) -> Path:
     """A copy of a real log with each /controller, /plant, /encoder message passed through
-    ``edit(topic, log_time, obj)`` (None drops it)."""
+    ``edit(topic, log_time, obj)`` (None drops it); ``decode=False``: ``edit`` only decides
+    by topic and time (``obj`` is None), a kept message keeps its bytes (no JSON round trip:
+    180 000 messages of a 60 s log)."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
@@ -114,10 +116,10 @@ def _rewrite(src: Path, dst: Path, edit) -> Path:
         for _, ch, m in reader.iter_messages(log_time_order=False):
             data = m.data
             if ch.topic in ("/controller", "/plant", "/encoder"):
-                obj = edit(ch.topic, m.log_time, json.loads(data))
+                obj = edit(ch.topic, m.log_time, json.loads(data) if decode else None)
                 if obj is None:
                     continue
-                data = json.dumps(obj).encode()
+                data = json.dumps(obj).encode() if decode else data
             w.add_message(chans[m.channel_id], m.log_time, data, m.publish_time)
         w.finish()
     return dst
@@ -168,10 +170,10 @@ def test_a_log_with_skipped_periods_is_put_back_on_the_grid(nominal_log, tmp_pat
     def holes(every: int, width: int):
         def edit(topic, t_ns, obj):
             k = t_ns // 1_000_000
-            return None if k >= 5000 and k % every < width else obj
+            return None if k >= 5000 and k % every < width else True
         return edit
 
-    gappy = _rewrite(nominal_log, tmp_path / "gappy.mcap", holes(40, 1))
+    gappy = _rewrite(nominal_log, tmp_path / "gappy.mcap", holes(40, 1), decode=False)
     r = _tb("identify", "leg", str(gappy), "--json")
     assert r.returncode == 0, r.stdout + r.stderr
     rep = json.loads(r.stdout)
@@ -179,6 +181,6 @@ def test_a_log_with_skipped_periods_is_put_back_on_the_grid(nominal_log, tmp_pat
     for k, c in rep["combinations"].items():
         assert abs(c["value"] - truth[k]) <= max(0.01 * abs(truth[k]), 3 * c["std"]), k
     long_hole = int(MAX_GAP_S * 1000) + 2  # steps of 1 ms
-    torn = _rewrite(nominal_log, tmp_path / "torn.mcap", holes(20000, long_hole))
+    torn = _rewrite(nominal_log, tmp_path / "torn.mcap", holes(20000, long_hole), decode=False)
     r = _tb("identify", "leg", str(torn), "--json")
     assert r.returncode == 2 and "log_time" in json.loads(r.stdout)["message"]
