@@ -225,11 +225,14 @@ class Matrix:
             r = cli(["run", LEG, "--set", "run.stop_time=1e5", "--out", str(out), "--json"],
                     self.timeout, signal_after=3.0, wait_for=out)
             doc = one_json(r.out) or {}
-            ok = r.rc == 130 and TRACE not in r.err and r.rss_mb < 1000 \
-                and doc.get("exit_code") == 130
+            refused = r.rc == 2 and "run.stop_time" in r.err  # too long to record: a bound
+            ok = (r.rc == 130 or refused) and TRACE not in r.err and r.rss_mb < 1000 \
+                and doc.get("exit_code") == r.rc
             self.rows.append(Row(g, "run --set run.stop_time=1e5, SIGINT 3 s in",
-                                 "130, < 1 GB", r.rc, ok, TRACE in r.err, r.hang,
-                                 note=f"peak RSS {r.rss_mb:.0f} MB"))
+                                 "130 or 2 (bounded), < 1 GB", r.rc, ok, TRACE in r.err, r.hang,
+                                 note=f"peak RSS {r.rss_mb:.0f} MB" + (
+                                     "; " + r.err.strip().splitlines()[-1][:80] if refused
+                                     else "")))
 
     def controllers(self) -> None:
         g = "2 controllers"
@@ -250,7 +253,7 @@ class Matrix:
     def signals(self) -> None:
         g = "2 signals"
         for sig in (signal.SIGINT, signal.SIGTERM):
-            for after in (0.05, 0.4, 1.2, 3.0):
+            for after in (0.02, 0.05, 0.1, 0.2, 0.4, 0.8, 1.2, 3.0):
                 name = f"{signal.Signals(sig).name} {after:g} s after start"
                 if not self.wanted(g, name):
                     continue

@@ -7,18 +7,41 @@ object whatever the outcome; human text goes to stderr.
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import json
-import logging
-import math
+import signal as _signal
 import sys
-from dataclasses import replace
-from pathlib import Path
-from typing import Any
 
-from . import rig as _rig
-from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, BenchError, InputError
+# A signal while the command starts (its imports take seconds on a loaded machine) is noted
+# from here on, before any other import, and acted on once main() can report it (exit 130,
+# "no log written"). Only when this is the command (the console script, or python -m), not
+# when a program or a test imports the module. What comes before this line (the
+# interpreter's own start-up, tens of ms) has the interpreter's default handling.
+_EARLY: list[int] = []
+_EARLY_PREVIOUS: dict = {}
+
+
+def _note_early(signum, frame) -> None:
+    _EARLY.append(signum)
+
+
+if __name__ == "__main__" or sys.argv[0].replace("\\", "/").rsplit("/", 1)[-1] == "testbench":
+    for _sig in (_signal.SIGINT, _signal.SIGTERM):
+        try:
+            if _signal.getsignal(_sig) is not _signal.SIG_IGN:
+                _EARLY_PREVIOUS[_sig] = _signal.signal(_sig, _note_early)
+        except ValueError:  # not the main thread
+            pass
+
+import argparse  # noqa: E402 - after the handlers above
+import importlib  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import math  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+from . import rig as _rig  # noqa: E402
+from .errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, BenchError, InputError  # noqa: E402
 
 _log = logging.getLogger(__name__)
 
@@ -470,7 +493,8 @@ class _Deferred:
     def __init__(self):
         import signal
 
-        self.noted: list[int] = []
+        self.noted: list[int] = list(_EARLY)  # a signal during the command's imports
+        _EARLY.clear()
         self.previous: dict = {}
 
         def handler(signum, frame):
@@ -481,7 +505,10 @@ class _Deferred:
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
                 if signal.getsignal(sig) is not signal.SIG_IGN:
-                    self.previous[sig] = signal.signal(sig, handler)
+                    was = signal.signal(sig, handler)
+                    # the early noting handler stands in for the one it replaced
+                    self.previous[sig] = _EARLY_PREVIOUS.pop(sig, was) if was is _note_early \
+                        else was
             except ValueError:  # not the main thread
                 pass
 
@@ -506,7 +533,10 @@ def _terminate_as_interrupt() -> None:
         raise KeyboardInterrupt
 
     try:
-        if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        now = signal.getsignal(signal.SIGTERM)
+        if now is _note_early and _EARLY_PREVIOUS.get(signal.SIGTERM) is signal.SIG_DFL:
+            _EARLY_PREVIOUS[signal.SIGTERM] = handler  # what the early note gives way to
+        elif now is signal.SIG_DFL:
             signal.signal(signal.SIGTERM, handler)
     except ValueError:  # not the main thread (main() called from a thread)
         pass

@@ -232,7 +232,8 @@ def check_values(where: str, md: Any, version: int, values: Mapping[str, Any],
                                         "model description)", f"{raw!r}"))
             elif isinstance(x, float) and v.type in FLOAT_TYPES and not (
                     -_SQRT_MAX[v.type] <= x <= _SQRT_MAX[v.type]) and (
-                    (x > 0 and hi is None) or (x < 0 and lo is None)):
+                    (x > 0 and (hi is None or hi == math.inf)) or
+                    (x < 0 and (lo is None or lo == -math.inf))):
                 problems.append(Problem(where, label, f"a value within "
                                         f"±{_SQRT_MAX[v.type]:.3g}, whose square is a finite "
                                         f"{v.type} (beyond it the model's products overflow; "

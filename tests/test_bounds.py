@@ -59,6 +59,7 @@ def test_the_rate_bound_is_the_fmus_internal_step(fmu_path):
     (LEG, "disturbance[0].amplitude", "1e300", "N.m acting for 1 s"),
     (LEG, "disturbance[2].amplitude", "-1e6", "N.m acting for"),
     (LEG, "run.theta1o_deg", "1e300", "±180°"),
+    (LEG, "plant.M1", "1e300", "an angle with an equilibrium on this leg"),
     (LEG, "sensors.theta1_noise_std", "1e300", "[0, 3.14159] rad"),
     (LEG, "sensors.theta2_noise_std", "4", "[0, 3.14159] rad"),
     (LEG, "sensors.theta1_resolution", "1e300", "[0, 6.28319] rad"),

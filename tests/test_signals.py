@@ -210,3 +210,37 @@ def test_a_signal_during_the_run_is_130_with_a_readable_log(outcomes, phase, sna
     assert fault.data["kind"] == "interrupted" and fault.data["step"] == steps
     assert log.metadata["result"]["outcome"] == "interrupted"
     assert len(log.channels["plant"].t_ns) == steps + 1
+
+
+@pytest.mark.parametrize("sname", ["SIGINT", "SIGTERM"])
+def test_a_signal_during_the_commands_own_imports_is_noted_and_130(tmp_path, sname, fmu_path):
+    """The window before main() runs: the console script's ``from testbench.cli import
+    main`` (seconds on a loaded machine). The module notes a signal from its first lines
+    when it is the command (argv[0] is ``testbench``); main() then reports it (exit 130, no
+    log). Made certain, not timed: the process imports the module as the console script
+    does, writes a marker, and only then, with the signal already sent, calls main();
+    before the change the signal raised KeyboardInterrupt there (a traceback) or, SIGTERM,
+    killed the process (-15)."""
+    fmu_path("Leg")
+    mark, out = tmp_path / "imported", tmp_path / "run.mcap"
+    code = ("import sys, time\n"
+            "sys.argv[0] = 'testbench'\n"
+            "from testbench.cli import main\n"
+            f"open({str(mark)!r}, 'w').close()\n"
+            "time.sleep(3)\n"  # the signal comes here, between the import and main()
+            "sys.exit(main(sys.argv[1:]))\n")
+    p = subprocess.Popen([sys.executable, "-c", code, "run", "scenarios/leg_disturbance.toml",
+                          "--json", "--set", "run.stop_time=1", "--out", str(out)], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + TIMEOUT_S
+    while not mark.exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert mark.exists(), p.communicate()[1]
+    p.send_signal(getattr(signal, sname))
+    stdout, err = p.communicate(timeout=TIMEOUT_S)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err
+    assert "interrupted before the run started: no log written" in err
+    report = _one_json(stdout)
+    assert (report["outcome"], report["exit_code"], report["log"]) == ("interrupted", 130, None)
+    assert not out.exists()

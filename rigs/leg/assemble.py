@@ -88,8 +88,14 @@ def assemble(sc: Scenario, hil: str | None = None,
     try:  # the simulated leg's own equilibrium, from the [plant] values (after --set)
         eq = leg_equilibrium(theta1o, sc.plant_params)
         th2o, teq = eq.theta2o, eq.teq
-    except ValueError as e:
-        raise InputError(Problem(sc.path, "run.theta1o_deg", "an angle with an equilibrium",
+    except ValueError as e:  # the angle, or the [plant] values it is reached with
+        from plant_models.leg.derive import PARAMS
+
+        changed = [f"plant.{k}" for k, v in sc.plant_params.items()
+                   if k in PARAMS and v != PARAMS[k]]
+        raise InputError(Problem(sc.path, ", ".join(["run.theta1o_deg", *changed]),
+                                 "an angle with an equilibrium" + (" on this leg" if changed
+                                                                   else ""),
                                  f"{run.theta1o_deg} ({e})")) from None
     told = dict(sc.plant_params if design_params is None else design_params)
     ctx = ControllerContext("controller", run.dt_ns * sc.controller.divider * 1e-9, told,
