@@ -11,19 +11,25 @@ object whatever the outcome; human text goes to stderr.
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import logging
 import sys
 
-from . import rig as _rig
+from . import cli_base as _base  # stdlib only: it notes a signal from here on (below)
+
+if __name__ == "__main__" or _base.is_the_command(sys.argv[0]):
+    _base.note_signals_early()  # the imports below take seconds on a loaded machine
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import logging  # noqa: E402
+
+from . import rig as _rig  # noqa: E402
 # the verbs' shared parts and the run/validate verbs, re-exported: their names were cli's
-from .cli_base import (EXIT_BROKEN_PIPE, JSON_HELP, _Deferred, _finite,  # noqa: F401
+from .cli_base import (EXIT_BROKEN_PIPE, JSON_HELP, _Deferred, _finite,  # noqa: F401,E402
                        _Format, _interrupted, _json_default, _StderrHandler, _stdout_gone,
                        _terminate_as_interrupt, emit_json, setup_logging)
-from .cli_run import (_assemble, _bad_input, _expanded, _load, _print_run,  # noqa: F401
+from .cli_run import (_assemble, _bad_input, _expanded, _load, _print_run,  # noqa: F401,E402
                       _Progress, _warn, cmd_run, cmd_validate, fault_text)
-from .errors import EXIT_BAD_INPUT, BenchError, InputError
+from .errors import EXIT_BAD_INPUT, BenchError, InputError  # noqa: E402
 
 
 class _Parser(argparse.ArgumentParser):
@@ -65,12 +71,22 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, looked up only when asked (importlib.metadata
+    costs every other command tens of ms at start-up)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        sys.stdout.write(f"testbench {_version()}\n")
+        parser.exit()
+
+
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The whole parser; given ``argv``, only the verb it names is built in full (the other
     lazy verbs are listed by name and summary, without importing their modules)."""
     p = _Parser(prog="testbench", description="FMI co-simulation and HIL testbench for "
                 "underactuated legged robots")
-    p.add_argument("--version", action="version", version=f"testbench {_version()}")
+    p.add_argument("--version", action=_VersionAction, nargs=0,
+                   help="show program's version number and exit")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="run a scenario and log it to MCAP")

@@ -68,6 +68,36 @@ def setup_logging(verbose: bool = False, quiet: bool = False) -> None:
     logging.captureWarnings(True)
 
 
+# A signal while the command starts (its imports take seconds on a loaded machine) is noted
+# from testbench/cli.py's first lines, when that module is the command (the console script,
+# or python -m; not a program or a test importing it), and acted on by _Deferred, once main()
+# can report it (exit 130, "no log written"). What comes before (the interpreter's own
+# start-up, tens of ms) keeps the interpreter's default handling.
+_EARLY: list[int] = []
+_EARLY_PREVIOUS: dict = {}
+
+
+def _note_early(signum, frame) -> None:
+    _EARLY.append(signum)
+
+
+def is_the_command(argv0: str) -> bool:
+    """Whether this process is the ``testbench`` console script."""
+    return argv0.replace("\\", "/").rsplit("/", 1)[-1] == "testbench"
+
+
+def note_signals_early() -> None:
+    """From now until main() starts: SIGINT and SIGTERM are noted (see above)."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            if signal.getsignal(sig) is not signal.SIG_IGN:
+                _EARLY_PREVIOUS[sig] = signal.signal(sig, _note_early)
+        except ValueError:  # not the main thread
+            pass
+
+
 class _Deferred:
     """SIGINT and SIGTERM only noted while a command sets up (imports, loading, assembling).
 
@@ -81,7 +111,8 @@ class _Deferred:
     def __init__(self):
         import signal
 
-        self.noted: list[int] = []
+        self.noted: list[int] = list(_EARLY)  # a signal during the command's imports
+        _EARLY.clear()
         self.previous: dict = {}
 
         def handler(signum, frame):
@@ -92,7 +123,10 @@ class _Deferred:
         for sig in (signal.SIGINT, signal.SIGTERM):
             try:
                 if signal.getsignal(sig) is not signal.SIG_IGN:
-                    self.previous[sig] = signal.signal(sig, handler)
+                    was = signal.signal(sig, handler)
+                    # the early noting handler stands in for the one it replaced
+                    self.previous[sig] = _EARLY_PREVIOUS.pop(sig, was) if was is _note_early \
+                        else was
             except ValueError:  # not the main thread
                 pass
 
@@ -117,7 +151,10 @@ def _terminate_as_interrupt() -> None:
         raise KeyboardInterrupt
 
     try:
-        if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        now = signal.getsignal(signal.SIGTERM)
+        if now is _note_early and _EARLY_PREVIOUS.get(signal.SIGTERM) is signal.SIG_DFL:
+            _EARLY_PREVIOUS[signal.SIGTERM] = handler  # what the early note gives way to
+        elif now is signal.SIG_DFL:
             signal.signal(signal.SIGTERM, handler)
     except ValueError:  # not the main thread (main() called from a thread)
         pass

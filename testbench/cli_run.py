@@ -139,6 +139,9 @@ def cmd_run(args) -> int:
 
 def _print_run(report: dict, res) -> None:
     w = sys.stderr.write
+    if report["outcome"] == "bad_input" and report["fault"]:  # refused before the first step
+        for line in str(report["fault"].get("message") or "").splitlines():
+            w(f"error: {line}\n")
     skipped = report["criteria_not_evaluated"]
     note = f": {len(skipped)} of {len(res.criteria)} criteria not evaluated" if skipped else ""
     w(f"{report['scenario']}: {report['outcome']} (exit {report['exit_code']}){note}\n")
@@ -147,7 +150,7 @@ def _print_run(report: dict, res) -> None:
     for r in res.criteria:
         mark = "PASS" if r.passed else "FAIL" if r.evaluated else "NOT EVALUATED"
         w(f"  [{mark}] {r.name}: {r.message}\n")
-    if report["fault"]:
+    if report["fault"] and report["outcome"] != "bad_input":  # that one said above
         w(f"  fault: {fault_text(report['fault'])}\n")
     w(f"  log: {report['log']}\n")
 
