@@ -31,13 +31,11 @@ from __future__ import annotations
 
 import ast
 import ctypes
-import fcntl
 import logging
-import os
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
+
+from testbench.native_build import compile_shared
 
 log = logging.getLogger("controllers.hzd_native")
 
@@ -220,26 +218,15 @@ def c_source() -> str:
 def build(force: bool = False) -> Path:
     """Write the C source and compile it when it changed or the library is missing; the
     library's path. RuntimeError with gcc's message when compiling fails."""
-    LIBRARY.parent.mkdir(parents=True, exist_ok=True)
     src = c_source()
-    with open(LIBRARY.parent / ".lock-hzd", "w") as lock:  # parallel workers build once
-        fcntl.flock(lock, fcntl.LOCK_EX)
+
+    def fresh() -> bool:  # under the build lock: up to date, or the new source written
         if not force and LIBRARY.exists() and SOURCE.exists() and SOURCE.read_text() == src:
-            return LIBRARY
+            return True
         SOURCE.write_text(src)
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=LIBRARY.parent)
-        os.close(fd)
-        cmd = ["gcc", *CFLAGS, "-o", tmp, str(SOURCE), "-lm"]
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-        except OSError as e:
-            os.unlink(tmp)
-            raise RuntimeError(f"gcc not found ({e})") from None
-        if proc.returncode != 0:
-            os.unlink(tmp)
-            raise RuntimeError(f"gcc failed ({' '.join(cmd)}):\n{proc.stderr}")
-        os.replace(tmp, LIBRARY)  # atomic: a reader never sees half a library
-    return LIBRARY
+        return False
+
+    return compile_shared(SOURCE, LIBRARY, CFLAGS, fresh)
 
 
 _fn = None

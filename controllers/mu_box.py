@@ -43,3 +43,18 @@ def factors(Ns: list[np.ndarray], tol: float = 1e-9) -> list[tuple[np.ndarray, n
         r = int(np.sum(s > tol * top))
         out.append((U[:, :r] * s[:r], Vt[:r].T))
     return out
+
+
+def first_unstable(unstable, alpha_max: float, steps: int) -> float:
+    """Least α in (0, alpha_max] with ``unstable(α)`` (inf if none): the first grid point of
+    ``steps`` that is unstable, then 30 bisections between it and the stable one before."""
+    lo = 0.0
+    for a in np.linspace(0, alpha_max, steps + 1)[1:]:
+        if unstable(a):
+            hi = a
+            for _ in range(30):
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if unstable(mid) else (mid, hi)
+            return hi
+        lo = a
+    return math.inf

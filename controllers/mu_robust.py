@@ -208,16 +208,7 @@ def critical_scale(K, theta1o: float, delta, spread: float, first_order: bool = 
                 return True
         return growth(K, theta1o, AB[:, :4], AB[:, 4:]) >= 0
 
-    lo = 0.0
-    for a in np.linspace(0, alpha_max, steps + 1)[1:]:
-        if unstable(a):
-            hi = a
-            for _ in range(30):
-                mid = 0.5 * (lo + hi)
-                lo, hi = (lo, mid) if unstable(mid) else (mid, hi)
-            return hi
-        lo = a
-    return math.inf
+    return mp.first_unstable(unstable, alpha_max, steps)
 
 
 def crossing_omega(K, theta1o: float, delta, spread: float, alpha: float) -> float:

@@ -37,18 +37,19 @@ _lib: ctypes.PyDLL | None = None
 _tried = False
 
 
-def build(force: bool = False) -> Path:
-    """Compile the library if it is missing or older than its source; its path. Raises
-    RuntimeError with gcc's message when compiling fails."""
-    LIBRARY.parent.mkdir(parents=True, exist_ok=True)
-    with open(LIBRARY.parent / ".lock", "w") as lock:  # parallel test workers build once
+def compile_shared(source: Path, library: Path, cflags: tuple[str, ...], fresh) -> Path:
+    """Compile ``source`` into the shared ``library`` with gcc, unless ``fresh()`` (called under
+    the lock) says the library is up to date; the library's path. Parallel workers build once
+    (a lock file beside the library) and a reader never sees half a library (the result is
+    renamed into place). Raises RuntimeError with gcc's message when compiling fails."""
+    library.parent.mkdir(parents=True, exist_ok=True)
+    with open(library.parent / f".lock-{library.stem}", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        if not force and LIBRARY.exists() and \
-                LIBRARY.stat().st_mtime >= SOURCE.stat().st_mtime:
-            return LIBRARY
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=LIBRARY.parent)
+        if fresh():
+            return library
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=library.parent)
         os.close(fd)
-        cmd = ["gcc", *CFLAGS, "-o", tmp, str(SOURCE), "-lm"]
+        cmd = ["gcc", *cflags, "-o", tmp, str(source), "-lm"]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True)
         except OSError as e:
@@ -57,8 +58,15 @@ def build(force: bool = False) -> Path:
         if proc.returncode != 0:
             os.unlink(tmp)
             raise RuntimeError(f"gcc failed ({' '.join(cmd)}):\n{proc.stderr}")
-        os.replace(tmp, LIBRARY)  # atomic: a reader never sees half a library
-    return LIBRARY
+        os.replace(tmp, library)  # atomic
+    return library
+
+
+def build(force: bool = False) -> Path:
+    """Compile the library if it is missing or older than its source; its path. Raises
+    RuntimeError with gcc's message when compiling fails."""
+    return compile_shared(SOURCE, LIBRARY, CFLAGS, lambda: not force and LIBRARY.exists()
+                          and LIBRARY.stat().st_mtime >= SOURCE.stat().st_mtime)
 
 
 def library() -> ctypes.PyDLL | None:

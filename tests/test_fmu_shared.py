@@ -15,6 +15,7 @@ import zipfile
 import numpy as np
 import pytest
 
+from testbench import fmu_archive
 from testbench.algorithm import Algorithm
 from testbench.fmu import FmuComponent
 from testbench.observer import RunInfo
@@ -24,6 +25,17 @@ from testbench.system import System
 from fmu_refs import ref_fmu
 
 DT_NS = 1_000_000
+
+
+@pytest.fixture(autouse=True)
+def default_extraction_mode():
+    """These tests are of the default mode. A Monte Carlo run earlier in the same test worker
+    (tests/test_montecarlo.py, test_sweeps.py) leaves the sweep mode on, where each component
+    takes a kept folder of its own (reuse_extractions); off here, restored after."""
+    was = fmu_archive._FREE is not None
+    fmu_archive.reuse_extractions(False)
+    yield
+    fmu_archive.reuse_extractions(was)
 N = 2000
 
 

@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from controllers.mu_box import BOX, _ab, derivatives, factors  # noqa: F401  (re-exported)
+from controllers.mu_box import BOX, _ab, derivatives, factors, first_unstable  # noqa: F401
 from controllers.mu_mixed import mixed_mu_upper, mixed_mu_upper_grid
 from plant_models.leg import derive
 
@@ -84,17 +84,7 @@ def critical_scale(K: tuple, theta1o: float, delta: np.ndarray, spread: float,
                 return True
         return _growth(K, AB[:, :4], AB[:, 4:]) >= 0
 
-    grid = np.linspace(0, alpha_max, steps + 1)[1:]
-    lo = 0.0
-    for a in grid:
-        if unstable(a):
-            hi = a
-            for _ in range(30):
-                mid = 0.5 * (lo + hi)
-                lo, hi = (lo, mid) if unstable(mid) else (mid, hi)
-            return hi
-        lo = a
-    return math.inf
+    return first_unstable(unstable, alpha_max, steps)
 
 
 def robust_stability(K: tuple, theta1o: float = math.pi / 2, spread: float = 0.05,
