@@ -7,6 +7,8 @@ controller file, the JSON report, and the progress bar on stderr (off with ``-q`
 from __future__ import annotations
 
 import math
+import sys
+import time
 
 import numpy as np
 
@@ -14,6 +16,27 @@ from plant_models.leg import derive
 
 from .mu_synthesis import plot, result_json, synthesize
 from .mu_weights import DEFAULT_ITER, DEFAULT_POINTS
+
+
+class ProgressBar:
+    """The synthesis' progress on stderr (a terminal, not ``--quiet``): ``bar(label)`` counts
+    one of ``total`` phases, ``bar.close()`` ends the line. ``t0``: its start (monotonic)."""
+
+    def __init__(self, total: int, quiet: bool):
+        self.total, self.done, self.t0 = total, 0, time.monotonic()
+        self.show = not quiet and sys.stderr.isatty()
+
+    def __call__(self, label: str) -> None:
+        self.done += 1
+        if self.show:
+            bar = "#" * (30 * min(self.done, self.total) // self.total)
+            sys.stderr.write(f"\rsynth [{bar:<30}] {label:<10} "
+                             f"{time.monotonic() - self.t0:6.1f} s")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.show:
+            sys.stderr.write("\n")
 
 def add_parser(subparsers):
     """Register ``synth`` on the CLI's subparsers; the handler is ``args.func``."""
@@ -66,8 +89,6 @@ def add_parser(subparsers):
 
 def run_synth(args) -> int:
     import json
-    import sys
-    import time
 
     from testbench.errors import InputError, Problem
 
@@ -95,22 +116,10 @@ def run_synth(args) -> int:
         raise InputError(Problem("--theta1-deg", "", "an angle with an equilibrium of this leg",
                                  f"{args.theta1_deg} ({e})")) from None
     omega = np.logspace(-3, 4, args.points)
-    t0 = time.monotonic()
-    show = not args.quiet and sys.stderr.isatty()
-    total = 2 + 2 * args.iterations + 7
-    done = [0]
-
-    def progress(label: str) -> None:
-        done[0] += 1
-        if show:
-            k = min(done[0], total)
-            bar = "#" * (30 * k // total)
-            sys.stderr.write(f"\rsynth [{bar:<30}] {label:<10} {time.monotonic() - t0:6.1f} s")
-            sys.stderr.flush()
-
+    progress = ProgressBar(2 + 2 * args.iterations + 7, args.quiet)
+    t0 = progress.t0
     res = synthesize(theta1o, weights, omega, args.iterations, progress, params)
-    if show:
-        sys.stderr.write("\n")
+    progress.close()
     out = result_json(res, changed)
     out["wall_s"] = round(time.monotonic() - t0, 1)
     out["plant"] = params  # the --set overrides of the paper's leg ({}: the paper's leg)

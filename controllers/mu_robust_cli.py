@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+
 import numpy as np
 
 #: defaults of the robust design (controllers/README.md: how they were chosen)
@@ -50,6 +51,7 @@ def run_robust(args) -> int:
     from testbench.errors import InputError, Problem
 
     from . import mu_robust as mr
+    from .mu_cli import ProgressBar
     from .mu_robust_plant import IntegralWeight, dc_integral_bound
     from .weights_file import weights_from_arg
 
@@ -73,18 +75,8 @@ def run_robust(args) -> int:
                               EPS_I)
     spread = args.box / 100
     omega = np.logspace(-3, 4, points)
-    t0 = time.monotonic()
-    show = not args.quiet and sys.stderr.isatty()
-    total = 2 + 2 * n_iter + 7 + 1 + mixed_points
-    done = [0]
-
-    def progress(label: str) -> None:
-        done[0] += 1
-        if show:
-            k = min(done[0], total)
-            bar = "#" * (30 * k // total)
-            sys.stderr.write(f"\rsynth [{bar:<30}] {label:<10} {time.monotonic() - t0:6.1f} s")
-            sys.stderr.flush()
+    progress = ProgressBar(2 + 2 * n_iter + 7 + 1 + mixed_points, args.quiet)
+    t0 = progress.t0
 
     res = mr.design(spread, weights, integral, omega, n_iter, theta1o=theta1o, params=params,
                     progress=progress, perf_scale=args.perf_scale)
@@ -95,8 +87,7 @@ def run_robust(args) -> int:
     if corners["crossing_omega"]:  # the worst vertex's crossing: where real μ peaks
         grid = np.sort(np.append(grid, max(corners["crossing_omega"], 1e-6)))
     mixed = mr.mixed_bounds(res, grid, progress) if mixed_points else None
-    if show:
-        sys.stderr.write("\n")
+    progress.close()
     leg = res.leg
     out = {"box_pct": args.box, "perf_scale": args.perf_scale,
            "integral_weight": integral.w_i, "repetition": res.repetition,

@@ -242,6 +242,17 @@ static int io_calls(tb_node *n, int32_t v3, int32_t set, int32_t *where)
     return worst;
 }
 
+/* The FMU ended the simulation (fmi2Terminated / fmi3 terminateSimulation): its outputs are
+ * held from now on; the first time, at time t (s), which Python reports. */
+static void hold(tb_node *n, double t)
+{
+    if (!n->held) {
+        n->newly_held = 1;
+        n->held_t = t;
+    }
+    n->held = 1;
+}
+
 static int step_fmu2(tb_engine *e, tb_node *n, int32_t i, int64_t k, int64_t t_ns, int64_t h_ns)
 {
     int st;
@@ -257,11 +268,7 @@ static int step_fmu2(tb_engine *e, tb_node *n, int32_t i, int64_t k, int64_t t_n
             int flag = 0;
             if (!((fmi2GetBooleanStatusT)n->boolstatus)(n->comp, 3, &flag) && flag) {
                 ended = 1;
-                if (!n->held) {
-                    n->newly_held = 1;
-                    n->held_t = (double)(t_ns + h_ns) * 1e-9;
-                }
-                n->held = 1;
+                hold(n, (double)(t_ns + h_ns) * 1e-9);
             }
         }
         if (!ended && st > 1)
@@ -285,22 +292,13 @@ static int step_fmu3(tb_engine *e, tb_node *n, int32_t i, int64_t k, int64_t t_n
     double last = 0.0;
     st = ((fmi3DoStepT)n->dostep)(n->comp, (double)t_ns * 1e-9, (double)h_ns * 1e-9, true,
                                   &ev, &term, &early, &last);
-    if (term && st < 2) {
-        if (!n->held) {
-            n->newly_held = 1;
-            n->held_t = last;
-        }
-        n->held = 1;
-    }
+    if (term && st < 2)
+        hold(n, last);
     if (st) {
         int ended = 0;
         if (st == 2 && term) {
             ended = 1;
-            if (!n->held) {
-                n->newly_held = 1;
-                n->held_t = (double)(t_ns + h_ns) * 1e-9;
-            }
-            n->held = 1;
+            hold(n, (double)(t_ns + h_ns) * 1e-9);
         }
         if (!ended && st > 1)
             return fail(e, E_FMI, i, k, st, F_DOSTEP);
