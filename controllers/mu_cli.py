@@ -18,6 +18,22 @@ from .mu_synthesis import plot, result_json, synthesize
 from .mu_weights import DEFAULT_ITER, DEFAULT_POINTS
 
 
+
+def leg_at(args) -> tuple[dict, float]:
+    """The leg of ``--set plant.K=V`` and ``--theta1-deg`` (rad), checked to have an
+    equilibrium there (InputError naming --theta1-deg otherwise)."""
+    from plant_models.leg.params import plant_sets
+    from testbench.errors import InputError, Problem
+
+    params = plant_sets(args.set)
+    theta1o = math.radians(args.theta1_deg)
+    try:
+        derive.equilibrium(theta1o, params)
+    except ValueError as e:
+        raise InputError(Problem("--theta1-deg", "", "an angle with an equilibrium of this leg",
+                                 f"{args.theta1_deg} ({e})")) from None
+    return params, theta1o
+
 class ProgressBar:
     """The synthesis' progress on stderr (a terminal, not ``--quiet``): ``bar(label)`` counts
     one of ``total`` phases, ``bar.close()`` ends the line. ``t0``: its start (monotonic)."""
@@ -106,15 +122,7 @@ def run_synth(args) -> int:
     from .weights_file import weights_from_arg
 
     weights, changed = weights_from_arg(args.weights)  # a bad file: exit 2 before any work
-    from plant_models.leg.params import plant_sets
-
-    params = plant_sets(args.set)
-    theta1o = math.radians(args.theta1_deg)
-    try:
-        derive.equilibrium(theta1o, params)
-    except ValueError as e:
-        raise InputError(Problem("--theta1-deg", "", "an angle with an equilibrium of this leg",
-                                 f"{args.theta1_deg} ({e})")) from None
+    params, theta1o = leg_at(args)
     omega = np.logspace(-3, 4, args.points)
     progress = ProgressBar(2 + 2 * args.iterations + 7, args.quiet)
     t0 = progress.t0

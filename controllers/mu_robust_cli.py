@@ -47,11 +47,10 @@ def run_robust(args) -> int:
     import json
 
     from plant_models.leg import derive
-    from plant_models.leg.params import plant_sets
-    from testbench.errors import InputError, Problem
+    from testbench.errors import InputError
 
     from . import mu_robust as mr
-    from .mu_cli import ProgressBar
+    from .mu_cli import ProgressBar, leg_at
     from .mu_robust_plant import IntegralWeight, dc_integral_bound
     from .weights_file import weights_from_arg
 
@@ -59,13 +58,7 @@ def run_robust(args) -> int:
     if bad:
         raise InputError(bad)
     weights, changed = weights_from_arg(args.weights)
-    params = plant_sets(args.set)
-    theta1o = math.radians(args.theta1_deg)
-    try:
-        derive.equilibrium(theta1o, params)
-    except ValueError as e:
-        raise InputError(Problem("--theta1-deg", "", "an angle with an equilibrium of this leg",
-                                 f"{args.theta1_deg} ({e})")) from None
+    params, theta1o = leg_at(args)
     if args.perf_scale != 1.0:
         changed = [*changed, f"every performance output x {args.perf_scale:g} (--perf-scale)"]
     n_iter = ITERATIONS if args.iterations is None else args.iterations
